@@ -1,0 +1,24 @@
+# The two entry points of the README: `make demo` runs the main job, `make test` runs every test.
+VENV := .venv
+STAMP := $(VENV)/.installed
+OUT ?= out
+
+.PHONY: setup demo test bench clean
+
+$(STAMP): pyproject.toml tools/setup.sh
+	bash tools/setup.sh
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/host sim sweep --out $(OUT)/sweep
+	$(VENV)/bin/host bench sim --hours 0.5 --json $(OUT)/bench/sim.json
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest
+
+bench: $(STAMP)
+	$(VENV)/bin/host bench sim --hours 6 --repeat 3 --json $(OUT)/bench/sim.json
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,84 @@
+"""Benchmarks behind `host bench ...`: each prints a table and can write its numbers as JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from host.sim import SimulatedRobot
+from host.sim.config import RobotConfig
+
+
+def exploration_like_commands(home: np.ndarray, seconds: float, rate_hz: float, seed: int = 0) -> np.ndarray:
+    """Smooth multi-sine cable motion around home, 0-6 mm of take-up: a stand-in for collection traffic."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(round(seconds * rate_hz))) / rate_hz
+    cmd = np.empty((len(t), 3))
+    for i in range(3):
+        periods = rng.uniform(2.0, 30.0, 4)
+        phases = rng.uniform(0, 2 * np.pi, 4)
+        wave = sum(np.sin(2 * np.pi * t / p + ph) for p, ph in zip(periods, phases)) / 4.0
+        cmd[:, i] = home[i] + 3.0 + 3.0 * wave
+    return cmd
+
+
+def machine_info() -> dict:
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "processor": platform.processor() or "unknown", "cpus": os.cpu_count()}
+
+
+def bench_sim(config: RobotConfig | None = None, hours: float = 1.0, repeat: int = 3, seed: int = 0) -> dict:
+    """Wall time for `hours` of robot time at the control rate, sensor chain included (fast mode)."""
+    warm = SimulatedRobot(config, seed=seed)
+    warm.step(np.tile(warm.home_cables(), (10, 1)))  # compile outside the timing
+    walls = []
+    for k in range(repeat):
+        robot = SimulatedRobot(config, seed=seed + k)
+        cmd = exploration_like_commands(robot.home_cables(), hours * 3600.0, robot.rate_hz, seed + k)
+        start = time.perf_counter()
+        samples = robot.step(cmd)
+        walls.append(time.perf_counter() - start)
+        if not np.all(np.isfinite(samples.tension)):
+            raise RuntimeError("simulation produced non-finite tensions")
+    wall = statistics.median(walls)
+    robot_seconds = hours * 3600.0
+    return {
+        "benchmark": "sim",
+        "realtime_factor": robot_seconds / wall,
+        "robot_seconds": robot_seconds,
+        "wall_seconds": wall,
+        "wall_seconds_all": walls,
+        "control_rate_hz": warm.rate_hz,
+        "points": int(robot_seconds * warm.rate_hz),
+        "target_realtime_factor": 1000.0,
+        "seconds_for_6h": 6 * 3600.0 / (robot_seconds / wall),
+        "machine": machine_info(),
+    }
+
+
+def print_table(result: dict, keys: list[tuple[str, str, str]]) -> None:
+    """Prints `label  value` rows; keys are (json key, label, format)."""
+    width = max(len(label) for _, label, _ in keys)
+    for key, label, fmt in keys:
+        print(f"{label:<{width}}  {format(result[key], fmt)}")
+
+
+SIM_TABLE = [
+    ("robot_seconds", "robot time [s]", ".0f"),
+    ("wall_seconds", "wall time, median [s]", ".2f"),
+    ("realtime_factor", "real-time factor", ".0f"),
+    ("seconds_for_6h", "6 h of robot time takes [s]", ".1f"),
+    ("target_realtime_factor", "target factor", ".0f"),
+]
+
+
+def write_json(result: dict, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2) + "\n")

@@ -1,0 +1,151 @@
+"""The `host` command line: thin wrappers over the library, one clear line and a non-zero exit on bad input."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with what the user asked for; printed as one line."""
+
+
+def _writable_dir(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output directory '{path}': {exc.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise UserError(f"output directory '{path}' is not writable")
+    return path
+
+
+def _writable_file(path: Path) -> Path:
+    _writable_dir(path.parent if str(path.parent) else Path("."))
+    if path.exists() and (path.is_dir() or not os.access(path, os.W_OK)):
+        raise UserError(f"cannot write '{path}'")
+    return path
+
+
+def _robot_config(args):
+    from host.sim.config import load_config
+
+    return load_config(args.robot_config)
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    try:
+        speeds = tuple(float(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speeds must be numbers separated by commas, not '{text}'") from None
+    if not speeds or any(not (s > 0) for s in speeds):
+        raise argparse.ArgumentTypeError("speeds must be positive (mm/s)")
+    return speeds
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be positive, not {text}")
+        return value
+
+    return parse
+
+
+def cmd_sim_sweep(args) -> int:
+    from host.sim import SimulatedRobot
+    from host.sim.sweep import phenomena, run_sweep, write_outputs
+
+    cfg = _robot_config(args)
+    out = _writable_dir(Path(args.out))
+    runs = run_sweep(lambda: SimulatedRobot(cfg, seed=args.seed, sensor=args.sensor), speeds=args.speeds,
+                     amplitude=args.amplitude)
+    metrics = phenomena(runs, amplitude=args.amplitude)
+    paths = write_outputs(runs, metrics, out)
+    print(f"{'speed [mm/s]':>12} {'hysteresis [N]':>15} {'dev. from q-s [N]':>18} {'overshoot rev. [N]':>19} {'overshoot stop [N]':>19}")
+    for key, m in metrics["speeds"].items():
+        print(f"{key:>12} {m['hysteresis_offset_N']:>15.2f} {m['deviation_from_quasi_static_rms_N']:>18.2f} "
+              f"{m['overshoot_after_reversal_N']:>19.2f} {m['overshoot_at_stop_N']:>19.2f}")
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+def cmd_sim_params(args) -> int:
+    cfg = _robot_config(args)
+    for key, p in cfg.params.items():
+        value = list(p.value) if isinstance(p.value, tuple) else p.value
+        print(f"{key:<36} {str(value):>22} {p.unit:<10} {p.source}")
+    return 0
+
+
+def cmd_bench_sim(args) -> int:
+    from host.bench import SIM_TABLE, bench_sim, print_table, write_json
+
+    cfg = _robot_config(args)
+    if args.json:
+        _writable_file(Path(args.json))
+    result = bench_sim(cfg, hours=args.hours, repeat=args.repeat, seed=args.seed)
+    print_table(result, SIM_TABLE)
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="host", description="Model-less active compliance for tendon-driven continuum robots")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def robot_config_arg(p):
+        p.add_argument("--robot-config", metavar="FILE", help="TOML file overriding simulator parameters (see host/sim/robot.toml)")
+
+    sim = sub.add_parser("sim", help="the built-in simulated robot").add_subparsers(dest="sim_command", required=True)
+    sweep = sim.add_parser("sweep", help="paper Fig. 2: tension during linear cable motion at several speeds")
+    sweep.add_argument("--out", required=True, help="output directory for sweep.png, sweep.csv, sweep.json")
+    sweep.add_argument("--speeds", type=_speeds, default=(1.0, 2.5, 10.0), help="cable speeds in mm/s (default 1,2.5,10)")
+    sweep.add_argument("--amplitude", type=_positive(float), default=6.0, help="stroke of the pulled cable in mm")
+    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--sensor", choices=("fast", "exact"), default="fast",
+                       help="sensor chain: per-sample at 20 kHz (exact) or its per-tick equivalent (fast)")
+    robot_config_arg(sweep)
+    sweep.set_defaults(func=cmd_sim_sweep)
+    params = sim.add_parser("params", help="list every simulator parameter with its unit and source")
+    robot_config_arg(params)
+    params.set_defaults(func=cmd_sim_params)
+
+    bench = sub.add_parser("bench", help="benchmarks (tables, optional JSON)").add_subparsers(dest="bench_command", required=True)
+    bsim = bench.add_parser("sim", help="simulator speed: 100 Hz data with the sensor chain, vs real time")
+    bsim.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
+    bsim.add_argument("--hours", type=_positive(float), default=1.0, help="robot hours per repeat (default 1)")
+    bsim.add_argument("--repeat", type=_positive(int), default=3, help="repeats; the median is reported")
+    bsim.add_argument("--seed", type=int, default=0)
+    robot_config_arg(bsim)
+    bsim.set_defaults(func=cmd_bench_sim)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from host.sim.config import ConfigError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (UserError, ConfigError) as exc:
+        print(f"host: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("host: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

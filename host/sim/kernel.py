@@ -1,0 +1,519 @@
+"""Compiled time-stepping of the robot's mechanics, servos and sensor chain (Numba, SI units throughout).
+
+Why Numba: the mechanics is a sequential ODE with non-smooth friction, slack and contact states, so it
+cannot be vectorised over time with NumPy; compiled to machine code it runs a 0.5 ms step in well under
+a microsecond, which is what the >=1000x real-time target needs, with no C build step for users.
+
+Model (one sub-segment per pair of neighbouring guide disks, all sizes fixed at compile time of the call):
+  * each sub-segment is a constant-curvature arc with a 2-D bending vector b_j (rad), driven by
+    r * sum_i T_distal_i * d_i, resisted by a stiffening elastic moment, an elasto-plastic slider
+    (directional hysteresis), a Maxwell viscoelastic branch (speed dependence, relaxation after stops)
+    and damping; inertia is the diagonal of the mass matrix taken about each sub-segment's pivot;
+  * each tendon has a proximal (servo side, where the gauge sits) and a distal (in-robot) elastic section
+    joined at the guides by a capstan friction element with stick/slip and viscous slip; tension is
+    never negative (slack); the backbone shortens quasi-statically under the sum of distal tensions;
+  * servos: pulse read once per frame after a command delay, proportional position loop with deadband,
+    load-dependent speed limit (stall at the holding torque), travel limits, gear backlash;
+  * external loads (tip force, contacts with a tube or planes) and gravity enter as generalized forces
+    from a pseudo-rigid-body pivot at the middle of each sub-segment;
+  * sensor: gain and offset errors, slow drift, white noise, ADC quantisation and the 255/256 filter,
+    either sample by sample at 20 kHz ("exact") or, per control tick, with the filtered noise drawn
+    from its exact distribution ("fast"); the deterministic part is identical in both.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from host.sim.sensor import adc_code, filter_update
+
+# Indices into the packed parameter vector (all SI). Built by host.sim.robot.pack_parameters.
+(
+    P_R, P_H, P_NS, P_EI_H, P_STIFFEN, P_KAX, P_KH, P_MHY, P_KV, P_TAU_V,
+    P_KP, P_KD, P_UTAUT, P_MUS, P_MUK, P_WRAP0, P_F0, P_CSLIP,
+    P_TRAVEL, P_FSTALL, P_V0, P_KPOS, P_DB, P_BL, P_DELAY, P_FRAME,
+    P_DT, P_TICK, P_STEPS_PER_TICK, P_SAMPLES_PER_STEP, P_FILTER_A, P_ADC_MAX,
+    P_GRAV_X, P_GRAV_Y, P_GRAV_Z, P_KC, P_CC, P_MU_WALL, P_RDISK,
+    P_NOISE, P_EXACT, P_A_TICK, P_SD_TICK, P_RHO_DRIFT, P_SD_DRIFT,
+    N_PARAMS,
+) = range(46)
+
+# Columns of the per-tick standard-normal draws: filtered-noise innovation (3), drift innovation (3),
+# then in exact mode one value per raw sample and cable.
+NOISE_W = 0
+NOISE_DRIFT = 3
+NOISE_SAMPLES = 6
+
+# Per-sub-segment arrays packed alongside: inertia J_j and damping C_j, lumped disk masses.
+MAX_SUB = 8
+RING = 1024  # ticks of command history kept for the servo's command delay
+GRAVITY_EVERY = 4  # steps between refreshes of the gravity load
+
+# Obstacle rows: [kind, 11 parameters]
+OBS_TUBE = 1.0  # entry_z, straight_len, bend_radius, bend_angle, bend_dir, inner_radius
+OBS_PLANE = 2.0  # point xyz, normal xyz (normal points into the free side)
+OBS_WIDTH = 12
+
+
+@njit(cache=True, inline="always")
+def _fk(b, h, ns, stage_z, origins, rots):
+    """Disk origins (ns+1, 3) and frames (ns+1, 3, 3) of the constant-curvature chain."""
+    origins[0, 0] = 0.0
+    origins[0, 1] = 0.0
+    origins[0, 2] = stage_z
+    for a in range(3):
+        for c in range(3):
+            rots[0, a, c] = 1.0 if a == c else 0.0
+    for j in range(ns):
+        bx = b[j, 0]
+        by = b[j, 1]
+        th2 = bx * bx + by * by
+        th = math.sqrt(th2)
+        if th < 1e-4:
+            s1 = 1.0 - th2 / 6.0  # sin(th)/th
+            c2 = 0.5 - th2 / 24.0  # (1-cos th)/th^2
+        else:
+            s1 = math.sin(th) / th
+            c2 = (1.0 - math.cos(th)) / th2
+        # local displacement of the arc end and rotation exp([w]x), w = (-by, bx, 0)
+        px = h * c2 * bx
+        py = h * c2 * by
+        pz = h * s1
+        wx = -by
+        wy = bx
+        # R = I + s1 [w]x + c2 [w]x^2 with w_z = 0
+        r00 = 1.0 - c2 * wy * wy
+        r01 = c2 * wx * wy
+        r02 = s1 * wy
+        r10 = c2 * wx * wy
+        r11 = 1.0 - c2 * wx * wx
+        r12 = -s1 * wx
+        r20 = -s1 * wy
+        r21 = s1 * wx
+        r22 = 1.0 - c2 * (wx * wx + wy * wy)
+        for a in range(3):
+            ra0 = rots[j, a, 0]
+            ra1 = rots[j, a, 1]
+            ra2 = rots[j, a, 2]
+            origins[j + 1, a] = origins[j, a] + ra0 * px + ra1 * py + ra2 * pz
+            rots[j + 1, a, 0] = ra0 * r00 + ra1 * r10 + ra2 * r20
+            rots[j + 1, a, 1] = ra0 * r01 + ra1 * r11 + ra2 * r21
+            rots[j + 1, a, 2] = ra0 * r02 + ra1 * r12 + ra2 * r22
+
+
+@njit(cache=True)
+def _tube_distance(x, y, z, ob, out_normal):
+    """Distance of a point from the tube centreline (inf when below the mouth) and the outward normal."""
+    entry_z = ob[1]
+    straight = ob[2]
+    rb = ob[3]
+    phi_end = ob[4]
+    beta = ob[5]
+    ex = math.cos(beta)
+    ey = math.sin(beta)
+    best = math.inf
+    nx = 0.0
+    ny = 0.0
+    nz = 0.0
+    z1 = entry_z + straight
+    if z < entry_z:
+        return math.inf
+    if z <= z1:
+        rho = math.sqrt(x * x + y * y)
+        best = rho
+        if rho > 1e-12:
+            nx = x / rho
+            ny = y / rho
+    # arc: centre C = P1 + rb*e, points C + rb(-cos(phi) e + sin(phi) z)
+    cx = rb * ex
+    cy = rb * ey
+    wx = x - cx
+    wy = y - cy
+    wz = z - z1
+    wu = -(wx * ex + wy * ey)  # component along -e
+    wn = -wx * ey + wy * ex  # out of the bend plane
+    phi = math.atan2(wz, wu)
+    if 0.0 <= phi <= phi_end:
+        rr = math.sqrt(wu * wu + wz * wz)
+        d = math.sqrt((rr - rb) ** 2 + wn * wn)
+        if d < best:
+            best = d
+            # centreline point A
+            ax = cx + rb * (-math.cos(phi) * ex)
+            ay = cy + rb * (-math.cos(phi) * ey)
+            az = z1 + rb * math.sin(phi)
+            if d > 1e-12:
+                nx = (x - ax) / d
+                ny = (y - ay) / d
+                nz = (z - az) / d
+    # exit straight from A(phi_end) along t2
+    ax = cx - rb * math.cos(phi_end) * ex
+    ay = cy - rb * math.cos(phi_end) * ey
+    az = z1 + rb * math.sin(phi_end)
+    tx = math.sin(phi_end) * ex
+    ty = math.sin(phi_end) * ey
+    tz = math.cos(phi_end)
+    s = (x - ax) * tx + (y - ay) * ty + (z - az) * tz
+    if s >= 0.0:
+        qx = x - ax - s * tx
+        qy = y - ay - s * ty
+        qz = z - az - s * tz
+        d = math.sqrt(qx * qx + qy * qy + qz * qz)
+        if d < best:
+            best = d
+            if d > 1e-12:
+                nx = qx / d
+                ny = qy / d
+                nz = qz / d
+    out_normal[0] = nx
+    out_normal[1] = ny
+    out_normal[2] = nz
+    return best
+
+
+@njit(cache=True)
+def _contact_forces(P, origins, prev_origins, anchors, ns, obstacles, n_obs, forces, dt, normal):
+    """Adds penalty contact and wall friction forces on the moving disks to `forces`; returns total |normal|.
+
+    Friction is an elastic-plastic anchor (a tangential spring limited at mu * F_n): unlike a regularised
+    Coulomb law it stays stable for the few-gram disks at the explicit time step and it can stick.
+    """
+    kc = P[P_KC]
+    cc = P[P_CC]
+    mu = P[P_MU_WALL]
+    rdisk = P[P_RDISK]
+    total = 0.0
+    for k in range(1, ns + 1):
+        x = origins[k, 0]
+        y = origins[k, 1]
+        z = origins[k, 2]
+        touching = False
+        for o in range(n_obs):
+            ob = obstacles[o]
+            pen = 0.0
+            if ob[0] == OBS_TUBE:
+                d = _tube_distance(x, y, z, ob, normal)
+                if d == math.inf:
+                    continue
+                pen = d + rdisk - ob[6]
+                # force pushes back toward the centreline: direction -normal
+                normal[0] = -normal[0]
+                normal[1] = -normal[1]
+                normal[2] = -normal[2]
+            elif ob[0] == OBS_PLANE:
+                normal[0] = ob[4]
+                normal[1] = ob[5]
+                normal[2] = ob[6]
+                d = (x - ob[1]) * normal[0] + (y - ob[2]) * normal[1] + (z - ob[3]) * normal[2]
+                pen = rdisk - d
+            if pen <= 0.0:
+                continue
+            vn = ((x - prev_origins[k, 0]) * normal[0] + (y - prev_origins[k, 1]) * normal[1]
+                  + (z - prev_origins[k, 2]) * normal[2]) / dt
+            fn = kc * pen - cc * vn
+            if fn <= 0.0:
+                continue
+            total += fn
+            if anchors[k, 3] < 0.5:
+                anchors[k, 0] = x
+                anchors[k, 1] = y
+                anchors[k, 2] = z
+                anchors[k, 3] = 1.0
+            touching = True
+            ex = x - anchors[k, 0]
+            ey = y - anchors[k, 1]
+            ez = z - anchors[k, 2]
+            en = ex * normal[0] + ey * normal[1] + ez * normal[2]
+            ex -= en * normal[0]
+            ey -= en * normal[1]
+            ez -= en * normal[2]
+            e = math.sqrt(ex * ex + ey * ey + ez * ez)
+            limit = mu * fn / kc  # slip distance at which the spring force reaches mu * F_n
+            if e > limit:
+                shift = (e - limit) / e
+                anchors[k, 0] += ex * shift
+                anchors[k, 1] += ey * shift
+                anchors[k, 2] += ez * shift
+                ex -= ex * shift
+                ey -= ey * shift
+                ez -= ez * shift
+            forces[k, 0] += fn * normal[0] - kc * ex
+            forces[k, 1] += fn * normal[1] - kc * ey
+            forces[k, 2] += fn * normal[2] - kc * ez
+        if not touching:
+            anchors[k, 3] = 0.0
+    return total
+
+
+@njit(cache=True, inline="always")
+def _generalized(origins, rots, forces, h, ns, q_ext):
+    """Generalized bending forces from point forces on the disks (pivot at each sub-segment's middle).
+
+    Returns the mean compressive axial load the forces put on the sub-segments (N), which shortens the
+    backbone just as the tendon tensions do.
+    """
+    compression = 0.0
+    for j in range(ns):
+        for k in range(j + 1, ns + 1):
+            compression -= forces[k, 0] * rots[j, 0, 2] + forces[k, 1] * rots[j, 1, 2] + forces[k, 2] * rots[j, 2, 2]
+    for j in range(ns):
+        cx = origins[j, 0] + rots[j, 0, 2] * 0.5 * h
+        cy = origins[j, 1] + rots[j, 1, 2] * 0.5 * h
+        cz = origins[j, 2] + rots[j, 2, 2] * 0.5 * h
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for k in range(j + 1, ns + 1):
+            rx = origins[k, 0] - cx
+            ry = origins[k, 1] - cy
+            rz = origins[k, 2] - cz
+            fx = forces[k, 0]
+            fy = forces[k, 1]
+            fz = forces[k, 2]
+            tx += ry * fz - rz * fy
+            ty += rz * fx - rx * fz
+            tz += rx * fy - ry * fx
+        # torque in the sub-segment's base frame; w = (-by, bx, 0) so Q_x = tau_y, Q_y = -tau_x
+        lx = rots[j, 0, 0] * tx + rots[j, 1, 0] * ty + rots[j, 2, 0] * tz
+        ly = rots[j, 0, 1] * tx + rots[j, 1, 1] * ty + rots[j, 2, 1] * tz
+        q_ext[j, 0] = ly
+        q_ext[j, 1] = -lx
+    return compression / ns
+
+
+@njit(cache=True, inline="always")
+def _tensions(P, dirs, b, ns, u, s, f_axial, tp, td, ed_out, ep_out, a):
+    """Tensions from wheel take-up u, slip s, bending b and external axial load; returns the backbone shortening."""
+    r = P[P_R]
+    kp = P[P_KP]
+    kd = P[P_KD]
+    kax = P[P_KAX]
+    for i in range(3):
+        path = 0.0
+        for j in range(ns):
+            path += b[j, 0] * dirs[i, 0] + b[j, 1] * dirs[i, 1]
+        a[i] = s[i] - r * path
+    delta = f_axial / kax
+    for _ in range(4):  # active-set solve of delta = (kd * sum(max(0, a_i - delta)) + f_axial) / kax
+        n = 0
+        acc = 0.0
+        for i in range(3):
+            if a[i] > delta:
+                n += 1
+                acc += a[i]
+        new = (kd * acc + f_axial) / (kax + n * kd)
+        if new == delta:
+            break
+        delta = new
+    for i in range(3):
+        ed = a[i] - delta
+        ep = u[i] - P[P_UTAUT] - s[i]
+        ed_out[i] = ed
+        ep_out[i] = ep
+        td[i] = kd * ed if ed > 0.0 else 0.0
+        tp[i] = kp * ep if ep > 0.0 else 0.0
+    return delta
+
+
+@njit(cache=True)
+def run_block(
+    P, dirs, inertia, damping, masses,
+    cables, stage, tip_force, obstacles, n_obs,
+    n_inst, ext_active,
+    b, v, ph, bv, motor, wheel, slip, stuck, tp_state, td_state,
+    prev_origins, anchors, ring, clock, latched,
+    y_det, y_exact, w_noise, drift, gain_true, offset_true,
+    noise,
+    out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
+):
+    """Advance `len(cables)` control ticks. clock = [tick, step, next_frame_time, prev_stage, loads_seen]."""
+    ns = int(P[P_NS])
+    h_rest = P[P_H]
+    dt = P[P_DT]
+    steps_per_tick = int(P[P_STEPS_PER_TICK])
+    spp = int(P[P_SAMPLES_PER_STEP])
+    a_f = P[P_FILTER_A]
+    a_step = a_f ** spp
+    adc_max = P[P_ADC_MAX]
+    exact = P[P_EXACT] > 0.5
+    r = P[P_R]
+    ei_h = P[P_EI_H]
+    stiff = P[P_STIFFEN]
+    kh = P[P_KH]
+    mhy = P[P_MHY]
+    kv = P[P_KV]
+    relax = 1.0 - math.exp(-dt / P[P_TAU_V])
+    kp = P[P_KP]
+    kd = P[P_KD]
+    wrap0 = P[P_WRAP0]
+    tmus = P[P_MUS]
+    tmuk = P[P_MUK]
+    f0s = P[P_F0]
+    f0k = P[P_F0] * (tmuk / tmus if tmus > 0.0 else 1.0)
+    cslip = P[P_CSLIP]
+    gravity_on = (P[P_GRAV_X] != 0.0) or (P[P_GRAV_Y] != 0.0) or (P[P_GRAV_Z] != 0.0)
+
+    origins = np.zeros((ns + 1, 3))
+    rots = np.zeros((ns + 1, 3, 3))
+    forces = np.zeros((ns + 1, 3))
+    q_ext_all = np.zeros((2, ns, 2))
+    f_axial_all = np.zeros(2)
+    ed = np.zeros(3)
+    ep = np.zeros(3)
+    scratch = np.zeros(3)
+    normal = np.zeros(3)
+    h_out = h_rest
+    tick_period = P[P_TICK]
+
+    n_ticks = cables.shape[0]
+    for t_local in range(n_ticks):
+        tick = int(clock[0])
+        for i in range(3):
+            ring[tick % RING, i] = cables[t_local, i]
+        stage_now = stage[t_local]
+        stage_prev = clock[3]
+        contact_total = 0.0
+        for st in range(steps_per_tick):
+            stage_z = stage_prev + (stage_now - stage_prev) * (st + 1) / steps_per_tick
+            step = int(clock[1])
+            t = step * dt
+            # the servo reads its pulse once per frame, seeing the command sent `delay` earlier
+            if t >= clock[2] - 1e-12:
+                idx = int(math.floor((t - P[P_DELAY]) / tick_period + 1e-9))
+                if idx >= 0 and idx > tick - RING:
+                    for i in range(3):
+                        latched[i] = ring[idx % RING, i]
+                clock[2] += P[P_FRAME]
+            for k in range(n_inst):
+                bk = b[k]
+                # --- servos (position loop on the output wheel, deadband, speed and force limits, backlash)
+                for i in range(3):
+                    err = latched[i] - wheel[k, i]
+                    vel = P[P_KPOS] * err if abs(err) > 0.5 * P[P_DB] else 0.0
+                    vpull = P[P_V0] * max(0.0, 1.0 - tp_state[k, i] / P[P_FSTALL])
+                    if vel > vpull:
+                        vel = vpull
+                    if vel < -P[P_V0]:
+                        vel = -P[P_V0]
+                    m = motor[k, i] + vel * dt
+                    m = min(max(m, 0.0), P[P_TRAVEL])
+                    motor[k, i] = m
+                    if tp_state[k, i] > 0.0:
+                        wheel[k, i] = m
+                    else:
+                        wheel[k, i] = min(max(wheel[k, i], m), m + P[P_BL])
+                # --- tendon tensions and capstan friction at the guides
+                _tensions(P, dirs, bk, ns, wheel[k], slip[k], f_axial_all[k], tp_state[k], td_state[k], ed, ep, scratch)
+                wrap = wrap0
+                for j in range(ns):
+                    wrap += math.sqrt(bk[j, 0] ** 2 + bk[j, 1] ** 2)
+                # capstan: T_high/T_low = exp(mu*wrap)  <=>  (T_high-T_low)/(T_high+T_low) = tanh(mu*wrap/2)
+                cap_s = math.tanh(0.5 * tmus * wrap)
+                cap_k = math.tanh(0.5 * tmuk * wrap)
+                for i in range(3):
+                    tsum = tp_state[k, i] + td_state[k, i]
+                    dT = tp_state[k, i] - td_state[k, i]
+                    if stuck[k, i] > 0.5:
+                        if abs(dT) > cap_s * tsum + f0s:
+                            stuck[k, i] = 0.0
+                    if stuck[k, i] < 0.5:
+                        fk = cap_k * tsum + f0k
+                        kk = (kp if ep[i] > 0.0 else 0.0) + (kd if ed[i] > 0.0 else 0.0)
+                        excess = abs(dT) - fk
+                        if excess <= 0.0 or kk == 0.0:
+                            stuck[k, i] = 1.0
+                        else:
+                            slip[k, i] += math.copysign(excess / (kk + cslip / dt), dT)
+                delta = _tensions(P, dirs, bk, ns, wheel[k], slip[k], f_axial_all[k], tp_state[k], td_state[k], ed, ep, scratch)
+                h = h_rest - delta / ns
+                if k == 0:
+                    h_out = h
+                # --- external and gravity generalized forces
+                use_ext = ext_active and k == 0 and (n_obs > 0 or tip_force[t_local, 0] != 0.0
+                                                     or tip_force[t_local, 1] != 0.0 or tip_force[t_local, 2] != 0.0)
+                q_ext = q_ext_all[k]
+                # gravity changes with the slow shape, so it is refreshed every GRAVITY_EVERY steps;
+                # contacts and tip loads are evaluated every step
+                if use_ext or (gravity_on and (step % GRAVITY_EVERY == 0 or (k == 0 and clock[4] > 0.5))):
+                    _fk(bk, h, ns, stage_z, origins, rots)
+                    for kk2 in range(ns + 1):
+                        forces[kk2, 0] = masses[kk2] * P[P_GRAV_X]
+                        forces[kk2, 1] = masses[kk2] * P[P_GRAV_Y]
+                        forces[kk2, 2] = masses[kk2] * P[P_GRAV_Z]
+                    if use_ext:
+                        if clock[4] < 0.5:  # first step with loads: no stale velocity from old positions
+                            for kk2 in range(ns + 1):
+                                for a in range(3):
+                                    prev_origins[kk2, a] = origins[kk2, a]
+                            clock[4] = 1.0
+                        forces[ns, 0] += tip_force[t_local, 0]
+                        forces[ns, 1] += tip_force[t_local, 1]
+                        forces[ns, 2] += tip_force[t_local, 2]
+                        if n_obs > 0:
+                            contact_total += _contact_forces(P, origins, prev_origins, anchors, ns, obstacles, n_obs, forces, dt, normal)
+                        for kk2 in range(ns + 1):
+                            for a in range(3):
+                                prev_origins[kk2, a] = origins[kk2, a]
+                    f_axial_all[k] = _generalized(origins, rots, forces, h, ns, q_ext)
+                elif not gravity_on:
+                    f_axial_all[k] = 0.0
+                    for j in range(ns):
+                        q_ext[j, 0] = 0.0
+                        q_ext[j, 1] = 0.0
+                if k == 0 and not use_ext:
+                    clock[4] = 0.0
+                # --- backbone dynamics (symplectic Euler), hysteresis slider, Maxwell branch
+                for j in range(ns):
+                    bx = bk[j, 0]
+                    by = bk[j, 1]
+                    el = ei_h * (1.0 + stiff * (bx * bx + by * by))
+                    for a in range(2):
+                        q = q_ext[j, a] - el * bk[j, a] - kh * (bk[j, a] - ph[k, j, a]) \
+                            - kv * (bk[j, a] - bv[k, j, a]) - damping[j] * v[k, j, a]
+                        for i in range(3):
+                            q += r * td_state[k, i] * dirs[i, a]
+                        v[k, j, a] += dt * q / inertia[j]
+                    for a in range(2):
+                        bk[j, a] += dt * v[k, j, a]
+                    mx = kh * (bk[j, 0] - ph[k, j, 0])
+                    my = kh * (bk[j, 1] - ph[k, j, 1])
+                    mm = math.sqrt(mx * mx + my * my)
+                    if mm > mhy:
+                        scale = mhy / (kh * mm)
+                        ph[k, j, 0] = bk[j, 0] - mx * scale
+                        ph[k, j, 1] = bk[j, 1] - my * scale
+                    for a in range(2):
+                        bv[k, j, a] += (bk[j, a] - bv[k, j, a]) * relax
+            # --- sensor chain on the proximal tension of instance 0
+            for i in range(3):
+                x = gain_true[i] * tp_state[0, i] + offset_true[i] + drift[i]
+                if exact:
+                    base = st * spp
+                    yy = y_exact[i]
+                    for sidx in range(spp):
+                        code = adc_code(x + P[P_NOISE] * noise[t_local, NOISE_SAMPLES + 3 * (base + sidx) + i], adc_max)
+                        yy = filter_update(yy, code, a_f)
+                    y_exact[i] = yy
+                xc = min(max(x, 0.0), adc_max)
+                y_det[i] = a_step * y_det[i] + (1.0 - a_step) * xc
+            clock[1] += 1.0
+        # --- end of tick: noise of the filtered reading, drift, outputs
+        for i in range(3):
+            if exact:
+                out_adc[t_local, i] = y_exact[i]
+            else:
+                w_noise[i] = P[P_A_TICK] * w_noise[i] + P[P_SD_TICK] * noise[t_local, NOISE_W + i]
+                out_adc[t_local, i] = y_det[i] + w_noise[i]
+            drift[i] = P[P_RHO_DRIFT] * drift[i] + P[P_SD_DRIFT] * noise[t_local, NOISE_DRIFT + i]
+            out_tp[t_local, i] = tp_state[0, i]
+            out_tp_int[t_local, i] = tp_state[n_inst - 1, i]
+            out_wheel[t_local, i] = wheel[0, i]
+        _fk(b[0], h_out, ns, stage_now, origins, rots)
+        for a in range(3):
+            out_tip[t_local, a] = origins[ns, a]
+        out_contact[t_local] = contact_total / steps_per_tick
+        clock[3] = stage_now
+        clock[0] += 1.0

@@ -1,0 +1,266 @@
+"""The built-in simulated robot: a Plant backed by the compiled kernel, with seeded sensor noise and a loads-free twin."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from host.plant import Obstacle, Plane, Plant, PlantSamples, Tube
+from host.sim import kernel as K
+from host.sim.config import RobotConfig, load_config
+from host.sim.sensor import filter_weight, filtered_noise_sd, stationary_noise_sd
+
+SENSOR_MODES = ("fast", "exact")
+
+
+def pack_parameters(cfg: RobotConfig, sensor_mode: str):
+    """The kernel's parameter vector and per-sub-segment arrays, derived from the configuration (SI)."""
+    si = cfg.si
+    ns = int(si("geometry.disk_count")) - 1
+    if ns > K.MAX_SUB:
+        raise ValueError(f"at most {K.MAX_SUB + 1} disks are supported")
+    h = si("geometry.disk_spacing")
+    P = np.zeros(K.N_PARAMS)
+    P[K.P_R] = si("geometry.tendon_offset")
+    P[K.P_H] = h
+    P[K.P_NS] = ns
+    P[K.P_EI_H] = si("backbone.bending_stiffness") / h
+    P[K.P_STIFFEN] = si("backbone.stiffening")
+    P[K.P_KAX] = si("backbone.axial_stiffness")
+    P[K.P_KH] = si("backbone.hysteresis_stiffness")
+    P[K.P_MHY] = si("backbone.hysteresis_moment")
+    P[K.P_KV] = si("backbone.viscoelastic_stiffness")
+    P[K.P_TAU_V] = si("backbone.relaxation_time")
+    P[K.P_KP] = si("tendons.proximal_stiffness")
+    P[K.P_KD] = si("tendons.distal_stiffness")
+    P[K.P_UTAUT] = si("tendons.taut_position")
+    P[K.P_MUS] = si("tendons.static_friction")
+    P[K.P_MUK] = si("tendons.kinetic_friction")
+    P[K.P_WRAP0] = si("tendons.base_wrap_angle")
+    P[K.P_F0] = si("tendons.base_friction")
+    P[K.P_CSLIP] = si("tendons.slip_viscosity")
+    P[K.P_TRAVEL] = si("servo.travel")
+    P[K.P_FSTALL] = si("servo.holding_torque") / si("servo.wheel_radius")
+    P[K.P_V0] = si("servo.no_load_speed")
+    P[K.P_KPOS] = si("servo.position_gain")
+    P[K.P_DB] = si("servo.deadband")
+    P[K.P_BL] = si("servo.backlash")
+    P[K.P_DELAY] = si("servo.command_delay")
+    P[K.P_FRAME] = si("servo.frame_period")
+    dt = si("simulation.timestep")
+    P[K.P_DT] = dt
+    P[K.P_TICK] = 1.0 / si("sensor.control_rate")
+    P[K.P_STEPS_PER_TICK] = round(P[K.P_TICK] / dt)
+    P[K.P_SAMPLES_PER_STEP] = round(si("sensor.sample_rate") * dt)
+    P[K.P_FILTER_A] = filter_weight(int(si("sensor.filter_shift")))
+    P[K.P_ADC_MAX] = 2 ** int(si("sensor.adc_bits")) - 1
+    g = np.asarray(si("environment.gravity_direction"), float)
+    P[K.P_GRAV_X:K.P_GRAV_Z + 1] = si("environment.gravity") * g / np.linalg.norm(g)
+    P[K.P_KC] = si("environment.contact_stiffness")
+    P[K.P_CC] = si("environment.contact_damping")
+    P[K.P_MU_WALL] = si("environment.wall_friction")
+    P[K.P_RDISK] = si("geometry.disk_radius")
+    P[K.P_NOISE] = si("sensor.noise")
+    P[K.P_EXACT] = 1.0 if sensor_mode == "exact" else 0.0
+
+    angle0 = si("geometry.first_tendon_angle")
+    dirs = np.array([[math.cos(angle0 + i * 2 * math.pi / 3), math.sin(angle0 + i * 2 * math.pi / 3)] for i in range(3)])
+    masses = np.zeros(ns + 1)
+    masses[1:] = si("backbone.disk_mass") + si("backbone.hose_mass") / ns
+    # diagonal of the mass matrix about each sub-segment's pivot (its middle, straight pose)
+    inertia = np.array([sum(masses[k] * ((k - j - 0.5) * h) ** 2 for k in range(j + 1, ns + 1)) for j in range(ns)])
+    stiffness = P[K.P_EI_H] + P[K.P_KH] + P[K.P_KV]
+    damping = 2.0 * si("backbone.damping_ratio") * np.sqrt(stiffness * inertia)
+    return P, dirs, inertia, damping, masses
+
+
+def home_cables(cfg: RobotConfig) -> np.ndarray:
+    """Cable take-up (mm) that gives every cable the configured home tension on the straight robot."""
+    si = cfg.si
+    t0 = si("tendons.home_tension")
+    u = si("tendons.taut_position") + t0 * (1 / si("tendons.proximal_stiffness") + 1 / si("tendons.distal_stiffness")
+                                             + 3 / si("backbone.axial_stiffness"))
+    return np.full(3, u * 1000.0)
+
+
+def _pack_obstacles(obstacles: list[Obstacle]) -> np.ndarray:
+    rows = np.zeros((max(1, len(obstacles)), K.OBS_WIDTH))
+    for n, ob in enumerate(obstacles):
+        if isinstance(ob, Tube):
+            rows[n, :7] = [K.OBS_TUBE, ob.entry_z / 1000, ob.straight_length / 1000, ob.bend_radius / 1000,
+                           math.radians(ob.bend_angle), math.radians(ob.bend_direction), ob.inner_radius / 1000]
+        elif isinstance(ob, Plane):
+            normal = np.asarray(ob.normal, float)
+            norm = np.linalg.norm(normal)
+            if norm == 0:
+                raise ValueError("plane normal must not be zero")
+            rows[n, :7] = [K.OBS_PLANE, *(np.asarray(ob.point, float) / 1000), *(normal / norm)]
+        else:
+            raise TypeError(f"unknown obstacle {ob!r}")
+    return rows
+
+
+class SimulatedRobot(Plant):
+    """The paper's robot in simulation. Deterministic given the configuration and the seed."""
+
+    CHUNK_TICKS = {"fast": 65536, "exact": 2048}
+
+    def __init__(self, config: RobotConfig | None = None, seed: int = 0, sensor: str = "fast",
+                 control_rate_hz: float | None = None):
+        if sensor not in SENSOR_MODES:
+            raise ValueError(f"sensor mode must be one of {SENSOR_MODES}, not {sensor!r}")
+        cfg = config if config is not None else load_config()
+        if control_rate_hz is not None:
+            cfg = cfg.with_overrides({"sensor.control_rate": (float(control_rate_hz), "Hz")})
+        self.config = cfg
+        self.sensor_mode = sensor
+        self.P, self.dirs, self.inertia, self.damping, self.masses = pack_parameters(cfg, sensor)
+        self.rate_hz = cfg.si("sensor.control_rate")
+        self.ns = int(self.P[K.P_NS])
+        self.samples_per_tick = int(self.P[K.P_STEPS_PER_TICK] * self.P[K.P_SAMPLES_PER_STEP])
+        si = cfg.si
+        self.gain_nominal = si("sensor.gain")
+        self.offset_nominal = si("sensor.offset")
+        self.gain_true = self.gain_nominal * (1.0 + np.asarray(si("sensor.gain_error")))
+        self.offset_true = self.offset_nominal + np.asarray(si("sensor.offset_error"))
+        self._obstacles: list[Obstacle] = []
+        self._packed_obstacles = _pack_obstacles([])
+        self.reset(seed)
+
+    # ----------------------------------------------------------------- state
+    def reset(self, seed: int | None = None) -> None:
+        """Straight robot at rest, every cable at the home tension; reseeds the noise."""
+        if seed is not None:
+            self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        ns, n_inst = self.ns, 2
+        self.b = np.zeros((n_inst, ns, 2))
+        self.v = np.zeros((n_inst, ns, 2))
+        self.ph = np.zeros((n_inst, ns, 2))
+        self.bv = np.zeros((n_inst, ns, 2))
+        home = home_cables(self.config) / 1000.0
+        t0 = self.config.si("tendons.home_tension")
+        self.motor = np.tile(home, (n_inst, 1))
+        self.wheel = self.motor.copy()
+        self.slip = np.tile(home - self.P[K.P_UTAUT] - t0 / self.P[K.P_KP], (n_inst, 1))
+        self.stuck = np.ones((n_inst, 3))
+        self.tp = np.full((n_inst, 3), t0)
+        self.td = np.full((n_inst, 3), t0)
+        self.prev_origins = np.zeros((ns + 1, 3))
+        self.anchors = np.zeros((ns + 1, 4))  # wall-friction anchor xyz and an in-contact flag per disk
+        self.ring = np.tile(home, (K.RING, 1))
+        self.latched = home.copy()
+        phase = self.rng.uniform(0.0, self.P[K.P_FRAME])
+        self.clock = np.array([0.0, 0.0, phase, 0.0, 0.0])
+        self.twin_active = False
+        si = self.config.si
+        a = self.P[K.P_FILTER_A]
+        # fast mode treats ADC rounding as uniform noise of 1/12 count^2 added to the white noise
+        noise_var = si("sensor.noise") ** 2 + (1.0 / 12.0 if self.sensor_mode == "fast" else 0.0)
+        self.P[K.P_A_TICK] = a ** self.samples_per_tick
+        self.P[K.P_SD_TICK] = filtered_noise_sd(noise_var, a, self.samples_per_tick)
+        rho = math.exp(-1.0 / (self.rate_hz * si("sensor.drift_time")))
+        self.P[K.P_RHO_DRIFT] = rho
+        self.P[K.P_SD_DRIFT] = si("sensor.drift") * math.sqrt(1 - rho * rho)
+        stationary = stationary_noise_sd(noise_var, a) ** 2
+        drift_sd = si("sensor.drift")
+        self.drift = self.rng.normal(0.0, drift_sd, 3) if drift_sd > 0 else np.zeros(3)
+        x0 = self.gain_true * t0 + self.offset_true + self.drift
+        self.w_noise = self.rng.normal(0.0, math.sqrt(stationary), 3)
+        self.y_det = x0.copy()
+        self.y_exact = x0 + self.w_noise
+        self._last_stage = 0.0
+
+    @property
+    def time(self) -> float:
+        return self.clock[0] / self.rate_hz
+
+    def set_obstacles(self, obstacles: list[Obstacle]) -> None:
+        self._packed_obstacles = _pack_obstacles(list(obstacles))
+        self._obstacles = list(obstacles)
+
+    def describe(self) -> dict:
+        return {
+            "plant": "simulator",
+            "sensor_mode": self.sensor_mode,
+            "seed": self.seed,
+            "rate_hz": self.rate_hz,
+            "robot_config": self.config.as_document(),
+            "calibration": {"gain_counts_per_newton": [self.gain_nominal] * 3,
+                            "offset_counts": [self.offset_nominal] * 3},
+        }
+
+    def home_cables(self) -> np.ndarray:
+        return home_cables(self.config)
+
+    # ----------------------------------------------------------------- stepping
+    def _noise_for(self, n: int) -> np.ndarray:
+        """All random draws for n ticks in one array, row by row, so results do not depend on block sizes."""
+        width = K.NOISE_SAMPLES + (3 * self.samples_per_tick if self.sensor_mode == "exact" else 0)
+        return self.rng.standard_normal((n, width))
+
+    def step(self, cables, stage=None, tip_force=None) -> PlantSamples:
+        cables = np.asarray(cables, dtype=float)
+        if cables.ndim == 1:
+            cables = cables[None, :]
+        if cables.ndim != 2 or cables.shape[1] != 3:
+            raise ValueError(f"cables must have shape (n, 3), not {cables.shape}")
+        n = cables.shape[0]
+        stage = np.full(n, self._last_stage) if stage is None else np.broadcast_to(np.asarray(stage, float), (n,))
+        tip_force = np.zeros((n, 3)) if tip_force is None else np.broadcast_to(np.asarray(tip_force, float), (n, 3))
+        for name, arr in (("cables", cables), ("stage", stage), ("tip_force", tip_force)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite numbers")
+        loaded = bool(self._obstacles) or bool(np.any(tip_force != 0))
+        if loaded and not self.twin_active:
+            # the twin starts as an exact copy, then never sees loads: its tensions are F_int
+            for arr in (self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td):
+                arr[1] = arr[0]
+            self.twin_active = True
+        n_inst = 2 if self.twin_active else 1
+        obstacles = self._packed_obstacles if self._obstacles else np.zeros((1, K.OBS_WIDTH))
+        parts = []
+        start = 0
+        chunk = self.CHUNK_TICKS[self.sensor_mode]
+        while start < n:
+            stop = min(n, start + chunk)
+            parts.append(self._run(cables[start:stop], stage[start:stop], tip_force[start:stop], obstacles, n_inst))
+            start = stop
+        self._last_stage = float(stage[-1]) if n else self._last_stage
+        return PlantSamples.concatenate(parts) if len(parts) != 1 else parts[0]
+
+    def _run(self, cables, stage, tip_force, obstacles, n_inst) -> PlantSamples:
+        n = cables.shape[0]
+        t_start = self.clock[0]
+        noise = self._noise_for(n)
+        out_adc = np.empty((n, 3))
+        out_tp = np.empty((n, 3))
+        out_tp_int = np.empty((n, 3))
+        out_wheel = np.empty((n, 3))
+        out_tip = np.empty((n, 3))
+        out_contact = np.empty(n)
+        K.run_block(
+            self.P, self.dirs, self.inertia, self.damping, self.masses,
+            np.ascontiguousarray(cables / 1000.0), np.ascontiguousarray(stage / 1000.0),
+            np.ascontiguousarray(tip_force), obstacles, len(self._obstacles),
+            n_inst, self.twin_active,
+            self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td,
+            self.prev_origins, self.anchors, self.ring, self.clock, self.latched,
+            self.y_det, self.y_exact, self.w_noise, self.drift, self.gain_true, self.offset_true,
+            noise,
+            out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
+        )
+        return PlantSamples(
+            time=(t_start + 1 + np.arange(n)) / self.rate_hz,
+            command=cables.copy(),
+            tension=(out_adc - self.offset_nominal) / self.gain_nominal,
+            adc=out_adc,
+            cable=out_wheel * 1000.0,
+            tension_true=out_tp,
+            tension_internal=out_tp_int,
+            tension_external=out_tp - out_tp_int,
+            tip=out_tip * 1000.0,
+            contact_force=out_contact,
+            stage=np.array(stage, dtype=float),
+        )

@@ -1,0 +1,22 @@
+"""Shared fixtures: simulator factories with deterministic seeds."""
+
+import numpy as np
+import pytest
+
+from host.sim import SimulatedRobot, load_config
+
+
+@pytest.fixture(scope="session")
+def default_config():
+    return load_config()
+
+
+@pytest.fixture
+def robot(default_config):
+    return SimulatedRobot(default_config, seed=7)
+
+
+def hold(robot, seconds, cables=None, **kw):
+    """Hold the cables (home by default) for `seconds`; returns the samples."""
+    cables = robot.home_cables() if cables is None else np.asarray(cables, float)
+    return robot.step(np.tile(cables, (int(round(seconds * robot.rate_hz)), 1)), **kw)

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Installs everything `make demo` and `make test` need: Debian packages when missing, then .venv with pinned torch.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# Debian packages this project needs; installed only when a command is missing (we run as root on the project machines).
+need_apt=()
+command -v python3 >/dev/null || need_apt+=(python3 python3-venv)
+command -v gcc >/dev/null || need_apt+=(gcc)
+if [ ${#need_apt[@]} -gt 0 ]; then
+    SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
+fi
+
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+# Exact pin: a loose torch requirement resolves to a multi-GB CUDA build; 2.13.0 is the CPU wheel.
+.venv/bin/python -m pip install -q "torch==2.13.0"
+.venv/bin/python -m pip install -q -e ".[dev]"
+touch .venv/.installed
