@@ -99,6 +99,10 @@ class Plant(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} cannot place obstacles: they are physical")
 
     @abc.abstractmethod
+    def home_cables(self) -> np.ndarray:
+        """The (3,) cable take-up in mm where the straight robot holds its working pretension."""
+
+    @abc.abstractmethod
     def describe(self) -> dict:
         """Identity, configuration and calibration, for recording metadata."""
 

@@ -14,8 +14,8 @@ Model (one sub-segment per pair of neighbouring guide disks, all sizes fixed at 
     never negative (slack); the backbone shortens quasi-statically under the sum of distal tensions;
   * servos: pulse read once per frame after a command delay, proportional position loop with deadband,
     load-dependent speed limit (stall at the holding torque), travel limits, gear backlash;
-  * external loads (tip force, contacts with a tube or planes) and gravity enter as generalized forces
-    from a pseudo-rigid-body pivot at the middle of each sub-segment;
+  * external loads (tip force, contacts with a tube or planes) and gravity enter as exact generalized
+    forces (the closed-form derivative of the arc kinematics);
   * sensor: gain and offset errors, slow drift, white noise, ADC quantisation and the 255/256 filter,
     either sample by sample at 20 kHz ("exact") or, per control tick, with the filtered noise drawn
     from its exact distribution ("fast"); the deterministic part is identical in both.
@@ -249,38 +249,65 @@ def _contact_forces(P, origins, prev_origins, anchors, ns, obstacles, n_obs, for
 
 
 @njit(cache=True, inline="always")
-def _generalized(origins, rots, forces, h, ns, q_ext):
-    """Generalized bending forces from point forces on the disks (pivot at each sub-segment's middle).
+def _arc_functions(bx, by):
+    """f = sin(t)/t, g = (1-cos t)/t^2 and F = f'(t)/t, G = g'(t)/t for t = |b|, with series near 0."""
+    t2 = bx * bx + by * by
+    if t2 < 1e-6:
+        return 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, -1.0 / 3.0 + t2 / 30.0, -1.0 / 12.0 + t2 / 180.0
+    t = math.sqrt(t2)
+    st = math.sin(t)
+    ct = math.cos(t)
+    return st / t, (1.0 - ct) / t2, (t * ct - st) / (t2 * t), (t * st - 2.0 * (1.0 - ct)) / (t2 * t2)
 
-    Returns the mean compressive axial load the forces put on the sub-segments (N), which shortens the
-    backbone just as the tendon tensions do.
+
+@njit(cache=True, inline="always")
+def _generalized(b, origins, rots, forces, h, ns, q_ext):
+    """Exact generalized bending forces of point forces on the disks: Q_ja = sum_k F_k . dx_k/db_ja.
+
+    x_k = O_j + R_j (p_j + R_loc_j y_k), with y_k the disk's position in frame j+1, so
+    dx_k/db_ja = R_j (dp_j/db_a + dR_loc_j/db_a y_k). With w = (-by, bx, 0), W = [w]x, D_a = [dw/db_a]x:
+    R_loc = I + f W + g W^2 and dR_loc/db_a = F b_a W + f D_a + G b_a W^2 + g (D_a W + W D_a),
+    written out below as products with y. Returns the mean compressive axial load of the forces on the
+    sub-segments (N), which shortens the backbone just as the tendon tensions do.
     """
     compression = 0.0
     for j in range(ns):
+        bx = b[j, 0]
+        by = b[j, 1]
+        t2 = bx * bx + by * by
+        f, g, F, G = _arc_functions(bx, by)
+        q0 = 0.0
+        q1 = 0.0
         for k in range(j + 1, ns + 1):
-            compression -= forces[k, 0] * rots[j, 0, 2] + forces[k, 1] * rots[j, 1, 2] + forces[k, 2] * rots[j, 2, 2]
-    for j in range(ns):
-        cx = origins[j, 0] + rots[j, 0, 2] * 0.5 * h
-        cy = origins[j, 1] + rots[j, 1, 2] * 0.5 * h
-        cz = origins[j, 2] + rots[j, 2, 2] * 0.5 * h
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        for k in range(j + 1, ns + 1):
-            rx = origins[k, 0] - cx
-            ry = origins[k, 1] - cy
-            rz = origins[k, 2] - cz
-            fx = forces[k, 0]
-            fy = forces[k, 1]
-            fz = forces[k, 2]
-            tx += ry * fz - rz * fy
-            ty += rz * fx - rx * fz
-            tz += rx * fy - ry * fx
-        # torque in the sub-segment's base frame; w = (-by, bx, 0) so Q_x = tau_y, Q_y = -tau_x
-        lx = rots[j, 0, 0] * tx + rots[j, 1, 0] * ty + rots[j, 2, 0] * tz
-        ly = rots[j, 0, 1] * tx + rots[j, 1, 1] * ty + rots[j, 2, 1] * tz
-        q_ext[j, 0] = ly
-        q_ext[j, 1] = -lx
+            # force in the sub-segment's base frame, disk position in its end frame
+            fl0 = rots[j, 0, 0] * forces[k, 0] + rots[j, 1, 0] * forces[k, 1] + rots[j, 2, 0] * forces[k, 2]
+            fl1 = rots[j, 0, 1] * forces[k, 0] + rots[j, 1, 1] * forces[k, 1] + rots[j, 2, 1] * forces[k, 2]
+            fl2 = rots[j, 0, 2] * forces[k, 0] + rots[j, 1, 2] * forces[k, 1] + rots[j, 2, 2] * forces[k, 2]
+            compression -= fl2
+            ex = origins[k, 0] - origins[j + 1, 0]
+            ey = origins[k, 1] - origins[j + 1, 1]
+            ez = origins[k, 2] - origins[j + 1, 2]
+            y0 = rots[j + 1, 0, 0] * ex + rots[j + 1, 1, 0] * ey + rots[j + 1, 2, 0] * ez
+            y1 = rots[j + 1, 0, 1] * ex + rots[j + 1, 1, 1] * ey + rots[j + 1, 2, 1] * ez
+            y2 = rots[j + 1, 0, 2] * ex + rots[j + 1, 1, 2] * ey + rots[j + 1, 2, 2] * ez
+            wy0 = bx * y2  # W y
+            wy1 = by * y2
+            wy2 = -bx * y0 - by * y1
+            w2y0 = -bx * (bx * y0 + by * y1)  # W^2 y
+            w2y1 = -by * (bx * y0 + by * y1)
+            w2y2 = -t2 * y2
+            # a = x: D y = (y2, 0, -y0), (D W + W D) y = (-2 bx y0 - by y1, -by y0, -2 bx y2); dp = h(g + G bx^2, G bx by, F bx)
+            v0 = h * (g + G * bx * bx) + F * bx * wy0 + f * y2 + G * bx * w2y0 + g * (-2.0 * bx * y0 - by * y1)
+            v1 = h * (G * bx * by) + F * bx * wy1 + G * bx * w2y1 + g * (-by * y0)
+            v2 = h * (F * bx) + F * bx * wy2 - f * y0 + G * bx * w2y2 + g * (-2.0 * bx * y2)
+            q0 += fl0 * v0 + fl1 * v1 + fl2 * v2
+            # a = y: D y = (0, y2, -y1), (D W + W D) y = (-bx y1, -bx y0 - 2 by y1, -2 by y2); dp = h(G bx by, g + G by^2, F by)
+            v0 = h * (G * bx * by) + F * by * wy0 + G * by * w2y0 + g * (-bx * y1)
+            v1 = h * (g + G * by * by) + F * by * wy1 + f * y2 + G * by * w2y1 + g * (-bx * y0 - 2.0 * by * y1)
+            v2 = h * (F * by) + F * by * wy2 - f * y1 + G * by * w2y2 + g * (-2.0 * by * y2)
+            q1 += fl0 * v0 + fl1 * v1 + fl2 * v2
+        q_ext[j, 0] = q0
+        q_ext[j, 1] = q1
     return compression / ns
 
 
@@ -324,7 +351,7 @@ def run_block(
     cables, stage, tip_force, obstacles, n_obs,
     n_inst, ext_active,
     b, v, ph, bv, motor, wheel, slip, stuck, tp_state, td_state,
-    prev_origins, anchors, ring, clock, latched,
+    q_ext_all, f_axial_all, prev_origins, anchors, ring, clock, latched,
     y_det, y_exact, w_noise, drift, gain_true, offset_true,
     noise,
     out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
@@ -359,8 +386,6 @@ def run_block(
     origins = np.zeros((ns + 1, 3))
     rots = np.zeros((ns + 1, 3, 3))
     forces = np.zeros((ns + 1, 3))
-    q_ext_all = np.zeros((2, ns, 2))
-    f_axial_all = np.zeros(2)
     ed = np.zeros(3)
     ep = np.zeros(3)
     scratch = np.zeros(3)
@@ -457,7 +482,7 @@ def run_block(
                         for kk2 in range(ns + 1):
                             for a in range(3):
                                 prev_origins[kk2, a] = origins[kk2, a]
-                    f_axial_all[k] = _generalized(origins, rots, forces, h, ns, q_ext)
+                    f_axial_all[k] = _generalized(bk, origins, rots, forces, h, ns, q_ext)
                 elif not gravity_on:
                     f_axial_all[k] = 0.0
                     for j in range(ns):

@@ -147,6 +147,8 @@ class SimulatedRobot(Plant):
         self.stuck = np.ones((n_inst, 3))
         self.tp = np.full((n_inst, 3), t0)
         self.td = np.full((n_inst, 3), t0)
+        self.q_ext = np.zeros((n_inst, ns, 2))  # generalized external and gravity forces, kept between refreshes
+        self.f_axial = np.zeros(n_inst)  # axial load they put on the backbone
         self.prev_origins = np.zeros((ns + 1, 3))
         self.anchors = np.zeros((ns + 1, 4))  # wall-friction anchor xyz and an in-contact flag per disk
         self.ring = np.tile(home, (K.RING, 1))
@@ -215,7 +217,8 @@ class SimulatedRobot(Plant):
         loaded = bool(self._obstacles) or bool(np.any(tip_force != 0))
         if loaded and not self.twin_active:
             # the twin starts as an exact copy, then never sees loads: its tensions are F_int
-            for arr in (self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td):
+            for arr in (self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td,
+                        self.q_ext, self.f_axial):
                 arr[1] = arr[0]
             self.twin_active = True
         n_inst = 2 if self.twin_active else 1
@@ -246,7 +249,7 @@ class SimulatedRobot(Plant):
             np.ascontiguousarray(tip_force), obstacles, len(self._obstacles),
             n_inst, self.twin_active,
             self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td,
-            self.prev_origins, self.anchors, self.ring, self.clock, self.latched,
+            self.q_ext, self.f_axial, self.prev_origins, self.anchors, self.ring, self.clock, self.latched,
             self.y_det, self.y_exact, self.w_noise, self.drift, self.gain_true, self.offset_true,
             noise,
             out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
