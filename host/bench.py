@@ -23,7 +23,7 @@ def exploration_like_commands(home: np.ndarray, seconds: float, rate_hz: float, 
     for i in range(3):
         periods = rng.uniform(2.0, 30.0, 4)
         phases = rng.uniform(0, 2 * np.pi, 4)
-        wave = sum(np.sin(2 * np.pi * t / p + ph) for p, ph in zip(periods, phases)) / 4.0
+        wave = sum(np.sin(2 * np.pi * t / p + ph) for p, ph in zip(periods, phases, strict=True)) / 4.0
         cmd[:, i] = home[i] + 3.0 + 3.0 * wave
     return cmd
 

@@ -38,7 +38,7 @@ def test_bench_sim_writes_the_documented_keys(tmp_path, capsys):
 
 def test_sim_params_lists_units_and_sources(capsys):
     assert main(["sim", "params"]) == 0
-    line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("servo.travel"))
+    line = next(row for row in capsys.readouterr().out.splitlines() if row.startswith("servo.travel"))
     assert "63.0" in line and "mm" in line and "paper" in line
 
 
@@ -57,4 +57,4 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path, args, fragment):
     assert proc.returncode != 0
     assert fragment in proc.stderr
     assert "Traceback" not in proc.stderr
-    assert len([l for l in proc.stderr.splitlines() if "error" in l]) == 1
+    assert len([row for row in proc.stderr.splitlines() if "error" in row]) == 1

@@ -166,3 +166,22 @@ def test_long_random_run_stays_bounded(default_config):
     assert np.all(np.isfinite(s.tension_true))
     assert s.tension_true.max() <= 64.0 and s.tension_true.min() >= 0.0
     assert np.all(np.linalg.norm(s.tip, axis=1) < 110.0)
+
+
+def test_gravity_is_part_of_the_internal_tension(default_config):
+    frictionless = {"tendons.static_friction": (0.0, ""), "tendons.kinetic_friction": (0.0, ""),
+                    "tendons.base_friction": (0.0, "N"), "backbone.hysteresis_moment": (0.0, "N*mm")}
+    tensions = {}
+    for name, g, direction in (("none", 0.0, [0, 0, -1.0]), ("upright", 9.81, [0, 0, -1.0]), ("hanging", 9.81, [0, 0, 1.0])):
+        cfg = default_config.with_overrides({**frictionless, "environment.gravity": (g, "m/s**2"),
+                                             "environment.gravity_direction": (direction, "")})
+        robot = SimulatedRobot(cfg, seed=0)
+        target = robot.home_cables() + np.array([0.0, -1.0, 4.0])  # cable 3 pulls: bend toward +x
+        robot.step(np.linspace(robot.home_cables(), target, 200))
+        tensions[name] = hold(robot, 3.0, target).tension_internal[-1]
+    up = tensions["upright"] - tensions["none"]
+    down = tensions["hanging"] - tensions["none"]
+    # upright, the weight of the bent robot pulls it further over, so cable 3, which holds the bend, needs less
+    assert up[2] < -0.03
+    assert down[2] > 0.03  # hanging, gravity straightens it instead
+    assert np.max(np.abs(up)) < 1.0  # 23 g of robot: a small effect

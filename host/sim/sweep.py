@@ -129,7 +129,7 @@ def write_outputs(runs: dict[float, SweepRun], metrics: dict, out: Path, cable: 
 
     speeds = [sp for sp in runs if sp != QUASI_STATIC_SPEED]
     fig, axes = plt.subplots(len(speeds) + 1, 1, figsize=(8, 2.4 * (len(speeds) + 1)), constrained_layout=True)
-    for ax, speed in zip(axes, speeds):
+    for ax, speed in zip(axes, speeds, strict=False):  # the last axis is the loop plot
         s = runs[speed].samples
         t = s.time - s.time[0]
         ax.plot(t, s.tension[:, cable], color="k", lw=1.0, label=f"cable {cable + 1} (moving)")
