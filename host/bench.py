@@ -62,6 +62,35 @@ def bench_sim(config: RobotConfig | None = None, hours: float = 1.0, repeat: int
     }
 
 
+def bench_collect(plant_factory, hours: float = 6.0, repeat: int = 1) -> dict:
+    """Wall time of `host collect` on the simulator, exploration and writing included."""
+    import tempfile
+
+    from host.collect import collect
+    from host.surface import TensionBand
+
+    walls, rows = [], 0
+    for k in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            result = collect(Path(tmp) / "rec", plant_factory, hours * 3600.0, TensionBand(5.0, 40.0), seed=k,
+                             progress=False)
+            walls.append(result.wall_seconds)
+            rows = result.rows
+    wall = statistics.median(walls)
+    return {"benchmark": "collect", "robot_hours": hours, "rows": rows, "wall_seconds": wall,
+            "wall_seconds_all": walls, "points_per_second": rows / wall, "target_wall_seconds_for_6h": 60.0,
+            "wall_seconds_for_6h": wall * 6.0 / hours, "machine": machine_info()}
+
+
+COLLECT_TABLE = [
+    ("robot_hours", "robot time [h]", ".2f"),
+    ("rows", "points recorded", "d"),
+    ("wall_seconds", "wall time, median [s]", ".1f"),
+    ("wall_seconds_for_6h", "6 h would take [s]", ".1f"),
+    ("target_wall_seconds_for_6h", "target for 6 h [s]", ".0f"),
+]
+
+
 def print_table(result: dict, keys: list[tuple[str, str, str]]) -> None:
     """Prints `label  value` rows; keys are (json key, label, format)."""
     width = max(len(label) for _, label, _ in keys)

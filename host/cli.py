@@ -100,6 +100,89 @@ def cmd_bench_sim(args) -> int:
     return 0
 
 
+def _band(text: str):
+    from host.surface import TensionBand
+
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"band must be LOW,HIGH in newtons, not '{text}'") from None
+    return TensionBand(low, high)
+
+
+def simulator_factory(cfg, sensor: str = "fast"):
+    """plant_factory(seed, run) for the built-in simulator: each run of a recording gets its own derived seed."""
+    import numpy as np
+
+    from host.sim import SimulatedRobot
+
+    def factory(seed: int, run: int):
+        run_seed = int(np.random.SeedSequence([seed, run]).generate_state(1)[0])
+        return SimulatedRobot(cfg, seed=run_seed, sensor=sensor)
+
+    return factory
+
+
+def plant_factory_for(args):
+    """The robot a command talks to: a serial port when --port is given, else the built-in simulator."""
+    if getattr(args, "port", None):
+        port = args.port
+        if not port.startswith(("socket://", "rfc2217://")) and not os.path.exists(port):
+            raise UserError(f"serial port '{port}' does not exist")
+        raise UserError(f"serial port '{port}': talking to a board needs the firmware's serial protocol, which is not "
+                        "built yet; use the simulator (no --port)")
+    return simulator_factory(_robot_config(args))
+
+
+def cmd_collect(args) -> int:
+    from host.collect import CollectionError, collect
+    from host.recording import RecordingError
+    from host.surface import BandError
+
+    seconds = args.hours * 3600.0 if args.hours is not None else args.minutes * 60.0
+    factory = plant_factory_for(args)
+    try:
+        result = collect(Path(args.out), factory, seconds, args.band, seed=args.seed, resume=args.resume,
+                         overwrite=args.overwrite, progress=not args.quiet, part_seconds=args.part_seconds)
+    except (RecordingError, BandError) as exc:
+        raise UserError(str(exc)) from None
+    except CollectionError as exc:
+        raise UserError(f"collection stopped: {exc}") from None
+    st = result.stats
+    inside = 100.0 * (1 - st.outside_ticks / max(1, st.ticks))
+    print(f"recorded {result.seconds:.1f} s ({result.rows} rows) into {result.root} in {result.wall_seconds:.1f} s; "
+          f"{inside:.2f} % of new ticks inside the band, {st.events} band events")
+    return 0
+
+
+def cmd_data_info(args) -> int:
+    import json
+
+    from host.data import format_summary, summarize
+    from host.recording import RecordingError
+
+    try:
+        summary = summarize(args.recording)
+    except RecordingError as exc:
+        raise UserError(str(exc)) from None
+    print(json.dumps(summary, indent=1) if args.json else format_summary(summary))
+    return 0
+
+
+def cmd_bench_collect(args) -> int:
+    from host.bench import COLLECT_TABLE, bench_collect, print_table, write_json
+
+    cfg = _robot_config(args)
+    if args.json:
+        _writable_file(Path(args.json))
+    result = bench_collect(simulator_factory(cfg), hours=args.hours, repeat=args.repeat)
+    print_table(result, COLLECT_TABLE)
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="host", description="Model-less active compliance for tendon-driven continuum robots")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -121,6 +204,27 @@ def build_parser() -> argparse.ArgumentParser:
     robot_config_arg(params)
     params.set_defaults(func=cmd_sim_params)
 
+    col = sub.add_parser("collect", help="record training data (paper Sec. V-C) from the simulator or a robot")
+    col.add_argument("--out", required=True, help="recording directory")
+    length = col.add_mutually_exclusive_group(required=True)
+    length.add_argument("--hours", type=_positive(float), help="total robot time to record")
+    length.add_argument("--minutes", type=_positive(float), help="total robot time to record")
+    col.add_argument("--band", type=_band, default="5,40", help="tension band LOW,HIGH in N (default 5,40)")
+    col.add_argument("--seed", type=int, default=0)
+    col.add_argument("--resume", action="store_true", help="continue an existing recording")
+    col.add_argument("--overwrite", action="store_true", help="replace an existing recording")
+    col.add_argument("--port", help="serial port of a real robot (default: the built-in simulator)")
+    col.add_argument("--part-seconds", type=_positive(float), default=600.0, help="robot seconds per Parquet part")
+    col.add_argument("--quiet", action="store_true", help="no progress bar")
+    robot_config_arg(col)
+    col.set_defaults(func=cmd_collect)
+
+    data = sub.add_parser("data", help="inspect recordings").add_subparsers(dest="data_command", required=True)
+    info = data.add_parser("info", help="summarise a recording: duration, ranges, band violations, parts, damage")
+    info.add_argument("recording")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(func=cmd_data_info)
+
     bench = sub.add_parser("bench", help="benchmarks (tables, optional JSON)").add_subparsers(dest="bench_command", required=True)
     bsim = bench.add_parser("sim", help="simulator speed: 100 Hz data with the sensor chain, vs real time")
     bsim.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
@@ -129,6 +233,12 @@ def build_parser() -> argparse.ArgumentParser:
     bsim.add_argument("--seed", type=int, default=0)
     robot_config_arg(bsim)
     bsim.set_defaults(func=cmd_bench_sim)
+    bcol = bench.add_parser("collect", help="collection speed: hours of simulated recording, wall time")
+    bcol.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
+    bcol.add_argument("--hours", type=_positive(float), default=6.0, help="robot hours to record (default 6)")
+    bcol.add_argument("--repeat", type=_positive(int), default=1, help="repeats; the median is reported")
+    robot_config_arg(bcol)
+    bcol.set_defaults(func=cmd_bench_collect)
     return parser
 
 

@@ -1,0 +1,299 @@
+"""Crash-safe recordings: Parquet parts, an Arrow journal flushed every robot second, JSON metadata and JSON-lines logs.
+
+Layout of a recording directory:
+  meta.json            robot, calibration, seed, rate, band, surface, software version, runs (atomic rewrite)
+  segments.jsonl       one line per 20 s segment: its motion parameters (appended, flushed)
+  events.jsonl         band violations, back-offs, resumes (appended, flushed)
+  part-00000.parquet   finished parts, each written to a temporary name and renamed, so always whole
+  journal.arrows       the part being written: an Arrow IPC stream of record batches; it becomes a part
+                       on close or resume
+
+Flushing: a batch goes to the journal once a robot second is buffered and at least `flush_wall` wall
+seconds passed since the last one (or `max_buffer_seconds` of robot time piled up). A real-time robot
+thus flushes every robot second, and a SIGKILL loses at most that; a simulator running hundreds of times
+faster than real time flushes a few times per wall second instead of hundreds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+FORMAT = "tendon-compliance-recording/1"
+META = "meta.json"
+SEGMENTS = "segments.jsonl"
+EVENTS = "events.jsonl"
+JOURNAL = "journal.arrows"
+PART_GLOB = "part-*.parquet"
+
+CABLE_FIELDS = ("command", "tension", "tension_true", "tension_internal", "tension_external", "cable")
+SCHEMA = pa.schema(
+    [("t", pa.float64()), ("run", pa.int16()), ("segment", pa.int32()), ("sleeping", pa.bool_()),
+     ("x", pa.float32()), ("y", pa.float32()), ("c", pa.float32())]
+    + [(f"{name}_{i}", pa.float32()) for name in CABLE_FIELDS for i in (1, 2, 3)]
+    + [("band_violation", pa.bool_())]
+)
+
+
+class RecordingError(Exception):
+    """A recording that cannot be created, continued or read as asked."""
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _append_line(path: Path, record: dict) -> None:
+    with path.open("a") as fh:
+        fh.write(json.dumps(record) + "\n")
+        fh.flush()
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """Every complete line; a line cut short by a crash is skipped."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def read_journal(path: Path) -> tuple[pa.Table | None, bool]:
+    """The complete record batches of a journal, and whether it ended cleanly."""
+    if not path.exists() or path.stat().st_size == 0:
+        return None, True
+    batches = []
+    clean = True
+    try:
+        with pa.OSFile(str(path), "rb") as src:
+            reader = pa.ipc.open_stream(src)
+            while True:
+                try:
+                    batches.append(reader.read_next_batch())
+                except StopIteration:
+                    break
+    except (pa.ArrowInvalid, OSError):
+        clean = False  # cut short mid-message by a crash: keep what was whole
+    if not batches:
+        return None, clean
+    return pa.Table.from_batches(batches, schema=SCHEMA), clean
+
+
+def part_paths(root: Path) -> list[Path]:
+    return sorted(root.glob(PART_GLOB))
+
+
+def _next_part_path(root: Path) -> Path:
+    parts = part_paths(root)
+    index = int(parts[-1].stem.split("-")[1]) + 1 if parts else 0
+    return root / f"part-{index:05d}.parquet"
+
+
+def _write_part(root: Path, table: pa.Table) -> Path:
+    path = _next_part_path(root)
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+    return path
+
+
+def seal_journal(root: Path) -> int:
+    """Turn a leftover journal into a part (after a crash); returns the rows saved."""
+    journal = root / JOURNAL
+    table, _ = read_journal(journal)
+    rows = 0
+    if table is not None and table.num_rows:
+        _write_part(root, table)
+        rows = table.num_rows
+    journal.unlink(missing_ok=True)
+    return rows
+
+
+def is_recording(root: Path) -> bool:
+    return (root / META).exists()
+
+
+def prepare_directory(root: Path, resume: bool, overwrite: bool) -> None:
+    """Create, clear (overwrite) or check (resume) the output directory; refuses to lose data by accident."""
+    if resume and overwrite:
+        raise RecordingError("choose one of --resume and --overwrite")
+    if root.exists() and not root.is_dir():
+        raise RecordingError(f"'{root}' exists and is not a directory")
+    existing = root.exists() and any(root.iterdir())
+    if resume:
+        if not is_recording(root):
+            raise RecordingError(f"'{root}' is not a recording, nothing to resume")
+    elif existing:
+        if not overwrite:
+            raise RecordingError(f"'{root}' already holds data; use --resume to continue it or --overwrite to replace it")
+        if not is_recording(root):
+            raise RecordingError(f"'{root}' is not a recording; refusing to overwrite it")
+        shutil.rmtree(root)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise RecordingError(f"cannot write to '{root}': {exc.strerror or exc}") from None
+
+
+class RecordingWriter:
+    """Appends ticks; the journal gets a record batch per `flush_seconds`, a part per `part_seconds`."""
+
+    def __init__(self, root: Path, rate_hz: float, part_seconds: float = 600.0, flush_seconds: float = 1.0,
+                 flush_wall: float = 0.25, max_buffer_seconds: float = 60.0):
+        self.root = Path(root)
+        self.flush_rows = max(1, int(round(flush_seconds * rate_hz)))
+        self.max_buffer_rows = max(self.flush_rows, int(round(max_buffer_seconds * rate_hz)))
+        self.flush_wall = flush_wall
+        self._last_flush_wall = time.monotonic()
+        self.part_rows = max(self.flush_rows, int(round(part_seconds * rate_hz)))
+        self._buffer: list[dict[str, np.ndarray]] = []
+        self._buffered = 0
+        self._journal_rows = 0
+        self._sink = None
+        self._writer = None
+        self.rows_written = 0
+
+    # ---------------------------------------------------------------- metadata
+    def write_meta(self, meta: dict) -> None:
+        _atomic_write_text(self.root / META, json.dumps(meta, indent=1) + "\n")
+
+    def log_segment(self, record: dict) -> None:
+        _append_line(self.root / SEGMENTS, record)
+
+    def log_event(self, record: dict) -> None:
+        _append_line(self.root / EVENTS, record)
+
+    # ---------------------------------------------------------------- data
+    def append(self, columns: dict[str, np.ndarray]) -> None:
+        n = len(columns["t"])
+        self._buffer.append(columns)
+        self._buffered += n
+        if self._buffered >= self.max_buffer_rows or (
+                self._buffered >= self.flush_rows and time.monotonic() - self._last_flush_wall >= self.flush_wall):
+            self.flush()
+
+    def flush(self) -> None:
+        """Write buffered rows to the journal as whole robot seconds (and the remainder when closing)."""
+        if not self._buffered:
+            return
+        merged = {name: np.concatenate([b[name] for b in self._buffer]) for name in SCHEMA.names}
+        self._buffer, self._buffered = [], 0
+        self._last_flush_wall = time.monotonic()
+        start = 0
+        total = len(merged["t"])
+        while start < total:
+            room = self.part_rows - self._journal_rows
+            stop = min(total, start + room)
+            self._write_batch({k: v[start:stop] for k, v in merged.items()})
+            start = stop
+            if self._journal_rows >= self.part_rows:
+                self._seal()
+
+    def _write_batch(self, columns: dict[str, np.ndarray]) -> None:
+        if self._writer is None:
+            self._sink = open(self.root / JOURNAL, "wb", buffering=0)
+            self._writer = pa.ipc.new_stream(self._sink, SCHEMA)
+        arrays = [pa.array(columns[f.name], type=f.type) for f in SCHEMA]
+        self._writer.write_batch(pa.RecordBatch.from_arrays(arrays, schema=SCHEMA))
+        self._sink.flush()
+        self._journal_rows += len(columns["t"])
+        self.rows_written += len(columns["t"])
+
+    def _seal(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._sink.close()
+            self._writer = self._sink = None
+        seal_journal(self.root)
+        self._journal_rows = 0
+
+    def close(self) -> None:
+        self.flush()
+        self._seal()
+
+
+@dataclass
+class Recording:
+    """A recording opened for reading; the journal of a crashed run is read too, without changing anything."""
+
+    root: Path
+    meta: dict
+    parts: list[Path]
+    journal_rows: int
+    journal_clean: bool
+    damage: list[str]
+
+    @property
+    def segments(self) -> list[dict]:
+        return read_jsonl(self.root / SEGMENTS)
+
+    @property
+    def events(self) -> list[dict]:
+        return read_jsonl(self.root / EVENTS)
+
+    def table(self) -> pa.Table:
+        tables = []
+        for path in self.parts:
+            try:
+                tables.append(pq.read_table(path, schema=SCHEMA))
+            except (pa.ArrowInvalid, OSError):
+                continue
+        journal, _ = read_journal(self.root / JOURNAL)
+        if journal is not None:
+            tables.append(journal)
+        if not tables:
+            return SCHEMA.empty_table()
+        return pa.concat_tables(tables)
+
+    def columns(self, *names: str) -> dict[str, np.ndarray]:
+        table = self.table()
+        return {name: table.column(name).to_numpy() for name in names}
+
+    def cable_array(self, field: str) -> np.ndarray:
+        """(n, 3) array of one per-cable field, e.g. 'command' or 'tension'."""
+        table = self.table()
+        return np.column_stack([table.column(f"{field}_{i}").to_numpy() for i in (1, 2, 3)])
+
+
+def open_recording(root: str | Path) -> Recording:
+    root = Path(root)
+    if not root.is_dir():
+        raise RecordingError(f"'{root}' is not a directory")
+    if not is_recording(root):
+        raise RecordingError(f"'{root}' is not a recording (no {META})")
+    try:
+        meta = json.loads((root / META).read_text())
+    except json.JSONDecodeError as exc:
+        raise RecordingError(f"'{root / META}' is damaged: {exc}") from None
+    if meta.get("format") != FORMAT:
+        raise RecordingError(f"'{root}' has format {meta.get('format')!r}, expected {FORMAT!r}")
+    damage = []
+    parts = part_paths(root)
+    for path in parts:
+        try:
+            pq.read_metadata(path)
+        except (pa.ArrowInvalid, OSError) as exc:
+            damage.append(f"{path.name} is unreadable: {exc}")
+    for leftover in root.glob("*.tmp"):
+        damage.append(f"{leftover.name} is an unfinished write (ignored)")
+    journal, clean = read_journal(root / JOURNAL)
+    if not clean:
+        damage.append(f"{JOURNAL} ends in a cut-off record (a crash); its complete seconds are kept")
+    return Recording(root, meta, parts, 0 if journal is None else journal.num_rows, clean, damage)
