@@ -12,6 +12,8 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/host sim sweep --out $(OUT)/sweep
+	$(VENV)/bin/host collect --out $(OUT)/recording --minutes 10 --overwrite
+	$(VENV)/bin/host data info $(OUT)/recording
 	$(VENV)/bin/host bench sim --hours 0.5 --json $(OUT)/bench/sim.json
 
 test: $(STAMP)
@@ -19,6 +21,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/host bench sim --hours 6 --repeat 3 --json $(OUT)/bench/sim.json
+	$(VENV)/bin/host bench collect --hours 6 --json $(OUT)/bench/collect.json
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -16,7 +16,7 @@ import host
 from host import motion as M
 from host.plant import Plant, PlantSamples
 from host.recording import FORMAT, RecordingError, RecordingWriter, open_recording, prepare_directory, seal_journal
-from host.surface import BandError, TensionBand, TensionSurface, cables_to_xyc, xyc_to_cables
+from host.surface import BandError, TensionBand, TensionSurface, xyc_to_cables
 
 SEGMENT_SECONDS = 20.0  # paper: new motion parameters every 20 s
 CHUNK_SECONDS = 0.25  # commands are sent and tensions checked in blocks of this much robot time
