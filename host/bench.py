@@ -82,6 +82,52 @@ def bench_collect(plant_factory, hours: float = 6.0, repeat: int = 1) -> dict:
             "wall_seconds_for_6h": wall * 6.0 / hours, "machine": machine_info()}
 
 
+def bench_train(data_path, reference_path, epochs: int = 60, threads: int = 0, candidate_path=None) -> dict:
+    """LSTM-64 with the default recipe against a long run of the same model on the same recording.
+
+    Trains the candidate (or takes an already trained `candidate_path`, e.g. when the long run still
+    occupies the machine) and reports its training time, the time until its per-epoch validation error
+    came within 1.05x the long run's, and both final errors on the whole validation block.
+    """
+    import tempfile
+
+    from host.train import DataError, TrainConfig, _quick_val_error, load_dataset, load_model, train
+
+    data = load_dataset(data_path)
+    reference, ref_file = load_model(reference_path)
+    if ref_file["data"]["sha256"] != data.identity["sha256"]:
+        raise DataError("the reference model was trained on another recording")
+    target = 1.05 * _quick_val_error(reference, data)
+    if candidate_path is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            file = train(TrainConfig(arch="lstm", hidden=64, seq=200, epochs=epochs, threads=threads), data,
+                         Path(tmp) / "bench", progress=False)
+    else:
+        _, file = load_model(candidate_path)
+        if file["data"]["sha256"] != data.identity["sha256"]:
+            raise DataError("the candidate model was trained on another recording")
+    reached = next((h for h in file["history"] if h["val_mae_N"] <= target), None)
+    final = file["validation"]["streaming"]["mae_N"]
+    long_final = ref_file["validation"]["streaming"]["mae_N"]
+    return {"benchmark": "train", "train_seconds": file["train_seconds"], "epochs": file["config"]["epochs"],
+            "final_val_mae_N": final, "long_run_val_mae_N": long_final, "ratio_to_long_run": final / long_final,
+            "target_ratio": 1.05, "quick_val_target_N": target,
+            "seconds_to_target": reached["seconds"] if reached else None,
+            "epoch_at_target": reached["epoch"] if reached else None,
+            "long_run_seconds": ref_file["train_seconds"], "long_run_epochs": ref_file["config"]["epochs"],
+            "rows": data.identity["rows"], "machine": machine_info()}
+
+
+TRAIN_TABLE = [
+    ("rows", "training recording rows", "d"),
+    ("train_seconds", "training time [s]", ".0f"),
+    ("final_val_mae_N", "validation MAE [N]", ".4f"),
+    ("long_run_val_mae_N", "long run's validation MAE [N]", ".4f"),
+    ("ratio_to_long_run", "ratio (target <= 1.05)", ".3f"),
+    ("long_run_seconds", "long run's training time [s]", ".0f"),
+]
+
+
 COLLECT_TABLE = [
     ("robot_hours", "robot time [h]", ".2f"),
     ("rows", "points recorded", "d"),

@@ -183,6 +183,109 @@ def cmd_bench_collect(args) -> int:
     return 0
 
 
+
+
+def cmd_train(args) -> int:
+    from host.train import DataError, TrainConfig, load_dataset, train
+
+    cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
+                      optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads)
+    out = Path(args.out)
+    _writable_dir(out.parent if str(out.parent) else Path("."))
+    try:
+        data = load_dataset(args.data)
+        file = train(cfg, data, out, resume=args.resume, progress=not args.quiet)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    v = file["validation"]
+    print(f"{cfg.arch}-{cfg.hidden} seq {cfg.seq}: validation MAE streaming {v['streaming']['mae_N']:.3f} N "
+          f"({v['streaming']['mae_kg']:.4f} kg), windowed {v['windowed']['mae_N']:.3f} N; "
+          f"deadband {', '.join(f'{x:.2f}' for x in file['deadband_N'])} N; {file['train_seconds']:.0f} s")
+    print(f"wrote {out.with_suffix('.pt')}")
+    return 0
+
+
+def _load_model_for(model_path, rec_path):
+    from host.train import check_same_robot, load_dataset, load_model
+
+    model, file = load_model(model_path)
+    data = load_dataset(rec_path) if rec_path else None
+    if data is not None:
+        check_same_robot(file, data)
+    return model, file, data
+
+
+def cmd_compare(args) -> int:
+    import tempfile
+
+    from host.compare import markdown_table, run_compare, write_outputs
+    from host.train import DataError, load_dataset
+
+    _writable_file(Path(args.json))
+    try:
+        data = load_dataset(args.data)
+        with tempfile.TemporaryDirectory() as tmp:
+            result = run_compare(data, Path(tmp), epochs_scale=args.epochs_scale, only=args.only, seed=args.seed,
+                                 threads=args.threads, progress=not args.quiet)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    result["command"] = "host " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("host") else None
+    png = write_outputs(result, Path(args.json))
+    print(markdown_table(result))
+    print(f"wrote {args.json}, {png}")
+    return 0
+
+
+def cmd_plot_predictions(args) -> int:
+    from host.plots import plot_predictions
+    from host.train import DataError
+
+    try:
+        model, file, data = _load_model_for(args.model, args.recording)
+        numbers = plot_predictions(model, file, data, Path(args.out), seconds=args.seconds, start=args.start)
+    except (DataError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"MAE over the plotted span {numbers['span_errors']['mae_N']:.3f} N; wrote {args.out}")
+    return 0
+
+
+def cmd_export_onnx(args) -> int:
+    from host.export_onnx import export, parity
+    from host.train import DataError
+
+    try:
+        model, file, data = _load_model_for(args.model, args.data)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    path = export(model, file, args.out)
+    print(f"wrote {path}")
+    if data is not None:
+        a, b = data.validation[0]
+        diff = parity(model, file, path, data.commands[a:min(b, a + args.check_ticks)])
+        print(f"onnxruntime vs PyTorch over {min(b - a, args.check_ticks)} validation ticks: max |diff| {diff:.2e} N")
+        if diff > 1e-4:
+            raise UserError(f"ONNX parity {diff:.2e} N exceeds 1e-4 N")
+    return 0
+
+
+def cmd_bench_train(args) -> int:
+    from host.bench import TRAIN_TABLE, bench_train, print_table, write_json
+    from host.train import DataError
+
+    if args.json:
+        _writable_file(Path(args.json))
+    try:
+        result = bench_train(args.data, args.reference, epochs=args.epochs, threads=args.threads,
+                             candidate_path=args.candidate)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    print_table(result, TRAIN_TABLE)
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="host", description="Model-less active compliance for tendon-driven continuum robots")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -219,6 +322,49 @@ def build_parser() -> argparse.ArgumentParser:
     robot_config_arg(col)
     col.set_defaults(func=cmd_collect)
 
+    tr = sub.add_parser("train", help="train a tension predictor on a recording")
+    tr.add_argument("--data", required=True, help="recording directory")
+    tr.add_argument("--arch", choices=("lstm", "gru", "cnn", "mlp", "window-mlp"), default="lstm")
+    tr.add_argument("--hidden", type=_positive(int), default=64, help="LSTM/GRU units, or CNN kernel size")
+    tr.add_argument("--seq", type=_positive(int), default=200, help="TBPTT chunk / window length in ticks")
+    tr.add_argument("--epochs", type=_positive(int), default=60)
+    tr.add_argument("--batch", type=_positive(int), default=64, help="parallel streams")
+    tr.add_argument("--optimizer", choices=("adam", "sgd"), default="adam",
+                    help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
+    tr.add_argument("--lr", type=_positive(float), default=None)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt")
+    tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added)")
+    tr.add_argument("--quiet", action="store_true")
+    tr.set_defaults(func=cmd_train)
+
+    cmp_ = sub.add_parser("compare", help="the paper's Table I on a recording, with baselines and the noise floor")
+    cmp_.add_argument("--data", required=True)
+    cmp_.add_argument("--json", required=True, metavar="PATH", help="results as JSON (a bar chart .png beside it)")
+    cmp_.add_argument("--epochs-scale", type=_positive(float), default=1.0, help="scale every row's epochs")
+    cmp_.add_argument("--only", nargs="*", help="rows whose label contains one of these words")
+    cmp_.add_argument("--seed", type=int, default=0)
+    cmp_.add_argument("--threads", type=int, default=1)
+    cmp_.add_argument("--quiet", action="store_true")
+    cmp_.set_defaults(func=cmd_compare)
+
+    plot = sub.add_parser("plot", help="figures").add_subparsers(dest="plot_command", required=True)
+    pp = plot.add_parser("predictions", help="recorded and predicted tension over time (paper Fig. 3)")
+    pp.add_argument("model")
+    pp.add_argument("recording")
+    pp.add_argument("--out", required=True, help="PNG path (numbers go to the .json beside it)")
+    pp.add_argument("--seconds", type=_positive(float), default=60.0)
+    pp.add_argument("--start", type=float, default=0.0, help="seconds into the validation block")
+    pp.set_defaults(func=cmd_plot_predictions)
+
+    ex = sub.add_parser("export-onnx", help="export the float model to ONNX and check it against PyTorch")
+    ex.add_argument("model")
+    ex.add_argument("--out", required=True)
+    ex.add_argument("--data", help="recording whose validation block is used for the parity check")
+    ex.add_argument("--check-ticks", type=_positive(int), default=2000)
+    ex.set_defaults(func=cmd_export_onnx)
+
     data = sub.add_parser("data", help="inspect recordings").add_subparsers(dest="data_command", required=True)
     info = data.add_parser("info", help="summarise a recording: duration, ranges, band violations, parts, damage")
     info.add_argument("recording")
@@ -239,17 +385,26 @@ def build_parser() -> argparse.ArgumentParser:
     bcol.add_argument("--repeat", type=_positive(int), default=1, help="repeats; the median is reported")
     robot_config_arg(bcol)
     bcol.set_defaults(func=cmd_bench_collect)
+    btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
+    btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
+    btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")
+    btr.add_argument("--epochs", type=_positive(int), default=60)
+    btr.add_argument("--candidate", help="an already trained default-recipe model file instead of training one")
+    btr.add_argument("--threads", type=int, default=0)
+    btr.add_argument("--json", metavar="PATH")
+    btr.set_defaults(func=cmd_bench_train)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     from host.sim.config import ConfigError
+    from host.train import DataError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (UserError, ConfigError) as exc:
+    except (UserError, ConfigError, DataError) as exc:
         print(f"host: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -252,9 +252,13 @@ class Recording:
         tables = []
         for path in self.parts:
             try:
-                tables.append(pq.read_table(path, schema=SCHEMA))
+                table = pq.read_table(path)
             except (pa.ArrowInvalid, OSError):
-                continue
+                continue  # reported in `damage`
+            missing = [name for name in SCHEMA.names if name not in table.column_names]
+            if missing:
+                raise RecordingError(f"{path.name} lacks the columns {', '.join(missing)}; it is not from this recorder")
+            tables.append(table.select(SCHEMA.names).cast(SCHEMA))
         journal, _ = read_journal(self.root / JOURNAL)
         if journal is not None:
             tables.append(journal)

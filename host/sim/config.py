@@ -163,6 +163,11 @@ def _build(base: dict, override: dict | None, origin: str) -> RobotConfig:
     return RobotConfig(merged, schema, origin)
 
 
+def config_from_document(document: dict[str, Any], origin: str = "recording") -> RobotConfig:
+    """A configuration from the dict `RobotConfig.as_document()` wrote (e.g. into a recording's metadata)."""
+    return _build(_default_document(), document, origin)
+
+
 def load_config(path: str | Path | None = None) -> RobotConfig:
     """The default robot, with the entries of the TOML file at `path` (if given) overriding it."""
     schema = _default_document()

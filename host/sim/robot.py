@@ -196,6 +196,16 @@ class SimulatedRobot(Plant):
     def home_cables(self) -> np.ndarray:
         return home_cables(self.config)
 
+    def noise_floor(self) -> dict:
+        """Error of a perfect predictor of the noise-free reading: the filtered white noise (plus ADC rounding)
+        and the slow drift, which no command history can predict. Per cable, in N, for the fast sensor model."""
+        si = self.config.si
+        a = self.P[K.P_FILTER_A]
+        noise_var = si("sensor.noise") ** 2 + 1.0 / 12.0
+        sd_counts = math.sqrt(stationary_noise_sd(noise_var, a) ** 2 + si("sensor.drift") ** 2)
+        sd = sd_counts / self.gain_nominal
+        return {"sd_N": sd, "mae_N": sd * math.sqrt(2.0 / math.pi), "rmse_N": sd}
+
     # ----------------------------------------------------------------- stepping
     def _noise_for(self, n: int) -> np.ndarray:
         """All random draws for n ticks in one array, row by row, so results do not depend on block sizes."""

@@ -1,0 +1,125 @@
+"""Tension predictors: the paper's LSTM (and a GRU), its CNN, and memory-less and history-window MLP baselines.
+
+All map normalised cable commands (B, T, 3) to normalised tensions (B, T, 3), output t being the tension
+after command t. Recurrent models carry their state from step to step (streaming, as on the
+microcontroller); the others look back over a fixed number of steps.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+ARCHS = ("lstm", "gru", "cnn", "mlp", "window-mlp")
+HEAD_UNITS = 32  # paper: a 32-neuron fully connected layer before the 3 outputs
+
+
+def _head(features: int) -> nn.Sequential:
+    # the paper's FC-32 then 3 outputs; a ReLU between them, since two linear maps in a row would be one
+    return nn.Sequential(nn.Linear(features, HEAD_UNITS), nn.ReLU(), nn.Linear(HEAD_UNITS, 3))
+
+
+class RecurrentPredictor(nn.Module):
+    """LSTM (paper Sec. III) or GRU with `hidden` units, then FC-32, then 3 tensions, at every step."""
+
+    recurrent = True
+
+    def __init__(self, hidden: int = 64, cell: str = "lstm"):
+        super().__init__()
+        rnn = {"lstm": nn.LSTM, "gru": nn.GRU}[cell]
+        self.cell = cell
+        self.hidden = hidden
+        self.rnn = rnn(3, hidden, batch_first=True)
+        self.head = _head(hidden)
+
+    def forward(self, x: torch.Tensor, state=None):
+        out, state = self.rnn(x, state)
+        return self.head(out), state
+
+    def sequence(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward(x)[0]
+
+
+class CausalPredictor(nn.Module):
+    """Base of the models with a finite memory: output t depends on inputs t-receptive+1 .. t only.
+
+    They run on whole sequences (B, T, 3) -> (B, T, 3) like the recurrent ones, which is how they are
+    trained cheaply; fed exactly one window they are the paper's windowed predictors.
+    """
+
+    recurrent = False
+    receptive: int = 1
+
+    def forward(self, x: torch.Tensor, state=None):
+        return self.sequence(x), None
+
+
+class CNNPredictor(CausalPredictor):
+    """Paper Sec. V-B: 3 conv layers of kernel k with ReLU, max-pool over the last `window` steps, FC-32, 3 outputs.
+
+    Convolutions are causal (left padding), so the network slides over a sequence; the max-pool is a
+    sliding maximum over the window. 16 channels keep training on a CPU within minutes.
+    """
+
+    def __init__(self, window: int = 200, kernel: int = 32, channels: int = 16):
+        super().__init__()
+        self.window, self.kernel = window, kernel
+        self.convs = nn.ModuleList(nn.Conv1d(3 if i == 0 else channels, channels, kernel) for i in range(3))
+        self.head = _head(channels)
+        self.receptive = 3 * (kernel - 1) + window
+
+    def sequence(self, x: torch.Tensor) -> torch.Tensor:
+        h = x.transpose(1, 2)
+        for conv in self.convs:
+            h = torch.relu(conv(F.pad(h, (self.kernel - 1, 0))))
+        h = F.max_pool1d(F.pad(h, (self.window - 1, 0), value=-1e9), self.window, stride=1)
+        return self.head(h.transpose(1, 2))
+
+
+class WindowMLP(CausalPredictor):
+    """A history-window MLP: every `stride`-th of the last `window` commands, into a 2-layer MLP."""
+
+    def __init__(self, window: int = 200, stride: int = 4, hidden: int = 128):
+        super().__init__()
+        self.window, self.stride = window, stride
+        self.taps = len(range(0, window, stride))
+        self.receptive = window
+        self.net = nn.Sequential(nn.Linear(3 * self.taps, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 _head(hidden))
+
+    def sequence(self, x: torch.Tensor) -> torch.Tensor:
+        b, t, _ = x.shape
+        padded = F.pad(x, (0, 0, self.window - 1, 0))  # (B, T + window - 1, 3)
+        # tap j is the command j*stride steps back: one shifted slice each (plain slices export to ONNX)
+        taps = [padded[:, self.window - 1 - j * self.stride:self.window - 1 - j * self.stride + t] for j in range(self.taps)]
+        return self.net(torch.cat(taps, dim=2))
+
+
+class MemorylessMLP(CausalPredictor):
+    """The baseline with no memory: tensions from the current command alone."""
+
+    def __init__(self, hidden: int = 64):
+        super().__init__()
+        self.window = 1
+        self.net = nn.Sequential(nn.Linear(3, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), _head(hidden))
+
+    def sequence(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def build(arch: str, hidden: int = 64, seq: int = 200) -> nn.Module:
+    """The model for a `host train --arch` choice; `hidden` is units (LSTM/GRU) or the kernel size (CNN)."""
+    if arch in ("lstm", "gru"):
+        return RecurrentPredictor(hidden, arch)
+    if arch == "cnn":
+        return CNNPredictor(window=seq, kernel=hidden)
+    if arch == "window-mlp":
+        return WindowMLP(window=seq)
+    if arch == "mlp":
+        return MemorylessMLP()
+    raise ValueError(f"unknown architecture '{arch}'; choose from {', '.join(ARCHS)}")
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,342 @@
+"""Training and evaluating tension predictors on recordings: streaming TBPTT, windowed and streaming errors, model files.
+
+Streaming training: the training block is cut into `batch` long parallel streams; each epoch walks them in
+chunks of `seq` steps. Recurrent models carry their state from chunk to chunk (stateful truncated BPTT),
+so they learn to run forever from power-on, as on the microcontroller. Finite-memory models get the
+inputs of their receptive field before each chunk as context.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from host import models as Mdl
+from host.data import split_blocks
+from host.recording import RecordingError, open_recording
+
+KG = 9.80665  # N per kg-force: the paper reports errors in kg
+MODEL_FORMAT = "tendon-compliance-model/1"
+WARMUP = 200  # steps after a stream starts whose predictions are not scored
+DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
+
+
+class DataError(ValueError):
+    """A recording that cannot be trained or evaluated on."""
+
+
+@dataclass
+class TrainConfig:
+    arch: str = "lstm"
+    hidden: int = 64
+    seq: int = 200
+    epochs: int = 60
+    batch: int = 64
+    optimizer: str = "adam"  # or "sgd": the paper's SGD, momentum 0.9, lr 0.005
+    lr: float | None = None  # default 3e-3 for adam (cosine decay to 3%), 0.005 for sgd (constant)
+    seed: int = 0
+    train_fraction: float = 0.8
+    threads: int = 0  # 0: torch's default
+
+    def learning_rate(self) -> float:
+        if self.lr is not None:
+            return self.lr
+        return 0.005 if self.optimizer == "sgd" else 3e-3
+
+
+# --------------------------------------------------------------------------- data
+@dataclass
+class Dataset:
+    commands: np.ndarray  # (n, 3) mm
+    tension: np.ndarray  # (n, 3) N, measured
+    runs: np.ndarray  # (n,)
+    train: list[tuple[int, int]]
+    validation: list[tuple[int, int]]
+    identity: dict
+    robot_config: dict | None
+    meta: dict
+    internal: np.ndarray | None = None  # ground truth, when the recording comes from the simulator
+    norm: dict = field(default_factory=dict)
+
+    def normalise(self):
+        x = (self.commands - np.array(self.norm["command_mean"])) / np.array(self.norm["command_std"])
+        y = (self.tension - np.array(self.norm["tension_mean"])) / np.array(self.norm["tension_std"])
+        return x.astype(np.float32), y.astype(np.float32)
+
+
+def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: float = 30.0) -> Dataset:
+    try:
+        rec = open_recording(path)
+        table = rec.table()
+    except RecordingError as exc:
+        raise DataError(str(exc)) from None
+    names = set(table.column_names)
+    for field_name in ("command", "tension"):
+        missing = [f"{field_name}_{i}" for i in (1, 2, 3) if f"{field_name}_{i}" not in names]
+        if missing:
+            raise DataError(f"recording '{path}' lacks channels {', '.join(missing)}; a 3-cable recording is needed")
+    n = table.num_rows
+    rate = float(rec.meta.get("rate_hz", 100.0))
+    if n == 0:
+        raise DataError(f"recording '{path}' is empty")
+    if n < min_seconds * rate:
+        raise DataError(f"recording '{path}' holds {n / rate:.1f} s; at least {min_seconds:g} s are needed")
+    commands = rec.cable_array("command").astype(np.float64)
+    tension = rec.cable_array("tension").astype(np.float64)
+    for name, arr in (("command", commands), ("tension", tension)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise DataError(f"recording '{path}' has {int(bad.sum())} NaN or infinite {name} values "
+                            f"(first at row {int(np.argwhere(bad)[0][0])})")
+    runs = table.column("run").to_numpy()
+    internal = rec.cable_array("tension_internal").astype(np.float64)
+    if not np.all(np.isfinite(internal)):
+        internal = None
+    split = split_blocks(n, train_fraction, blocks=1, gap=WARMUP, run_ids=runs)
+    digest = hashlib.sha256((rec.root / "meta.json").read_bytes())
+    digest.update(np.ascontiguousarray(commands[:: max(1, n // 10000)]).tobytes())
+    digest.update(str(n).encode())
+    identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": digest.hexdigest()[:16],
+                "t_range": [float(table.column("t")[0].as_py()), float(table.column("t")[-1].as_py())]}
+    data = Dataset(commands, tension, runs, split.train, split.validation, identity,
+                   rec.meta.get("plant", {}).get("robot_config"), rec.meta, internal)
+    train_rows = np.concatenate([np.arange(a, b) for a, b in split.train])
+    data.norm = {"command_mean": commands[train_rows].mean(0).tolist(),
+                 "command_std": np.maximum(commands[train_rows].std(0), 1e-6).tolist(),
+                 "tension_mean": tension[train_rows].mean(0).tolist(),
+                 "tension_std": np.maximum(tension[train_rows].std(0), 1e-6).tolist()}
+    return data
+
+
+# --------------------------------------------------------------------------- evaluation
+def errors(pred: np.ndarray, target: np.ndarray) -> dict:
+    """Mean absolute error (N and kg, per cable and overall) and RMSE (N)."""
+    diff = pred - target
+    mae = np.abs(diff).mean(0)
+    return {"mae_N": float(mae.mean()), "mae_kg": float(mae.mean() / KG), "mae_N_per_cable": mae.tolist(),
+            "rmse_N": float(np.sqrt((diff ** 2).mean())), "points": int(len(diff))}
+
+
+@torch.no_grad()
+def predict_streaming(model, x: np.ndarray, chunk: int = 20000) -> np.ndarray:
+    """Normalised predictions over one contiguous stretch, from zero state, as the firmware runs it."""
+    model.eval()
+    out = np.empty_like(x)
+    state = None
+    receptive = getattr(model, "receptive", 1)
+    for start in range(0, len(x), chunk):
+        stop = min(len(x), start + chunk)
+        if model.recurrent:
+            y, state = model(torch.from_numpy(x[None, start:stop]), state)
+            out[start:stop] = y[0].numpy()
+        else:
+            context = max(0, start - (receptive - 1))
+            y, _ = model(torch.from_numpy(x[None, context:stop]))
+            out[start:stop] = y[0, start - context:].numpy()
+    return out
+
+
+@torch.no_grad()
+def predict_windowed(model, x: np.ndarray, ends: np.ndarray, window: int, batch: int = 2048) -> np.ndarray:
+    """The paper's inference: zero state (or zero padding), the last `window` steps, the final output."""
+    model.eval()
+    out = np.empty((len(ends), 3), np.float32)
+    offsets = np.arange(-window + 1, 1)
+    for start in range(0, len(ends), batch):
+        idx = ends[start:start + batch, None] + offsets
+        y, _ = model(torch.from_numpy(x[idx]))
+        out[start:start + batch] = y[:, -1].numpy()
+    return out
+
+
+def denormalise(y: np.ndarray, norm: dict) -> np.ndarray:
+    return y * np.array(norm["tension_std"]) + np.array(norm["tension_mean"])
+
+
+def evaluate(model, data: Dataset, window: int, stride: int = 10) -> dict:
+    """Streaming error on every scored validation point, and both errors on a common subsample."""
+    x, _ = data.normalise()
+    stream_pred, stream_true, sub_stream, sub_window, sub_true = [], [], [], [], []
+    for a, b in data.validation:
+        if b - a <= max(WARMUP, window):
+            continue
+        pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
+        stream_pred.append(pred[WARMUP:])
+        stream_true.append(data.tension[a + WARMUP:b])
+        local = np.arange(max(WARMUP, window - 1), b - a, stride)
+        sub_stream.append(pred[local])
+        sub_window.append(denormalise(predict_windowed(model, x[a:b], local, window), data.norm))
+        sub_true.append(data.tension[a + local])
+    if not stream_pred:
+        raise DataError("the validation block is too short to score")
+    return {"streaming": errors(np.concatenate(stream_pred), np.concatenate(stream_true)),
+            "streaming_subsample": errors(np.concatenate(sub_stream), np.concatenate(sub_true)),
+            "windowed": errors(np.concatenate(sub_window), np.concatenate(sub_true)),
+            "window": window, "subsample_stride": stride}
+
+
+# --------------------------------------------------------------------------- training
+def _streams(data: Dataset, x: np.ndarray, y: np.ndarray, batch: int, seq: int, offset: int):
+    """(batch, L, 3) parallel streams cut from the training ranges, starting `offset` steps in."""
+    pieces_x, pieces_y = [], []
+    total = sum(b - a for a, b in data.train)
+    length = (total - offset) // batch // seq * seq
+    if length < seq:
+        raise DataError(f"the training block ({total} rows) is too short for {batch} streams of {seq} steps")
+    for a, b in data.train:
+        start = a + offset
+        while start + length <= b and len(pieces_x) < batch:
+            pieces_x.append(x[start:start + length])
+            pieces_y.append(y[start:start + length])
+            start += length
+    while len(pieces_x) < batch:  # several short ranges: reuse with a shift rather than fail
+        k = len(pieces_x) % max(1, len(data.train))
+        a, b = data.train[k]
+        if b - a < length:
+            break
+        s = a + (len(pieces_x) * seq) % (b - a - length + 1)
+        pieces_x.append(x[s:s + length])
+        pieces_y.append(y[s:s + length])
+    return torch.from_numpy(np.stack(pieces_x)), torch.from_numpy(np.stack(pieces_y))
+
+
+def _optimizer(cfg: TrainConfig, model):
+    lr = cfg.learning_rate()
+    if cfg.optimizer == "sgd":
+        opt = torch.optim.SGD(model.parameters(), lr=lr, momentum=0.9)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 1.0)
+    elif cfg.optimizer == "adam":
+        opt = torch.optim.Adam(model.parameters(), lr=lr)
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda e: 0.03 + 0.97 * 0.5 * (1 + math.cos(math.pi * min(e, cfg.epochs) / cfg.epochs)))
+    else:
+        raise ValueError(f"unknown optimizer '{cfg.optimizer}'; choose adam or sgd")
+    return opt, sched
+
+
+def _quick_val_error(model, data: Dataset, limit: int = 60000) -> float:
+    """Streaming MAE (N) on the start of the validation block: cheap enough for every epoch."""
+    x, _ = data.normalise()
+    a, b = data.validation[0]
+    b = min(b, a + limit)
+    pred = denormalise(predict_streaming(model, x[a:b]), data.norm)[WARMUP:]
+    return float(np.abs(pred - data.tension[a + WARMUP:b]).mean())
+
+
+def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, progress: bool = True,
+          on_epoch: Callable[[int, float, float], None] | None = None, max_seconds: float | None = None) -> dict:
+    """Train, checkpoint every epoch to OUT.ckpt, write the model file OUT (.pt); returns its contents."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    if out.suffix != ".pt":
+        out = out.with_suffix(".pt")
+    ckpt_path = out.with_suffix(".ckpt")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq)
+    opt, sched = _optimizer(cfg, model)
+    history: list[dict] = []
+    start_epoch, elapsed = 0, 0.0
+    if resume and ckpt_path.exists():
+        ck = torch.load(ckpt_path, weights_only=False)
+        if ck["config"] != asdict(cfg) or ck["data"] != data.identity["sha256"]:
+            raise DataError(f"checkpoint '{ckpt_path}' was made with another configuration or recording")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        start_epoch, history, elapsed = ck["epoch"], ck["history"], ck["elapsed"]
+        torch.set_rng_state(ck["torch_rng"])
+    x, y = data.normalise()
+    rng = np.random.default_rng([cfg.seed, 1])
+    for _ in range(start_epoch):
+        rng.integers(0, cfg.seq)  # replay the offsets already used, for determinism across resumes
+    context = 0 if model.recurrent else model.receptive - 1
+    bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=f"{cfg.arch}-{cfg.hidden}", disable=not progress,
+               dynamic_ncols=True)
+    began = time.perf_counter() - elapsed
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        offset = int(rng.integers(0, cfg.seq)) + context
+        xs, ys = _streams(data, x, y, cfg.batch, cfg.seq, offset)
+        state = None
+        losses = []
+        for k in range(0, xs.shape[1], cfg.seq):
+            if model.recurrent:
+                pred, state = model(xs[:, k:k + cfg.seq], state)
+                state = tuple(s.detach() for s in state) if isinstance(state, tuple) else state.detach()
+                target = ys[:, k:k + cfg.seq]
+                if k == 0:  # the first steps from zero state are start-up, not what is learned
+                    pred, target = pred[:, WARMUP // 4:], target[:, WARMUP // 4:]
+            else:
+                lo = max(0, k - context)
+                pred = model(xs[:, lo:k + cfg.seq])[0][:, k - lo:]
+                target = ys[:, k:k + cfg.seq]
+            loss = torch.mean((pred - target) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            losses.append(float(loss.detach()))
+        sched.step()
+        val = _quick_val_error(model, data)
+        elapsed = time.perf_counter() - began
+        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_mae_N": val, "seconds": elapsed})
+        bar.set_postfix(loss=f"{np.mean(losses):.4f}", val=f"{val:.3f} N")
+        bar.update(1)
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                    "epoch": epoch + 1, "history": history, "elapsed": elapsed, "config": asdict(cfg),
+                    "data": data.identity["sha256"], "torch_rng": torch.get_rng_state()}, ckpt_path)
+        if on_epoch:
+            on_epoch(epoch + 1, val, elapsed)
+        if max_seconds is not None and elapsed > max_seconds:
+            break
+    bar.close()
+    window = cfg.seq if cfg.arch != "mlp" else 1
+    result = evaluate(model, data, window)
+    lam = [DEADBAND_FACTOR * e for e in result["streaming"]["mae_N_per_cable"]]
+    file = {
+        "format": MODEL_FORMAT, "arch": cfg.arch, "hidden": cfg.hidden, "seq": cfg.seq,
+        "state_dict": model.state_dict(), "norm": data.norm, "config": asdict(cfg), "data": data.identity,
+        "robot_config": data.robot_config, "validation": result, "deadband_N": lam,
+        "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history,
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(file, out)
+    ckpt_path.unlink(missing_ok=True)
+    return file
+
+
+def load_model(path: str | Path):
+    """(model, file dict) from a model file written by `train`."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"model file '{path}' does not exist")
+    try:
+        file = torch.load(path, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means the same to the user
+        raise DataError(f"'{path}' is not a model file: {exc}") from None
+    if not isinstance(file, dict) or file.get("format") != MODEL_FORMAT:
+        raise DataError(f"'{path}' is not a {MODEL_FORMAT} model file")
+    model = Mdl.build(file["arch"], file["hidden"], file["seq"])
+    model.load_state_dict(file["state_dict"])
+    model.eval()
+    return model, file
+
+
+def check_same_robot(file: dict, data: Dataset) -> None:
+    if file.get("robot_config") is not None and data.robot_config is not None and file["robot_config"] != data.robot_config:
+        a = json.dumps(file["robot_config"], sort_keys=True)
+        b = json.dumps(data.robot_config, sort_keys=True)
+        diff = [k for k in file["robot_config"] if file["robot_config"].get(k) != data.robot_config.get(k)]
+        raise DataError(f"the model was trained for another robot configuration (sections differ: "
+                        f"{', '.join(diff) or 'layout'}); retrain it on this robot's data" if a != b else "")

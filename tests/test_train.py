@@ -1,0 +1,201 @@
+"""Training tension predictors: model files, determinism and resume, errors, bad input, ONNX parity, compare."""
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from host.cli import main, simulator_factory
+from host.collect import collect
+from host.compare import run_compare
+from host.export_onnx import export, parity
+from host.models import build
+from host.recording import FORMAT, SCHEMA, RecordingWriter, prepare_directory
+from host.sim import SimulatedRobot, load_config
+from host.surface import TensionBand
+from host.train import DEADBAND_FACTOR, DataError, TrainConfig, load_dataset, load_model, train
+
+TINY = dict(arch="lstm", hidden=8, seq=50, epochs=3, batch=8)
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train") / "rec"
+    collect(root, simulator_factory(load_config()), 240.0, TensionBand(5.0, 40.0), seed=2, progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def data(rec):
+    return load_dataset(rec)
+
+
+def test_split_and_normalisation(data):
+    n = data.identity["rows"]
+    assert n == 24_000
+    (a, b), = data.train
+    (c, d), = data.validation
+    assert a == 0 and d == n and c - b == 200 and c == pytest.approx(0.8 * n, abs=1)
+    x, y = data.normalise()
+    assert np.allclose(x[a:b].mean(0), 0, atol=1e-4) and np.allclose(y[a:b].std(0), 1, atol=1e-3)
+
+
+def test_model_file_is_self_describing(data, tmp_path):
+    file = train(TrainConfig(**TINY), data, tmp_path / "m", progress=False)
+    saved = torch.load(tmp_path / "m.pt", weights_only=False)
+    for key in ("norm", "config", "data", "validation", "deadband_N", "robot_config", "state_dict"):
+        assert key in saved
+    assert saved["data"]["sha256"] == data.identity["sha256"]
+    v = file["validation"]
+    assert v["streaming"]["mae_kg"] == pytest.approx(v["streaming"]["mae_N"] / 9.80665)
+    assert file["deadband_N"] == pytest.approx([DEADBAND_FACTOR * e for e in v["streaming"]["mae_N_per_cable"]])
+    assert not (tmp_path / "m.ckpt").exists()
+    model, loaded = load_model(tmp_path / "m.pt")
+    assert loaded["config"]["hidden"] == 8
+
+
+def test_training_reduces_error_and_is_deterministic(data, tmp_path):
+    a = train(TrainConfig(**TINY), data, tmp_path / "a", progress=False)
+    b = train(TrainConfig(**TINY), data, tmp_path / "b", progress=False)
+    for k in a["state_dict"]:
+        assert torch.equal(a["state_dict"][k], b["state_dict"][k])
+    hist = [h["val_mae_N"] for h in a["history"]]
+    assert hist[-1] < hist[0]
+
+
+def test_resume_after_a_crash_matches_an_uninterrupted_run(data, tmp_path):
+    cfg = TrainConfig(**{**TINY, "epochs": 4})
+    whole = train(cfg, data, tmp_path / "whole", progress=False)
+
+    class Crash(Exception):
+        pass
+
+    def crash(epoch, val, seconds):
+        if epoch == 2:
+            raise Crash
+
+    with pytest.raises(Crash):
+        train(cfg, data, tmp_path / "cut", progress=False, on_epoch=crash)
+    assert (tmp_path / "cut.ckpt").exists()
+    resumed = train(cfg, data, tmp_path / "cut", resume=True, progress=False)
+    for k in whole["state_dict"]:
+        assert torch.equal(whole["state_dict"][k], resumed["state_dict"][k])
+    assert [h["epoch"] for h in resumed["history"]] == [1, 2, 3, 4]
+
+
+def test_windowed_and_streaming_agree_for_finite_memory_models(data, tmp_path):
+    file = train(TrainConfig(arch="window-mlp", hidden=64, seq=40, epochs=1, batch=8), data, tmp_path / "w",
+                 progress=False)
+    v = file["validation"]
+    assert v["windowed"]["mae_N"] == pytest.approx(v["streaming_subsample"]["mae_N"], rel=1e-5)
+
+
+def test_onnx_matches_pytorch(data, tmp_path):
+    file = train(TrainConfig(**{**TINY, "epochs": 1}), data, tmp_path / "m", progress=False)
+    model, file = load_model(tmp_path / "m.pt")
+    path = export(model, file, tmp_path / "m.onnx")
+    a, _ = data.validation[0]
+    assert parity(model, file, path, data.commands[a:a + 500]) <= 1e-4
+
+
+def test_compare_writes_rows_and_the_noise_floor(data, tmp_path):
+    result = run_compare(data, tmp_path, epochs_scale=0.03, only=["current command", "LSTM-32 (seq 100)"],
+                         progress=False)
+    names = [r["name"] for r in result["rows"]]
+    assert names == ["LSTM-32", "MLP, current command only"]
+    for r in result["rows"]:
+        assert r["mae_kg"] == pytest.approx(r["mae_N"] / 9.80665) and r["parameters"] > 0
+    floor = result["noise_floor"]
+    assert 0 < floor["mae_N"] < 0.5
+
+
+def test_noise_floor_matches_a_noise_free_twin(default_config):
+    cfg = default_config.with_overrides({"sensor.drift_time": (1.0, "s")})  # fast drift: a short run samples it
+    quiet = cfg.with_overrides({"sensor.noise": (0.0, ""), "sensor.drift": (0.0, "")})
+    noisy, clean = SimulatedRobot(cfg, seed=5), SimulatedRobot(quiet, seed=5)
+    rng = np.random.default_rng(0)
+    cmd = noisy.home_cables() + np.cumsum(rng.normal(0, 0.03, (20000, 3)), axis=0).clip(-2, 4)
+    diff = noisy.step(cmd).tension - clean.step(cmd).tension
+    assert np.abs(diff).mean() == pytest.approx(noisy.noise_floor()["mae_N"], rel=0.15)
+
+
+def make_recording(root, commands, tension):
+    prepare_directory(root, resume=False, overwrite=False)
+    w = RecordingWriter(root, 100.0)
+    w.write_meta({"format": FORMAT, "rate_hz": 100.0, "band": [5, 40], "runs": [{"run": 0}], "seed": 0})
+    n = len(commands)
+    cols = {name: np.zeros(n) for name in SCHEMA.names}
+    cols.update(t=np.arange(n) / 100.0, run=np.zeros(n, np.int16), segment=np.zeros(n, np.int32),
+                sleeping=np.zeros(n, bool), band_violation=np.zeros(n, bool))
+    for i in range(3):
+        cols[f"command_{i + 1}"] = commands[:, i]
+        cols[f"tension_{i + 1}"] = tension[:, i]
+    if n:
+        w.append(cols)
+    w.close()
+
+
+def test_bad_recordings_are_clear_errors(tmp_path):
+    make_recording(tmp_path / "empty", np.zeros((0, 3)), np.zeros((0, 3)))
+    with pytest.raises(DataError, match="empty"):
+        load_dataset(tmp_path / "empty")
+    make_recording(tmp_path / "short", np.ones((500, 3)), np.ones((500, 3)))
+    with pytest.raises(DataError, match="at least"):
+        load_dataset(tmp_path / "short")
+    tension = np.ones((6000, 3))
+    tension[1234, 2] = np.nan
+    make_recording(tmp_path / "nan", np.ones((6000, 3)), tension)
+    with pytest.raises(DataError, match="NaN.*row 1234"):
+        load_dataset(tmp_path / "nan")
+    make_recording(tmp_path / "two", np.ones((6000, 3)), np.ones((6000, 3)))
+    part = next((tmp_path / "two").glob("part-*.parquet"))
+    table = pq.read_table(part)
+    pq.write_table(table.drop(["tension_3", "command_3"]), part)  # a two-cable recording
+    with pytest.raises(DataError, match="tension_3"):
+        load_dataset(tmp_path / "two")
+
+
+def test_model_for_another_robot_is_refused(data, rec, tmp_path, capsys):
+    train(TrainConfig(**{**TINY, "epochs": 1}), data, tmp_path / "m", progress=False)
+    other_cfg = tmp_path / "stiffer.toml"
+    other_cfg.write_text('[backbone]\nbending_stiffness = { value = 4.0e4, unit = "N*mm**2" }\n')
+    other = tmp_path / "other"
+    assert main(["collect", "--out", str(other), "--minutes", "1", "--quiet", "--robot-config", str(other_cfg)]) == 0
+    capsys.readouterr()
+    rc = main(["plot", "predictions", str(tmp_path / "m.pt"), str(other), "--out", str(tmp_path / "p.png")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "another robot configuration" in err and "backbone" in err
+    assert main(["plot", "predictions", str(tmp_path / "m.pt"), str(rec), "--out", str(tmp_path / "p.png")]) == 0
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+    assert "span_errors" in json.loads((tmp_path / "p.json").read_text())
+
+
+def test_train_cli_bad_input(tmp_path, capsys):
+    rc = main(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "m")])
+    assert rc == 2 and "not a directory" in capsys.readouterr().err
+    rc = main(["plot", "predictions", str(tmp_path / "nope.pt"), str(tmp_path), "--out", str(tmp_path / "p.png")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_every_arch_builds_and_is_causal():
+    for arch, hidden, seq in (("lstm", 8, 20), ("gru", 8, 20), ("cnn", 4, 10), ("window-mlp", 8, 12), ("mlp", 8, 1)):
+        m = build(arch, hidden, seq).eval()
+        x = torch.randn(1, 80, 3)
+        y2 = x.clone()
+        y2[:, 60:] += 5.0  # change the future
+        with torch.no_grad():
+            a, b = m(x)[0], m(y2)[0]
+        assert torch.equal(a[:, :60], b[:, :60]), arch  # outputs never depend on later commands
+
+
+def test_bench_train_reports_the_ratio_to_a_long_run(data, rec, tmp_path):
+    from host.bench import bench_train
+
+    train(TrainConfig(**{**TINY, "epochs": 2}), data, tmp_path / "long", progress=False)
+    train(TrainConfig(**{**TINY, "epochs": 1}), data, tmp_path / "short", progress=False)
+    result = bench_train(rec, tmp_path / "long.pt", candidate_path=tmp_path / "short.pt")
+    assert result["ratio_to_long_run"] == pytest.approx(result["final_val_mae_N"] / result["long_run_val_mae_N"])
+    assert result["epochs"] == 1 and result["long_run_epochs"] == 2
