@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -199,3 +198,9 @@ def test_bench_train_reports_the_ratio_to_a_long_run(data, rec, tmp_path):
     result = bench_train(rec, tmp_path / "long.pt", candidate_path=tmp_path / "short.pt")
     assert result["ratio_to_long_run"] == pytest.approx(result["final_val_mae_N"] / result["long_run_val_mae_N"])
     assert result["epochs"] == 1 and result["long_run_epochs"] == 2
+
+
+def test_the_papers_sgd_recipe_is_available(data, tmp_path):
+    file = train(TrainConfig(**{**TINY, "epochs": 1, "optimizer": "sgd"}), data, tmp_path / "sgd", progress=False)
+    assert file["config"]["optimizer"] == "sgd" and TrainConfig(optimizer="sgd").learning_rate() == 0.005
+    assert np.isfinite(file["validation"]["streaming"]["mae_N"])
