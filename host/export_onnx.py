@@ -12,14 +12,18 @@ from torch import nn
 from host.train import denormalise, predict_streaming
 
 
-class StreamingStep(nn.Module):
-    """One control tick of a recurrent predictor: command (1, 3) mm and state in, tension (1, 3) N and state out."""
+class _WithUnits(nn.Module):
+    """Wraps a model with its normalisation, so the exported graph takes millimetres and gives newtons."""
 
     def __init__(self, model, norm: dict):
         super().__init__()
         self.model = model
         for name in ("command_mean", "command_std", "tension_mean", "tension_std"):
             self.register_buffer(name, torch.tensor(norm[name], dtype=torch.float32))
+
+
+class StreamingStep(_WithUnits):
+    """One control tick of a recurrent predictor: command (1, 3) mm and state in, tension (1, 3) N and state out."""
 
     def forward(self, command, h, c):
         x = ((command - self.command_mean) / self.command_std)[:, None, :]
@@ -31,14 +35,8 @@ class StreamingStep(nn.Module):
         return y, h, c
 
 
-class WindowStep(nn.Module):
+class WindowStep(_WithUnits):
     """A finite-memory predictor: the last `receptive` commands (1, R, 3) mm in, tension (1, 3) N out."""
-
-    def __init__(self, model, norm: dict):
-        super().__init__()
-        self.model = model
-        for name in ("command_mean", "command_std", "tension_mean", "tension_std"):
-            self.register_buffer(name, torch.tensor(norm[name], dtype=torch.float32))
 
     def forward(self, commands):
         x = (commands - self.command_mean) / self.command_std
