@@ -56,25 +56,29 @@ class CausalPredictor(nn.Module):
 
 
 class CNNPredictor(CausalPredictor):
-    """Paper Sec. V-B: 3 conv layers of kernel k with ReLU, max-pool over the last `window` steps, FC-32, 3 outputs.
+    """Paper Sec. V-B: 3 conv layers of kernel k with ReLU, a max-pool, then FC-32 on the pooled feature map, 3 outputs.
 
-    Convolutions are causal (left padding), so the network slides over a sequence; the max-pool is a
-    sliding maximum over the window. 16 channels keep training on a CPU within minutes.
+    Written to slide over a sequence: the convolutions are causal (left padding); the max-pool of width 2 and
+    stride 2 followed by a fully connected layer over the flattened window is the same as a sliding pairwise
+    maximum and a causal convolution of dilation 2 spanning the window. 16 channels keep CPU training at minutes.
     """
 
     def __init__(self, window: int = 200, kernel: int = 32, channels: int = 16):
         super().__init__()
         self.window, self.kernel = window, kernel
         self.convs = nn.ModuleList(nn.Conv1d(3 if i == 0 else channels, channels, kernel) for i in range(3))
-        self.head = _head(channels)
-        self.receptive = 3 * (kernel - 1) + window
+        self.taps = (window + 1) // 2
+        self.fc = nn.Conv1d(channels, HEAD_UNITS, self.taps, dilation=2)
+        self.out = nn.Linear(HEAD_UNITS, 3)
+        self.receptive = 3 * (kernel - 1) + 2 * self.taps
 
     def sequence(self, x: torch.Tensor) -> torch.Tensor:
         h = x.transpose(1, 2)
         for conv in self.convs:
             h = torch.relu(conv(F.pad(h, (self.kernel - 1, 0))))
-        h = F.max_pool1d(F.pad(h, (self.window - 1, 0), value=-1e9), self.window, stride=1)
-        return self.head(h.transpose(1, 2))
+        pooled = torch.maximum(h, F.pad(h, (1, 0))[..., :-1])
+        z = torch.relu(self.fc(F.pad(pooled, (2 * (self.taps - 1), 0))))
+        return self.out(z.transpose(1, 2))
 
 
 class WindowMLP(CausalPredictor):
