@@ -327,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--arch", choices=("lstm", "gru", "cnn", "mlp", "window-mlp"), default="lstm")
     tr.add_argument("--hidden", type=_positive(int), default=64, help="LSTM/GRU units, or CNN kernel size")
     tr.add_argument("--seq", type=_positive(int), default=200, help="TBPTT chunk / window length in ticks")
-    tr.add_argument("--epochs", type=_positive(int), default=60)
+    tr.add_argument("--epochs", type=_positive(int), default=90)
     tr.add_argument("--batch", type=_positive(int), default=64, help="parallel streams")
     tr.add_argument("--optimizer", choices=("adam", "sgd"), default="adam",
                     help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
@@ -388,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
     btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")
-    btr.add_argument("--epochs", type=_positive(int), default=60)
+    btr.add_argument("--epochs", type=_positive(int), default=90)
     btr.add_argument("--candidate", help="an already trained default-recipe model file instead of training one")
     btr.add_argument("--threads", type=int, default=0)
     btr.add_argument("--json", metavar="PATH")
