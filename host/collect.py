@@ -15,7 +15,7 @@ import numpy as np
 import host
 from host import motion as M
 from host.plant import Plant, PlantSamples
-from host.recording import FORMAT, RecordingError, RecordingWriter, open_recording, prepare_directory, seal_journal
+from host.recording import CABLE_FIELDS, FORMAT, RecordingError, RecordingWriter, open_recording, prepare_directory, seal_journal
 from host.surface import BandError, TensionBand, TensionSurface, xyc_to_cables
 
 SEGMENT_SECONDS = 20.0  # paper: new motion parameters every 20 s
@@ -23,6 +23,7 @@ CHUNK_SECONDS = 0.25  # commands are sent and tensions checked in blocks of this
 EXPLORE_SPEED = 5.0  # mm/s in (x, y, c) while exploring
 EXPLORE_SETTLE = 0.5  # s to hold before reading tensions
 STOP_IF_OUTSIDE = 0.5  # stop (loudly) if more than this fraction of the last 10 s was outside the band
+SLOPE_GUESS = 1.2  # N of least-loaded tension per mm of c: first guess, refined by the explorer's secant steps
 
 
 class CollectionError(Exception):
@@ -53,7 +54,7 @@ class Explorer:
     def __post_init__(self):
         self.home = np.asarray(self.plant.home_cables(), float)
         self.pose = np.zeros(3)  # current commanded (x, y, c)
-        self.slope = 1.2  # N of least-loaded tension per mm of c; refined by secant steps
+        self.slope = SLOPE_GUESS
 
     def _go(self, xyc: np.ndarray) -> PlantSamples:
         distance = float(np.max(np.abs(xyc - self.pose)))
@@ -149,7 +150,7 @@ class Collector:
             correction -= over
         if under > 0:
             correction += under
-        self.dc = 0.98 * self.dc + 0.3 * correction / 1.2  # decays over ~10 s of chunks
+        self.dc = 0.98 * self.dc + 0.3 * correction / SLOPE_GUESS  # decays over ~10 s of chunks
         self.dc = float(np.clip(self.dc, -6.0, 6.0))
         outside = (tension > self.band.high) | (tension < self.band.low)
         if outside.any():
@@ -188,7 +189,7 @@ class Collector:
             outside = np.any((s.tension > self.band.high) | (s.tension < self.band.low), axis=1)
             self._record(s, xyc, sleeping[:n], outside)
             self._back_off(s.tension, self.t0 + s.time[-1])
-            self._watchdog(outside, n)
+            self._watchdog(outside)
             done += n
             if progress:
                 progress(n / self.plant.rate_hz)
@@ -199,7 +200,7 @@ class Collector:
         cols = {"t": self.t0 + s.time, "run": np.full(n, self.run_index, np.int16),
                 "segment": np.full(n, self.segment, np.int32), "sleeping": sleeping.copy(),
                 "x": xyc[:, 0], "y": xyc[:, 1], "c": xyc[:, 2], "band_violation": outside}
-        for name in ("command", "tension", "tension_true", "tension_internal", "tension_external", "cable"):
+        for name in CABLE_FIELDS:
             values = getattr(s, name)
             for i in range(3):
                 cols[f"{name}_{i + 1}"] = values[:, i]
@@ -207,7 +208,7 @@ class Collector:
         self.stats.ticks += n
         self.stats.outside_ticks += int(outside.sum())
 
-    def _watchdog(self, outside: np.ndarray, n: int) -> None:
+    def _watchdog(self, outside: np.ndarray) -> None:
         self.recent_outside.append(float(outside.mean()))
         window = max(1, int(10.0 / CHUNK_SECONDS))
         if len(self.recent_outside) > window:

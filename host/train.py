@@ -9,7 +9,6 @@ inputs of their receptive field before each chunk as context.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -334,9 +333,10 @@ def load_model(path: str | Path):
 
 
 def check_same_robot(file: dict, data: Dataset) -> None:
-    if file.get("robot_config") is not None and data.robot_config is not None and file["robot_config"] != data.robot_config:
-        a = json.dumps(file["robot_config"], sort_keys=True)
-        b = json.dumps(data.robot_config, sort_keys=True)
-        diff = [k for k in file["robot_config"] if file["robot_config"].get(k) != data.robot_config.get(k)]
-        raise DataError(f"the model was trained for another robot configuration (sections differ: "
-                        f"{', '.join(diff) or 'layout'}); retrain it on this robot's data" if a != b else "")
+    """Refuse to use a model on a recording of a robot configured differently from the one it learned."""
+    mine, theirs = file.get("robot_config"), data.robot_config
+    if mine is None or theirs is None or mine == theirs:
+        return
+    sections = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    raise DataError(f"the model was trained for another robot configuration (sections differ: {', '.join(sections)}); "
+                    "retrain it on this robot's data")
