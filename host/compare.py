@@ -20,6 +20,8 @@ class Row:
     source: str  # "paper" or "added"
 
 
+COMPARE_BATCH = 64  # streams per batch; the README's table was made with it
+
 ROWS = (
     Row("LSTM-32", "lstm", 32, 100, 40, "paper"), Row("LSTM-32", "lstm", 32, 200, 40, "paper"),
     Row("LSTM-64", "lstm", 64, 100, 40, "paper"), Row("LSTM-64", "lstm", 64, 200, 40, "paper"),
@@ -51,7 +53,7 @@ def run_compare(data: Dataset, workdir: Path, epochs_scale: float = 1.0, only: l
         if only and not any(o.lower() in label.lower() for o in only):
             continue
         cfg = TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=max(1, round(row.epochs * epochs_scale)),
-                          seed=seed, threads=threads)
+                          batch=COMPARE_BATCH, seed=seed, threads=threads)
         started = time.perf_counter()
         file = train(cfg, data, workdir / f"{row.arch}-{row.hidden}-{row.seq}", progress=progress)
         v = file["validation"]
