@@ -37,8 +37,8 @@ class TrainConfig:
     arch: str = "lstm"
     hidden: int = 64
     seq: int = 200
-    epochs: int = 120
-    batch: int = 32
+    epochs: int = 110
+    batch: int = 16
     optimizer: str = "adam"  # or "sgd": the paper's SGD, momentum 0.9, lr 0.005
     lr: float | None = None  # default 3e-3 for adam (cosine decay to 3%), 0.005 for sgd (constant)
     seed: int = 0
