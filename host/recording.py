@@ -20,7 +20,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -239,6 +239,7 @@ class Recording:
     journal_rows: int
     journal_clean: bool
     damage: list[str]
+    _table: pa.Table | None = field(default=None, repr=False, compare=False)
 
     @property
     def segments(self) -> list[dict]:
@@ -249,6 +250,12 @@ class Recording:
         return read_jsonl(self.root / EVENTS)
 
     def table(self) -> pa.Table:
+        """Every row of the parts and the journal, read once per opened recording (a snapshot)."""
+        if self._table is None:
+            self._table = self._read_table()
+        return self._table
+
+    def _read_table(self) -> pa.Table:
         tables = []
         for path in self.parts:
             try:
@@ -270,10 +277,10 @@ class Recording:
         table = self.table()
         return {name: table.column(name).to_numpy() for name in names}
 
-    def cable_array(self, field: str) -> np.ndarray:
+    def cable_array(self, name: str) -> np.ndarray:
         """(n, 3) array of one per-cable field, e.g. 'command' or 'tension'."""
         table = self.table()
-        return np.column_stack([table.column(f"{field}_{i}").to_numpy() for i in (1, 2, 3)])
+        return np.column_stack([table.column(f"{name}_{i}").to_numpy() for i in (1, 2, 3)])
 
 
 def open_recording(root: str | Path) -> Recording:
