@@ -189,7 +189,9 @@ def cmd_train(args) -> int:
     from host.train import DataError, TrainConfig, load_dataset, train
 
     cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
-                      optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads)
+                      optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema)
+    if not 0.0 <= args.ema < 1.0:
+        raise UserError(f"--ema must be in [0, 1), got {args.ema}")
     out = Path(args.out)
     _writable_dir(out.parent if str(out.parent) else Path("."))
     try:
@@ -268,6 +270,23 @@ def cmd_export_onnx(args) -> int:
     return 0
 
 
+def cmd_export_weights(args) -> int:
+    from host.export_weights import export
+
+    _writable_dir(Path(args.out))
+    summary = export(args.model, args.out, args.data, evaluate=not args.no_eval)
+    print(f"LSTM-{summary['hidden']} -> {args.out}: weights.bin ({summary['blob_bytes']} bytes, sha256 "
+          f"{summary['blob_sha256']}), default_weights.h, weights.json; cell Q{31 - summary['cell_frac']}."
+          f"{summary['cell_frac']}, deadband {summary['deadband_mN']} mN")
+    qr = summary.get("quantization")
+    if qr:
+        peer = qr.get("peer_over_float")
+        print(f"validation MAE over {qr['points']} points: float {qr['float']['mae_N']:.4f} N, fixed point "
+              f"{qr['fixed']['mae_N']:.4f} N ({qr['fixed_over_float']:.4f}x)"
+              + (f", PyTorch dynamic int8 {qr['peer_torch_dynamic_int8']['mae_N']:.4f} N ({peer:.4f}x)" if peer else ""))
+    return 0
+
+
 def cmd_bench_train(args) -> int:
     from host.bench import TRAIN_TABLE, bench_train, print_table, write_json
     from host.train import DataError
@@ -334,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--lr", type=_positive(float), default=None)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    tr.add_argument("--ema", type=float, default=0.0, help="keep an exponential moving average of the weights with "
+                    "this decay per update, and save it (0: off)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt")
     tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added)")
     tr.add_argument("--quiet", action="store_true")
@@ -364,6 +385,15 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--data", help="recording whose validation block is used for the parity check")
     ex.add_argument("--check-ticks", type=_positive(int), default=2000)
     ex.set_defaults(func=cmd_export_onnx)
+
+    ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
+    ew.add_argument("model")
+    ew.add_argument("--out", default=str(Path("firmware") / "weights"),
+                    help="directory for weights.bin, default_weights.h, weights.json (default: the compiled-in "
+                         "firmware/weights)")
+    ew.add_argument("--data", help="recording to calibrate on and to measure the quantization cost with")
+    ew.add_argument("--no-eval", action="store_true", help="skip measuring the quantization cost")
+    ew.set_defaults(func=cmd_export_weights)
 
     data = sub.add_parser("data", help="inspect recordings").add_subparsers(dest="data_command", required=True)
     info = data.add_parser("info", help="summarise a recording: duration, ranges, band violations, parts, damage")

@@ -44,6 +44,7 @@ class TrainConfig:
     seed: int = 0
     train_fraction: float = 0.8
     threads: int = 0  # 0: torch's default
+    ema: float = 0.0  # decay of an exponential moving average of the weights, per update (0: off)
 
     def learning_rate(self) -> float:
         if self.lr is not None:
@@ -244,6 +245,10 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     torch.manual_seed(cfg.seed)
     model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq)
     opt, sched = _optimizer(cfg, model)
+    averaged = None
+    if cfg.ema:
+        from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+        averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True)
     history: list[dict] = []
     start_epoch, elapsed = 0, 0.0
     if resume and ckpt_path.exists():
@@ -253,6 +258,8 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
+        if averaged is not None:
+            averaged.load_state_dict(ck["averaged"])
         start_epoch, history, elapsed = ck["epoch"], ck["history"], ck["elapsed"]
         torch.set_rng_state(ck["torch_rng"])
     x, y = data.normalise()
@@ -285,21 +292,26 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
+            if averaged is not None:
+                averaged.update_parameters(model)
             losses.append(float(loss.detach()))
         sched.step()
-        val = _quick_val_error(model, data)
+        val = _quick_val_error(model if averaged is None else averaged.module, data)
         elapsed = time.perf_counter() - began
         history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_mae_N": val, "seconds": elapsed})
         bar.set_postfix(loss=f"{np.mean(losses):.4f}", val=f"{val:.3f} N")
         bar.update(1)
         torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                     "epoch": epoch + 1, "history": history, "elapsed": elapsed, "config": asdict(cfg),
-                    "data": data.identity["sha256"], "torch_rng": torch.get_rng_state()}, ckpt_path)
+                    "data": data.identity["sha256"], "torch_rng": torch.get_rng_state(),
+                    "averaged": None if averaged is None else averaged.state_dict()}, ckpt_path)
         if on_epoch:
             on_epoch(epoch + 1, val, elapsed)
         if max_seconds is not None and elapsed > max_seconds:
             break
     bar.close()
+    if averaged is not None:
+        model = averaged.module
     window = cfg.seq if cfg.arch != "mlp" else 1
     result = evaluate(model, data, window)
     lam = [DEADBAND_FACTOR * e for e in result["streaming"]["mae_N_per_cable"]]

@@ -8,6 +8,7 @@ need_apt=()
 command -v python3 >/dev/null || need_apt+=(python3)
 python3 -c "import venv, ensurepip" 2>/dev/null || need_apt+=(python3-venv)
 command -v gcc >/dev/null || need_apt+=(gcc)  # Numba needs none, but sdists among the dependencies may
+command -v g++ >/dev/null || need_apt+=(g++)  # the native firmware build
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq
@@ -22,4 +23,6 @@ fi
 # Exact pin: a loose torch requirement resolves to a multi-GB CUDA build; 2.13.0 is the CPU wheel.
 .venv/bin/python -m pip install -q "torch==2.13.0"
 .venv/bin/python -m pip install -q -e ".[dev]"
+# PlatformIO's registry may be unreachable (it is on the project machines): seed what `pio run -e native` needs.
+.venv/bin/python tools/pio_offline.py
 touch .venv/.installed

@@ -1,0 +1,46 @@
+// The paper's deadband law (eq. 8) on each cable, integrated to a command with rate and travel limits.
+#pragma once
+
+#include <stdint.h>
+
+#include "fixed.h"
+
+namespace tc {
+
+struct DeadbandParams {
+    int32_t lambda_mN[kInputs];  // deadband half-width per cable, >= 0
+    int32_t gain_q16;            // beta as nm per tick per mN, Q16
+    int32_t max_step_nm;         // rate limit: largest move per tick
+    int32_t q_min_nm;            // travel limits of the command
+    int32_t q_max_nm;
+};
+
+// Keeps a compliance offset on top of a setpoint: inside +-lambda it holds; outside it moves by
+// -beta (F_ext - lambda sign F_ext) per tick, so a pull on a cable lets that cable out.
+class DeadbandController {
+public:
+    void reset() {
+        for (int k = 0; k < kInputs; ++k) offset_nm_[k] = 0;
+    }
+
+    void step(const DeadbandParams& p, const int32_t setpoint_nm[kInputs], const int32_t f_ext_mN[kInputs],
+              int32_t command_nm[kInputs]) {
+        for (int k = 0; k < kInputs; ++k) {
+            const int64_t e = clamp64(f_ext_mN[k], -kExcessLimit_mN, kExcessLimit_mN);
+            const int64_t lam = p.lambda_mN[k];
+            const int64_t excess = e > lam ? e - lam : e < -lam ? e + lam : 0;
+            const int64_t move = clamp64(round_shift(-excess * p.gain_q16, kControlGainFrac), -int64_t(p.max_step_nm),
+                                         p.max_step_nm);
+            const int64_t command = clamp64(int64_t(setpoint_nm[k]) + offset_nm_[k] + move, p.q_min_nm, p.q_max_nm);
+            command_nm[k] = int32_t(command);
+            offset_nm_[k] = sat32(command - setpoint_nm[k]);
+        }
+    }
+
+    const int32_t* offset_nm() const { return offset_nm_; }
+
+private:
+    int32_t offset_nm_[kInputs] = {0, 0, 0};
+};
+
+}  // namespace tc

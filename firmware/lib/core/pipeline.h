@@ -1,0 +1,74 @@
+// One control tick of active compliance: filtered tensions, F_int from the LSTM, F_ext = F_meas - F_int, deadband.
+#pragma once
+
+#include <stdint.h>
+
+#include "deadband.h"
+#include "filter.h"
+#include "lstm.h"
+
+namespace tc {
+
+struct TickOutput {
+    int32_t tension_mN[kInputs];  // measured, calibrated
+    int32_t f_int_mN[kInputs];    // predicted unloaded tension for the command applied this tick
+    int32_t f_ext_mN[kInputs];    // measured minus predicted
+    int32_t command_nm[kInputs];  // the command for the next tick
+};
+
+template <int H>
+class CompliancePipeline {
+public:
+    void bind(const uint8_t* blob, const BlobInfo& info) { model_.bind(blob, info); }
+
+    void reset(const Calibration& cal, const DeadbandParams& control, const int32_t first_setpoint_nm[kInputs]) {
+        cal_ = cal;
+        control_ = control;
+        model_.reset();
+        controller_.reset();
+        primed_ = false;
+        for (int k = 0; k < kInputs; ++k)
+            command_nm_[k] = int32_t(clamp64(first_setpoint_nm[k], control.q_min_nm, control.q_max_nm));
+    }
+
+    // every 20 kHz ADC sample
+    void sample(const uint16_t raw[kInputs]) {
+        if (!primed_) {
+            filter_.prime(raw);
+            primed_ = true;
+        }
+        filter_.sample(raw);
+    }
+
+    // every control tick; compliant: the deadband controller adds its offset, else the setpoint is followed
+    void tick(const int32_t setpoint_nm[kInputs], bool compliant, TickOutput* out) {
+        model_.step(command_nm_, out->f_int_mN);
+        for (int k = 0; k < kInputs; ++k) {
+            out->tension_mN[k] = cal_.tension_mN(k, filter_.state(k));
+            out->f_ext_mN[k] = sat32(int64_t(out->tension_mN[k]) - out->f_int_mN[k]);
+        }
+        if (compliant) {
+            controller_.step(control_, setpoint_nm, out->f_ext_mN, command_nm_);
+        } else {
+            controller_.reset();
+            for (int k = 0; k < kInputs; ++k)
+                command_nm_[k] = int32_t(clamp64(setpoint_nm[k], control_.q_min_nm, control_.q_max_nm));
+        }
+        for (int k = 0; k < kInputs; ++k) out->command_nm[k] = command_nm_[k];
+    }
+
+    Calibration& calibration() { return cal_; }
+    DeadbandParams& control() { return control_; }
+    const TensionModel<H>& model() const { return model_; }
+
+private:
+    TensionFilter filter_;
+    Calibration cal_ = {};
+    DeadbandParams control_ = {};
+    TensionModel<H> model_;
+    DeadbandController controller_;
+    int32_t command_nm_[kInputs] = {0, 0, 0};
+    bool primed_ = false;
+};
+
+}  // namespace tc

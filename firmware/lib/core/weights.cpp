@@ -1,0 +1,73 @@
+// Weight blob validation and CRC-32.
+#include "weights.h"
+
+namespace tc {
+
+const char* blob_status_text(BlobStatus status) {
+    switch (status) {
+        case BlobStatus::ok: return "ok";
+        case BlobStatus::too_short: return "weight blob too short";
+        case BlobStatus::bad_magic: return "not a weight blob (bad magic)";
+        case BlobStatus::bad_version: return "weight blob format version not readable by this build";
+        case BlobStatus::bad_header: return "weight blob header size unexpected";
+        case BlobStatus::unsupported_shape: return "unsupported model shape (supported: LSTM-32/64, 3 inputs, FC-32, 3 outputs)";
+        case BlobStatus::format_mismatch: return "weight blob made for other activation tables or number formats";
+        case BlobStatus::bad_formats: return "weight blob has invalid cell or head formats";
+        case BlobStatus::bad_length: return "weight blob length does not match its model shape";
+        case BlobStatus::bad_crc: return "weight blob CRC mismatch";
+        case BlobStatus::misaligned: return "weight blob not 8-byte aligned in memory";
+    }
+    return "unknown weight blob error";
+}
+
+uint32_t crc32(const uint8_t* data, size_t len, uint32_t crc) {
+    crc = ~crc;
+    for (size_t i = 0; i < len; ++i) {
+        crc ^= data[i];
+        for (int b = 0; b < 8; ++b) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return ~crc;
+}
+
+
+BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
+    if (len < kBlobHeaderBytes + 4) return BlobStatus::too_short;
+    for (int k = 0; k < 4; ++k)
+        if (blob[kHeader_magic + k] != uint8_t(kBlobMagic[k])) return BlobStatus::bad_magic;
+    if (read_u16(blob + kHeader_format_version) != kBlobFormatVersion) return BlobStatus::bad_version;
+    if (read_u16(blob + kHeader_header_bytes) != kBlobHeaderBytes) return BlobStatus::bad_header;
+    const int hidden = read_u16(blob + kHeader_hidden);
+    if (blob_total_bytes(hidden) == 0 || read_u16(blob + kHeader_inputs) != kInputs || read_u16(blob + kHeader_head) != kHead ||
+        read_u16(blob + kHeader_outputs) != kOutputs)
+        return BlobStatus::unsupported_shape;
+    if (blob[kHeader_lut_bits] != kLutBits || blob[kHeader_sigmoid_range_log2] != kSigmoidRangeLog2 ||
+        blob[kHeader_tanh_range_log2] != kTanhRangeLog2 || blob[kHeader_z_frac] != kZFrac ||
+        blob[kHeader_x_frac] != kXFrac)
+        return BlobStatus::format_mismatch;
+    const int cell_frac = blob[kHeader_cell_frac];
+    const int head_frac = blob[kHeader_head_frac];
+    if (cell_frac < kCellFracMin || cell_frac > kCellFracMax || head_frac > kQ15) return BlobStatus::bad_formats;
+    if (read_u32(blob + kHeader_payload_bytes) + kBlobHeaderBytes + 4 != blob_total_bytes(hidden) ||
+        len != blob_total_bytes(hidden))
+        return BlobStatus::bad_length;
+    const uint32_t stored = read_u32(blob + len - 4);
+    const uint32_t actual = crc32(blob, len - 4);
+    if (info) {
+        info->stored_crc32 = stored;
+        info->crc32 = actual;
+    }
+    if (stored != actual) return BlobStatus::bad_crc;
+    if (reinterpret_cast<uintptr_t>(blob) % 8 != 0) return BlobStatus::misaligned;
+    if (info) {
+        info->hidden = hidden;
+        info->cell_frac = cell_frac;
+        info->head_frac = head_frac;
+        for (int k = 0; k < 16; ++k) info->model_id[k] = blob[kHeader_model_id + k];
+        for (int k = 0; k < kInputs; ++k)
+            info->lambda_mN[k] = int32_t(read_u32(blob + kHeader_lambda_mN + 4 * k));
+        info->size = len;
+    }
+    return BlobStatus::ok;
+}
+
+}  // namespace tc

@@ -1,0 +1,169 @@
+// Native (host-PC) build of the firmware core: check weight blobs and replay recorded ticks through the pipeline.
+//
+//   program info                       compiled-in default weights
+//   program check BLOB                 validate a weight blob file
+//   program replay BLOB|default IN OUT run a replay file (host/replay.py) through the core, write its outputs
+//
+// Errors are one line on stderr and a non-zero exit. This file may use the C library's file I/O and a heap-free
+// static buffer; the core itself (firmware/lib/core) uses neither.
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "generated/replay_format.h"
+#include "pipeline.h"
+#include "weights.h"
+
+// the compiled-in weights: firmware/weights/default_weights.h, written by `host export-weights`
+#ifndef TC_DEFAULT_WEIGHTS_HEADER
+#define TC_DEFAULT_WEIGHTS_HEADER "default_weights.h"
+#endif
+#include TC_DEFAULT_WEIGHTS_HEADER
+
+namespace {
+
+constexpr size_t kMaxBlob = 1 << 17;
+alignas(8) uint8_t g_blob[kMaxBlob];
+
+int fail(const char* what, const char* detail = nullptr) {
+    if (detail)
+        fprintf(stderr, "error: %s: %s\n", what, detail);
+    else
+        fprintf(stderr, "error: %s\n", what);
+    return 2;
+}
+
+void print_id(const uint8_t id[16]) {
+    for (int k = 0; k < 16; ++k) printf("%02x", id[k]);
+}
+
+// Loads BLOB (a file, or "default" for the compiled-in weights) and checks it; returns its bytes or null.
+const uint8_t* load_blob(const char* path, tc::BlobInfo* info) {
+    const uint8_t* data;
+    size_t len;
+    if (strcmp(path, "default") == 0) {
+        data = tc::kDefaultWeights;
+        len = sizeof(tc::kDefaultWeights);
+    } else {
+        FILE* f = fopen(path, "rb");
+        if (!f) {
+            fail("cannot open weight blob", path);
+            return nullptr;
+        }
+        len = fread(g_blob, 1, kMaxBlob, f);
+        const bool more = fgetc(f) != EOF;
+        fclose(f);
+        if (more) {
+            fail("weight blob larger than any supported model", path);
+            return nullptr;
+        }
+        data = g_blob;
+    }
+    const tc::BlobStatus status = tc::check_blob(data, len, info);
+    if (status != tc::BlobStatus::ok) {
+        if (status == tc::BlobStatus::bad_crc)
+            fprintf(stderr, "error: %s (stored %08x, computed %08x)\n", tc::blob_status_text(status),
+                    unsigned(info->stored_crc32), unsigned(info->crc32));
+        else
+            fail(tc::blob_status_text(status));
+        return nullptr;
+    }
+    return data;
+}
+
+template <int H>
+int replay(const uint8_t* blob, const tc::BlobInfo& info, FILE* in, FILE* out) {
+    int32_t hdr[tc::kReplayHeaderWords];
+    if (fread(hdr, sizeof(int32_t), tc::kReplayHeaderWords, in) != size_t(tc::kReplayHeaderWords))
+        return fail("replay input too short for its header");
+    if (hdr[tc::kReplay_magic] != tc::kReplayMagic || hdr[tc::kReplay_version] != tc::kReplayVersion)
+        return fail("not a replay file of this version");
+    const int32_t ticks = hdr[tc::kReplay_ticks];
+    const int32_t per_tick = hdr[tc::kReplay_samples_per_tick];
+    if (ticks < 1 || per_tick < 1 || per_tick > 1000) return fail("replay header has bad tick counts");
+
+    tc::Calibration cal;
+    tc::DeadbandParams control;
+    for (int k = 0; k < tc::kInputs; ++k) {
+        cal.gain_q16[k] = hdr[tc::kReplay_gain_q16_0 + k];
+        cal.offset_q16[k] = hdr[tc::kReplay_offset_q16_0 + k];
+        control.lambda_mN[k] = hdr[tc::kReplay_lambda_mN_0 + k];
+    }
+    control.gain_q16 = hdr[tc::kReplay_control_gain_q16];
+    control.max_step_nm = hdr[tc::kReplay_max_step_nm];
+    control.q_min_nm = hdr[tc::kReplay_q_min_nm];
+    control.q_max_nm = hdr[tc::kReplay_q_max_nm];
+
+    const int32_t tare_log2 = hdr[tc::kReplay_tare_log2];
+    if (tare_log2 > 16) return fail("replay tare too long");
+    if (tare_log2 >= 0) {
+        tc::Tare tare;
+        tare.begin(tare_log2);
+        uint16_t raw[tc::kInputs];
+        while (!tare.done()) {
+            if (fread(raw, sizeof(uint16_t), tc::kInputs, in) != size_t(tc::kInputs))
+                return fail("replay input ends inside the tare samples");
+            tare.add(raw);
+        }
+        for (int k = 0; k < tc::kInputs; ++k) cal.offset_q16[k] = tare.offset_q16(k);
+    }
+
+    static tc::CompliancePipeline<H> pipeline;
+    pipeline.bind(blob, info);
+    static uint16_t raw[1000][tc::kInputs];
+    for (int32_t t = 0; t < ticks; ++t) {
+        int32_t setpoint[tc::kInputs];
+        int32_t mode;
+        if (fread(setpoint, sizeof(int32_t), tc::kInputs, in) != size_t(tc::kInputs) ||
+            fread(&mode, sizeof(int32_t), 1, in) != 1 ||
+            fread(raw, sizeof(uint16_t), size_t(tc::kInputs) * per_tick, in) != size_t(tc::kInputs) * per_tick)
+            return fail("replay input ends before its last tick");
+        if (t == 0) pipeline.reset(cal, control, setpoint);
+        for (int32_t s = 0; s < per_tick; ++s) pipeline.sample(raw[s]);
+        tc::TickOutput o;
+        pipeline.tick(setpoint, mode != 0, &o);
+        if (fwrite(&o, sizeof(o), 1, out) != 1) return fail("cannot write the replay output");
+    }
+    return 0;
+}
+
+int cmd_replay(const char* blob_path, const char* in_path, const char* out_path) {
+    tc::BlobInfo info;
+    const uint8_t* blob = load_blob(blob_path, &info);
+    if (!blob) return 2;
+    FILE* in = fopen(in_path, "rb");
+    if (!in) return fail("cannot open replay input", in_path);
+    FILE* out = fopen(out_path, "wb");
+    if (!out) {
+        fclose(in);
+        return fail("cannot create replay output", out_path);
+    }
+    int rc;
+    switch (info.hidden) {
+        case 32: rc = replay<32>(blob, info, in, out); break;
+        case 64: rc = replay<64>(blob, info, in, out); break;
+        default: rc = fail(tc::blob_status_text(tc::BlobStatus::unsupported_shape));
+    }
+    fclose(in);
+    if (fclose(out) != 0 && rc == 0) rc = fail("cannot write the replay output");
+    return rc;
+}
+
+int cmd_check(const char* path) {
+    tc::BlobInfo info;
+    if (!load_blob(path, &info)) return 2;
+    printf("ok: LSTM-%d, %u bytes, crc32 %08x, model ", info.hidden, unsigned(info.size), unsigned(info.crc32));
+    print_id(info.model_id);
+    printf(", deadband %d %d %d mN\n", int(info.lambda_mN[0]), int(info.lambda_mN[1]), int(info.lambda_mN[2]));
+    return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    if (argc == 2 && strcmp(argv[1], "info") == 0) return cmd_check("default");
+    if (argc == 3 && strcmp(argv[1], "check") == 0) return cmd_check(argv[2]);
+    if (argc == 5 && strcmp(argv[1], "replay") == 0) return cmd_replay(argv[2], argv[3], argv[4]);
+    fprintf(stderr, "usage: %s info | check BLOB | replay BLOB|default IN OUT\n", argv[0]);
+    return 2;
+}
