@@ -2,6 +2,9 @@
 VENV := .venv
 STAMP := $(VENV)/.installed
 OUT ?= out
+# PlatformIO's upgrade check and telemetry reach for the internet; without it they only add delay
+export PLATFORMIO_DISABLE_UPGRADE_CHECK := true
+export PLATFORMIO_SETTING_ENABLE_TELEMETRY := No
 
 .PHONY: setup demo test bench clean
 
@@ -15,6 +18,9 @@ demo: $(STAMP)
 	$(VENV)/bin/host collect --out $(OUT)/recording --minutes 10 --overwrite
 	$(VENV)/bin/host data info $(OUT)/recording
 	$(VENV)/bin/host bench sim --hours 0.5 --json $(OUT)/bench/sim.json
+	$(VENV)/bin/host export-weights models/lstm64.pt --out $(OUT)/weights --data $(OUT)/recording
+	$(VENV)/bin/pio run -e native -s
+	.pio/build/native/program check $(OUT)/weights/weights.bin
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest

@@ -82,7 +82,7 @@ def bench_collect(plant_factory, hours: float = 6.0, repeat: int = 1) -> dict:
             "wall_seconds_for_6h": wall * 6.0 / hours, "machine": machine_info()}
 
 
-def bench_train(data_path, reference_path, epochs: int = 110, threads: int = 0, candidate_path=None) -> dict:
+def bench_train(data_path, reference_path, epochs: int = 120, threads: int = 0, candidate_path=None) -> dict:
     """LSTM-64 with the default recipe against a long run of the same model on the same recording.
 
     Trains the candidate (or takes an already trained `candidate_path`, e.g. when the long run still

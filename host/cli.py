@@ -190,7 +190,7 @@ def cmd_train(args) -> int:
 
     cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
                       optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema)
-    if not 0.0 <= args.ema < 1.0:
+    if args.ema is not None and not 0.0 <= args.ema < 1.0:
         raise UserError(f"--ema must be in [0, 1), got {args.ema}")
     out = Path(args.out)
     _writable_dir(out.parent if str(out.parent) else Path("."))
@@ -346,15 +346,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--arch", choices=("lstm", "gru", "cnn", "mlp", "window-mlp"), default="lstm")
     tr.add_argument("--hidden", type=_positive(int), default=64, help="LSTM/GRU units, or CNN kernel size")
     tr.add_argument("--seq", type=_positive(int), default=200, help="TBPTT chunk / window length in ticks")
-    tr.add_argument("--epochs", type=_positive(int), default=110)
+    tr.add_argument("--epochs", type=_positive(int), default=120)
     tr.add_argument("--batch", type=_positive(int), default=16, help="parallel streams")
     tr.add_argument("--optimizer", choices=("adam", "sgd"), default="adam",
                     help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
     tr.add_argument("--lr", type=_positive(float), default=None)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
-    tr.add_argument("--ema", type=float, default=0.0, help="keep an exponential moving average of the weights with "
-                    "this decay per update, and save it (0: off)")
+    tr.add_argument("--ema", type=float, default=None, help="keep an exponential moving average of the weights with "
+                    "this decay per update and save it; 0: off (default 0.999 with adam, off with sgd)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt")
     tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added)")
     tr.add_argument("--quiet", action="store_true")
@@ -418,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
     btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")
-    btr.add_argument("--epochs", type=_positive(int), default=110)
+    btr.add_argument("--epochs", type=_positive(int), default=120)
     btr.add_argument("--candidate", help="an already trained default-recipe model file instead of training one")
     btr.add_argument("--threads", type=int, default=0)
     btr.add_argument("--json", metavar="PATH")

@@ -18,7 +18,10 @@ from host import fixedpoint as fx
 from host.train import WARMUP, DataError, Dataset, errors
 
 MAX_WEIGHT_FRAC = 24  # beyond this a row's weights are so small that more bits buy nothing
-RANGE_MARGIN = 1.25  # headroom over the calibrated maximum of the cell state and FC activations
+# headroom over the calibrated maxima, for data that reach further than the calibration set: the int32 cell has
+# bits to spare (4x costs nothing measurable); the int16 FC activations trade a bit of resolution for 2x
+CELL_MARGIN = 4.0
+HEAD_MARGIN = 2.0
 
 
 def model_id(file: dict) -> bytes:
@@ -46,11 +49,11 @@ def _q(w: np.ndarray, frac: np.ndarray) -> np.ndarray:
     return np.clip(np.round(w * np.exp2(frac)[:, None]), -32767, 32767).astype(np.int64)
 
 
-def _frac_for(maximum: float) -> int:
-    """Fractional bits of an int16 that holds +-maximum with RANGE_MARGIN headroom."""
+def _frac_for(maximum: float, margin: float, bits: int, lo: int, hi: int) -> int:
+    """Fractional bits of a signed `bits`-bit integer that holds +-maximum x margin, within [lo, hi]."""
     if maximum <= 0:
-        return fx.Q15
-    return int(np.clip(math.floor(math.log2(32767.0 / (maximum * RANGE_MARGIN))), 0, fx.Q15))
+        return hi
+    return int(np.clip(math.floor(math.log2((2.0 ** (bits - 1) - 1) / (maximum * margin))), lo, hi))
 
 
 def float_parts(model) -> dict:
@@ -91,9 +94,8 @@ def quantize(file: dict, model, ranges: dict) -> fx.QuantizedLSTM:
 
     w = np.concatenate([parts["w_ih"], parts["w_hh"]], axis=1)
     lstm_frac = _row_frac(w)
-    cell_frac = int(np.clip(math.floor(math.log2(2.0 ** 31 / (max(ranges["cell_max"], 1e-9) * RANGE_MARGIN))),
-                            *fx.CELL_FRAC_RANGE))
-    head_frac = _frac_for(ranges["head_max"])
+    cell_frac = _frac_for(ranges["cell_max"], CELL_MARGIN, 32, *fx.CELL_FRAC_RANGE)
+    head_frac = _frac_for(ranges["head_max"], HEAD_MARGIN, 16, 0, fx.Q15)
     fc1_frac = _row_frac(parts["fc1_w"])
     fc2_frac = _row_frac(parts["fc2_w"])
     if np.any(fc2_frac + head_frac <= fx.Y_FRAC):

@@ -37,14 +37,19 @@ class TrainConfig:
     arch: str = "lstm"
     hidden: int = 64
     seq: int = 200
-    epochs: int = 110
+    epochs: int = 120
     batch: int = 16
     optimizer: str = "adam"  # or "sgd": the paper's SGD, momentum 0.9, lr 0.005
     lr: float | None = None  # default 3e-3 for adam (cosine decay to 3%), 0.005 for sgd (constant)
     seed: int = 0
     train_fraction: float = 0.8
     threads: int = 0  # 0: torch's default
-    ema: float = 0.0  # decay of an exponential moving average of the weights, per update (0: off)
+    ema: float | None = None  # decay per update of a moving average of the weights; None: 0.999 for adam, off for sgd
+
+    def ema_decay(self) -> float:
+        if self.ema is not None:
+            return self.ema
+        return 0.999 if self.optimizer == "adam" else 0.0
 
     def learning_rate(self) -> float:
         if self.lr is not None:
@@ -246,9 +251,9 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq)
     opt, sched = _optimizer(cfg, model)
     averaged = None
-    if cfg.ema:
+    if cfg.ema_decay():
         from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
-        averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True)
+        averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay()), use_buffers=True)
     history: list[dict] = []
     start_epoch, elapsed = 0, 0.0
     if resume and ckpt_path.exists():
@@ -321,6 +326,10 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         "robot_config": data.robot_config, "validation": result, "deadband_N": lam,
         "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history,
     }
+    if cfg.arch == "lstm":  # what `host export-weights` calibrates its fixed-point formats with
+        from host.quantize import calibration_commands, float_parts, float_ranges
+
+        file["activation_ranges"] = float_ranges(float_parts(model), calibration_commands(data))
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(file, out)
     ckpt_path.unlink(missing_ok=True)

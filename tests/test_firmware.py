@@ -128,6 +128,9 @@ def test_the_committed_default_weights_are_a_valid_lstm64(program):
     assert info.startswith("ok: LSTM-64")
     summary = json.loads(open("firmware/weights/weights.json").read())
     assert summary["model_id"] in info
+    blob = subprocess.run([str(program), "check", "firmware/weights/weights.bin"], capture_output=True, text=True,
+                          check=True).stdout
+    assert blob == info  # the header and the blob beside it are the same bytes
 
 
 def test_native_rejects_bad_blobs_with_one_line(program, lstm32, tmp_path):
@@ -146,6 +149,18 @@ def test_native_rejects_bad_blobs_with_one_line(program, lstm32, tmp_path):
     missing = subprocess.run([str(program), "replay", str(tmp_path / "none.bin"), "a", "b"], capture_output=True,
                              text=True)
     assert missing.returncode != 0 and "cannot open" in missing.stderr
+
+
+def test_unsupported_models_are_refused_by_export(recording, tmp_path, capsys):
+    data = load_dataset(recording)
+    train(TrainConfig(hidden=8, seq=50, epochs=1, batch=8, threads=1), data, tmp_path / "lstm8.pt", progress=False)
+    assert host_main(["export-weights", str(tmp_path / "lstm8.pt"), "--out", str(tmp_path / "w")]) != 0
+    assert "runs LSTM-32/64" in capsys.readouterr().err
+    train(TrainConfig(arch="gru", hidden=32, seq=50, epochs=1, batch=8, threads=1), data, tmp_path / "gru.pt",
+          progress=False)
+    assert host_main(["export-weights", str(tmp_path / "gru.pt"), "--out", str(tmp_path / "w")]) != 0
+    assert "only LSTM models" in capsys.readouterr().err
+    assert not (tmp_path / "w" / "weights.bin").exists()
 
 
 def test_export_weights_cli_bad_input(tmp_path, capsys):

@@ -14,11 +14,13 @@
 #include "pipeline.h"
 #include "weights.h"
 
-// the compiled-in weights: firmware/weights/default_weights.h, written by `host export-weights`
-#ifndef TC_DEFAULT_WEIGHTS_HEADER
-#define TC_DEFAULT_WEIGHTS_HEADER "default_weights.h"
-#endif
+// the compiled-in weights: firmware/weights/default_weights.h, written by `host export-weights`; a plain
+// include by default, so the build notices a re-export (SCons cannot follow a macro include)
+#ifdef TC_DEFAULT_WEIGHTS_HEADER
 #include TC_DEFAULT_WEIGHTS_HEADER
+#else
+#include "default_weights.h"
+#endif
 
 namespace {
 
