@@ -126,12 +126,147 @@ def simulator_factory(cfg, sensor: str = "fast"):
 def plant_factory_for(args):
     """The robot a command talks to: a serial port when --port is given, else the built-in simulator."""
     if getattr(args, "port", None):
-        port = args.port
-        if not port.startswith(("socket://", "rfc2217://")) and not os.path.exists(port):
-            raise UserError(f"serial port '{port}' does not exist")
-        raise UserError(f"serial port '{port}': talking to a board needs the firmware's serial protocol, which is not "
-                        "built yet; use the simulator (no --port)")
+        from host.serial_plant import serial_plant_factory
+
+        _check_port(args.port)
+        return serial_plant_factory(args.port, _robot_config(args))
     return simulator_factory(_robot_config(args))
+
+
+def _check_port(port: str) -> None:
+    if port != "sitl" and not port.startswith(("socket://", "rfc2217://")) and not os.path.exists(port):
+        raise UserError(f"serial port '{port}' does not exist")
+
+
+def _link(port: str):
+    """(Link, Sitl or None) for --port; 'sitl' starts the software-in-the-loop firmware for this command."""
+    from host.link import Link, LinkError
+    from host.serial_plant import open_port
+
+    _check_port(port)
+    name, sitl = open_port(port)
+    try:
+        link = Link(name)
+        link.handshake()
+    except LinkError as exc:
+        if sitl:
+            sitl.close()
+        raise UserError(str(exc)) from None
+    return link, sitl
+
+
+def cmd_sitl(args) -> int:
+    import time
+
+    from host.sitl import Sitl, SitlError
+
+    try:
+        sitl = Sitl(rate_hz=args.rate, seed=args.seed, config=_robot_config(args), flash=args.flash)
+    except SitlError as exc:
+        raise UserError(str(exc)) from None
+    print(f"SITL firmware on {sitl.port} ({args.rate} Hz control, 20 kHz sensors); Ctrl-C stops", flush=True)
+    try:
+        while sitl.error is None and (args.seconds is None or sitl.tick < args.seconds * args.rate):
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sitl.close()
+    if sitl.error:
+        raise UserError(f"SITL stopped: {sitl.error}")
+    return 0
+
+
+def cmd_upload_weights(args) -> int:
+    import tempfile
+
+    from host.commands import upload_weights
+    from host.link import LinkError
+    from host.weights_blob import BlobError
+
+    path = Path(args.weights)
+    if not path.exists():
+        raise UserError(f"'{path}' does not exist")
+    if path.suffix == ".pt":  # a model file: export it first (formats from its stored calibration)
+        from host.export_weights import export
+
+        with tempfile.TemporaryDirectory() as tmp:
+            export(path, tmp, evaluate=False)
+            blob = (Path(tmp) / "weights.bin").read_bytes()
+    else:
+        blob = path.read_bytes()
+    link, sitl = _link(args.port)
+    try:
+        info = upload_weights(link, blob)
+    except (LinkError, BlobError) as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        link.close()
+        if sitl:
+            sitl.close()
+    print(f"uploaded LSTM-{info.hidden} ({info.size} bytes, model {info.model_id.hex()}) and activated it")
+    return 0
+
+
+def cmd_run(args) -> int:
+    import numpy as np
+
+    from host.commands import params_message, set_mode
+    from host.link import LinkError
+
+    link, sitl = _link(args.port)
+    try:
+        rate = link.hello.control_rate_hz
+        if args.beta is not None or args.save or args.boot:
+            home = sitl.robot.home_cables() if sitl else np.full(3, args.home)
+            link.request(params_message(rate, home, beta_mm_s_N=args.beta if args.beta is not None else 5.0,
+                                        boot_mode=args.mode if args.boot else "idle", save=args.save))
+        set_mode(link, args.mode)
+        if args.seconds:
+            tel = link.wait_telemetry(max(1, int(args.seconds * rate)), timeout=args.seconds * 10 + 10)[-1]
+            print(f"mode {tel.mode} after {args.seconds:g} s; F_ext {[round(v / 1000, 3) for v in tel.f_ext_mN]} N")
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        link.close()
+        if sitl:
+            sitl.close()
+    print(f"firmware on {args.port} is in {args.mode} mode")
+    return 0
+
+
+def cmd_monitor(args) -> int:
+    import time
+
+    from host import protocol_messages as pm
+    from host.link import LinkError
+
+    link, sitl = _link(args.port)
+    hello = link.hello
+    print(f"firmware {hello.firmware_version >> 16}.{(hello.firmware_version >> 8) & 255}.{hello.firmware_version & 255}"
+          f", LSTM-{hello.hidden}, {hello.control_rate_hz} Hz, model {bytes(hello.model_id).hex()[:12]}")
+    print(f"{'tick':>9} {'mode':>9} {'faults':>6} | {'tension [N]':^20} | {'F_int [N]':^20} | {'F_ext [N]':^20} | "
+          f"{'command [mm]':^23}")
+    started = time.monotonic()
+    try:
+        while args.seconds is None or time.monotonic() - started < args.seconds:
+            t = link.wait_telemetry(1, timeout=5)[-1]
+            def row(v, scale, fmt):
+                return " ".join(format(x / scale, fmt) for x in v)
+            line = (f"{t.tick:>9} {pm.Mode(t.mode).name.lower():>9} {t.faults:>6x} | {row(t.tension_mN, 1e3, '6.2f')} | "
+                    f"{row(t.f_int_mN, 1e3, '6.2f')} | {row(t.f_ext_mN, 1e3, '6.2f')} | {row(t.command_nm, 1e6, '7.3f')}")
+            print(line, end="\r" if sys.stdout.isatty() else "\n", flush=True)
+            time.sleep(args.interval)
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    except KeyboardInterrupt:
+        pass
+    finally:
+        link.close()
+        if sitl:
+            sitl.close()
+    print()
+    return 0
 
 
 def cmd_collect(args) -> int:
@@ -147,6 +282,8 @@ def cmd_collect(args) -> int:
     except (RecordingError, BandError) as exc:
         raise UserError(str(exc)) from None
     except CollectionError as exc:
+        raise UserError(f"collection stopped: {exc}") from None
+    except RuntimeError as exc:  # LinkError, SitlError: the firmware or its port failed
         raise UserError(f"collection stopped: {exc}") from None
     st = result.stats
     inside = 100.0 * (1 - st.outside_ticks / max(1, st.ticks))
@@ -335,7 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--seed", type=int, default=0)
     col.add_argument("--resume", action="store_true", help="continue an existing recording")
     col.add_argument("--overwrite", action="store_true", help="replace an existing recording")
-    col.add_argument("--port", help="serial port of a real robot (default: the built-in simulator)")
+    col.add_argument("--port", help="the firmware's serial port (a board, a SITL pty, socket://...), or 'sitl' to run "
+                     "the native firmware against the simulator; default: the simulator directly")
     col.add_argument("--part-seconds", type=_positive(float), default=600.0, help="robot seconds per Parquet part")
     col.add_argument("--quiet", action="store_true", help="no progress bar")
     robot_config_arg(col)
@@ -385,6 +523,35 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--data", help="recording whose validation block is used for the parity check")
     ex.add_argument("--check-ticks", type=_positive(int), default=2000)
     ex.set_defaults(func=cmd_export_onnx)
+
+    st = sub.add_parser("sitl", help="run the firmware natively against the simulator; serial protocol on a pty")
+    st.add_argument("--rate", type=int, default=100, help="control rate in Hz (divides 20000)")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--flash", help="file that keeps the firmware's flash (weights, parameters) across runs")
+    st.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
+    robot_config_arg(st)
+    st.set_defaults(func=cmd_sitl)
+
+    uw = sub.add_parser("upload-weights", help="send a weight blob (or a model file) to the firmware and activate it")
+    uw.add_argument("weights", help="weights.bin from host export-weights, or a .pt model file")
+    uw.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    uw.set_defaults(func=cmd_upload_weights)
+
+    rn = sub.add_parser("run", help="put the firmware in a mode: idle, collect, compliant, hold")
+    rn.add_argument("mode", choices=("idle", "compliant", "hold"))
+    rn.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    rn.add_argument("--beta", type=_positive(float), help="controller gain in mm/s per N (default 5)")
+    rn.add_argument("--home", type=float, default=14.5, help="home take-up in mm for a board (SITL knows its own)")
+    rn.add_argument("--boot", action="store_true", help="also make this the mode entered at power-up")
+    rn.add_argument("--save", action="store_true", help="store the parameters in flash")
+    rn.add_argument("--seconds", type=_positive(float), help="wait this long and report F_ext")
+    rn.set_defaults(func=cmd_run)
+
+    mo = sub.add_parser("monitor", help="live view of the firmware's telemetry")
+    mo.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    mo.add_argument("--seconds", type=_positive(float), help="stop after this many seconds")
+    mo.add_argument("--interval", type=_positive(float), default=0.2)
+    mo.set_defaults(func=cmd_monitor)
 
     ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
     ew.add_argument("model")

@@ -3,6 +3,7 @@
 //   program info                       compiled-in default weights
 //   program check BLOB                 validate a weight blob file
 //   program replay BLOB|default IN OUT run a replay file (host/replay.py) through the core, write its outputs
+//   program sitl --serial-fd FD [--rate HZ] [--flash FILE]   software-in-the-loop (sitl.cpp)
 //
 // Errors are one line on stderr and a non-zero exit. This file may use the C library's file I/O and a heap-free
 // static buffer; the core itself (firmware/lib/core) uses neither.
@@ -10,17 +11,11 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "default_weights_select.h"
 #include "generated/replay_format.h"
 #include "pipeline.h"
+#include "sitl.h"
 #include "weights.h"
-
-// the compiled-in weights: firmware/weights/default_weights.h, written by `host export-weights`; a plain
-// include by default, so the build notices a re-export (SCons cannot follow a macro include)
-#ifdef TC_DEFAULT_WEIGHTS_HEADER
-#include TC_DEFAULT_WEIGHTS_HEADER
-#else
-#include "default_weights.h"
-#endif
 
 namespace {
 
@@ -166,6 +161,7 @@ int main(int argc, char** argv) {
     if (argc == 2 && strcmp(argv[1], "info") == 0) return cmd_check("default");
     if (argc == 3 && strcmp(argv[1], "check") == 0) return cmd_check(argv[2]);
     if (argc == 5 && strcmp(argv[1], "replay") == 0) return cmd_replay(argv[2], argv[3], argv[4]);
-    fprintf(stderr, "usage: %s info | check BLOB | replay BLOB|default IN OUT\n", argv[0]);
+    if (argc >= 2 && strcmp(argv[1], "sitl") == 0) return run_sitl(argc, argv);
+    fprintf(stderr, "usage: %s info | check BLOB | replay BLOB|default IN OUT | sitl --serial-fd FD ...\n", argv[0]);
     return 2;
 }

@@ -1,0 +1,390 @@
+// The firmware application: modes, safety, protocol, storage, telemetry.
+#include "app.h"
+
+namespace tc {
+
+Params default_params(uint16_t control_rate_hz) {
+    Params p = {};
+    p.version = App::kParamsVersion;
+    // beta = 5 mm/s per N of excess force, as nm per tick per mN in Q16
+    p.beta_gain_q16 = int32_t((int64_t(5000) << kControlGainFrac) / control_rate_hz);
+    p.max_step_nm = int32_t(20000000 / control_rate_hz);  // 20 mm/s
+    p.q_min_nm = 0;
+    p.q_max_nm = 60000000;
+    for (int k = 0; k < kInputs; ++k) {
+        p.home_nm[k] = 14500000;
+        p.gain_q16[k] = 20 << kGainFrac;        // 50 counts per N: the simulator's nominal amplifier
+        p.offset_q16[k] = 200 << kFilterFrac;  // its nominal zero
+    }
+    p.max_tension_mN = 65000;  // the paper's maximum safe operating force
+    p.deadline_ticks = uint16_t(control_rate_hz / 5);  // 200 ms
+    p.telemetry_divider = 1;
+    p.boot_mode = uint8_t(msg::Mode::idle);
+    return p;
+}
+
+App::App(BoardIo& io, Flash& flash, const StorageLayout& layout, const AppConfig& config)
+    : io_(io), storage_(flash, layout), config_(config) {
+    samples_per_tick_ = int(config.sample_rate_hz / config.control_rate_hz);
+    if (samples_per_tick_ < 1) samples_per_tick_ = 1;
+}
+
+bool App::bind_weights(const uint8_t* blob, size_t len) {
+    BlobInfo info;
+    if (!blob || check_blob(blob, len, &info) != BlobStatus::ok) return false;
+    info_ = info;
+    hidden_ = info.hidden;
+    with_pipeline([&](auto& p) { p.bind(blob, info); });
+    return true;
+}
+
+void App::apply_params() {
+    for (int k = 0; k < kInputs; ++k) {
+        control_.lambda_mN[k] = params_.lambda_mN[k] > 0 ? params_.lambda_mN[k] : info_.lambda_mN[k];
+        cal_.gain_q16[k] = params_.gain_q16[k];
+        cal_.offset_q16[k] = params_.offset_q16[k];
+    }
+    control_.gain_q16 = params_.beta_gain_q16;
+    control_.max_step_nm = params_.max_step_nm;
+    control_.q_min_nm = params_.q_min_nm;
+    control_.q_max_nm = params_.q_max_nm;
+    with_pipeline([&](auto& p) {
+        p.calibration() = cal_;
+        p.control() = control_;
+    });
+}
+
+void App::reset_pipeline(const int32_t setpoint[kInputs]) {
+    with_pipeline([&](auto& p) { p.reset(cal_, control_, setpoint); });
+    for (int k = 0; k < kInputs; ++k) setpoint_[k] = setpoint[k];
+}
+
+void App::boot() {
+    params_ = default_params(config_.control_rate_hz);
+    Params stored;
+    if (storage_.load_params(reinterpret_cast<uint8_t*>(&stored), sizeof(stored)) && stored.version == kParamsVersion)
+        params_ = stored;
+    size_t len = 0;
+    const uint8_t* blob = storage_.active_weights(&len, nullptr);
+    if (!bind_weights(blob, len)) bind_weights(config_.default_weights, config_.default_weights_len);
+    apply_params();
+    reset_pipeline(params_.home_nm);
+    for (int k = 0; k < kInputs; ++k) compliant_setpoint_[k] = params_.home_nm[k];
+    enter(msg::Mode(params_.boot_mode));
+}
+
+void App::enter(msg::Mode mode) {
+    if (mode == msg::Mode::compliant && hidden_ == 0) {
+        faults_ |= msg::kFault_weights;
+        mode = msg::Mode::idle;
+    }
+    if (mode == msg::Mode::compliant)
+        for (int k = 0; k < kInputs; ++k) compliant_setpoint_[k] = last_.command_nm[k] ? last_.command_nm[k] : setpoint_[k];
+    if (mode == msg::Mode::collect) {
+        queued_ = 0;
+        queue_head_ = 0;
+    }
+    since_command_ = 0;
+    mode_ = mode;
+}
+
+void App::latch_fault(uint16_t fault) {
+    faults_ |= fault;
+    mode_ = msg::Mode::fault;
+}
+
+void App::sample(const uint16_t raw[kInputs]) {
+    uint16_t value[kInputs];
+    const uint16_t* use = raw;
+    if (injected_ > 0) {  // hardware-in-the-loop: the host's level with a fixed dither (see messages.toml)
+        for (int k = 0; k < kInputs; ++k)
+            value[k] = uint16_t((inject_[inject_head_][k] + (16 * inject_sample_) / samples_per_tick_) >> 4);
+        use = value;
+        ++inject_sample_;
+    }
+    for (int k = 0; k < kInputs; ++k) {
+        const bool railed = use[k] == 0 || use[k] >= config_.adc_max;
+        railed_[k] = railed ? railed_[k] + 1 : 0;
+    }
+    if (taring_ && tare_.add(use)) {
+        for (int k = 0; k < kInputs; ++k) params_.offset_q16[k] = tare_.offset_q16(k);
+        taring_ = false;
+        apply_params();
+    }
+    with_pipeline([&](auto& p) { p.sample(use); });
+}
+
+void App::tick() {
+    const uint32_t start = io_.cycle_count();
+    if (injected_ > 0) {
+        inject_head_ = (inject_head_ + 1) % kQueueTicks;
+        --injected_;
+        inject_sample_ = 0;
+    }
+    for (int k = 0; k < kInputs; ++k)
+        if (railed_[k] >= kRailedSamples) latch_fault(msg::kFault_sensor);
+
+    // the setpoint this tick, by mode
+    switch (mode_) {
+        case msg::Mode::collect:
+            if (queued_ > 0) {
+                for (int k = 0; k < kInputs; ++k) setpoint_[k] = queue_[queue_head_][k];
+                queue_head_ = (queue_head_ + 1) % kQueueTicks;
+                --queued_;
+            } else if (++since_command_ > params_.deadline_ticks) {
+                faults_ |= msg::kFault_deadline;
+                mode_ = msg::Mode::hold;
+            }
+            break;
+        case msg::Mode::compliant:
+            for (int k = 0; k < kInputs; ++k) setpoint_[k] = compliant_setpoint_[k];
+            break;
+        case msg::Mode::hold:
+            for (int k = 0; k < kInputs; ++k) setpoint_[k] = last_.command_nm[k];
+            break;
+        case msg::Mode::idle:
+        case msg::Mode::fault:
+            for (int k = 0; k < kInputs; ++k) setpoint_[k] = params_.home_nm[k];
+            break;
+    }
+    const bool compliant = mode_ == msg::Mode::compliant;
+    if (hidden_ != 0) {
+        with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_); });
+    } else {
+        for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = setpoint_[k];
+    }
+    // safety: any cable above the safe tension releases to the home pose in this same tick, and latches
+    for (int k = 0; k < kInputs; ++k)
+        if (last_.tension_mN[k] > params_.max_tension_mN) latch_fault(msg::kFault_over_tension);
+    if (mode_ == msg::Mode::fault) {
+        for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = params_.home_nm[k];
+        with_pipeline([&](auto& p) { p.reset(cal_, control_, params_.home_nm); });
+    }
+    io_.write_servos(last_.command_nm);
+    ++tick_;
+    loop_cycles_ = io_.cycle_count() - start;
+    if (params_.telemetry_divider && ++telemetry_count_ >= params_.telemetry_divider) {
+        telemetry_count_ = 0;
+        send_telemetry();
+    }
+}
+
+void App::receive(uint8_t byte) {
+    if (deframer_.push(byte)) handle_frame();
+}
+
+template <typename M>
+void App::send(const M& m) {
+    uint8_t payload[msg::kMaxPayload];
+    uint8_t frame[kEncodedMax];
+    const size_t len = m.encode(payload);
+    io_.serial_write(frame, encode_frame(M::kId, tx_seq_++, payload, len, frame));
+}
+
+void App::ack(uint8_t type, uint8_t seq, msg::Status status) {
+    msg::Ack a;
+    a.acked_type = type;
+    a.acked_seq = seq;
+    a.status = uint8_t(status);
+    last_reliable_type_ = type;
+    last_reliable_seq_ = seq;
+    last_status_ = uint8_t(status);
+    send(a);
+}
+
+void App::send_hello() {
+    msg::HelloReply r;
+    r.protocol_version = msg::kProtocolVersion;
+    r.schema_hash = msg::kSchemaHash;
+    r.firmware_version = config_.firmware_version;
+    for (int k = 0; k < 16; ++k) r.model_id[k] = info_.model_id[k];
+    r.hidden = uint16_t(hidden_);
+    r.control_rate_hz = config_.control_rate_hz;
+    r.sample_rate_hz = config_.sample_rate_hz;
+    r.mode = uint8_t(mode_);
+    send(r);
+}
+
+void App::send_telemetry() {
+    msg::Telemetry t;
+    t.tick = tick_;
+    t.mode = uint8_t(mode_);
+    t.faults = faults_;
+    for (int k = 0; k < kInputs; ++k) {
+        t.command_nm[k] = last_.command_nm[k];
+        t.position_nm[k] = last_.command_nm[k];
+        t.tension_mN[k] = last_.tension_mN[k];
+        t.f_int_mN[k] = last_.f_int_mN[k];
+        t.f_ext_mN[k] = last_.f_ext_mN[k];
+    }
+    t.loop_cycles = loop_cycles_;
+    t.overruns = overruns_;
+    t.bad_frames = uint16_t(bad_frames());
+    t.queued = uint16_t(queued_);
+    send(t);
+}
+
+msg::Status App::handle_set_params(const msg::SetParams& m) {
+    if (m.q_min_nm >= m.q_max_nm || m.max_step_nm < 0 || m.beta_gain_q16 < 0 || m.max_tension_mN <= 0 ||
+        m.boot_mode > uint8_t(msg::Mode::hold) || m.boot_mode == uint8_t(msg::Mode::collect))
+        return msg::Status::bad_value;
+    for (int k = 0; k < kInputs; ++k)
+        if (m.lambda_mN[k] < 0 || m.home_nm[k] < m.q_min_nm || m.home_nm[k] > m.q_max_nm) return msg::Status::bad_value;
+    for (int k = 0; k < kInputs; ++k) {
+        params_.lambda_mN[k] = m.lambda_mN[k];
+        params_.home_nm[k] = m.home_nm[k];
+    }
+    params_.beta_gain_q16 = m.beta_gain_q16;
+    params_.max_step_nm = m.max_step_nm;
+    params_.q_min_nm = m.q_min_nm;
+    params_.q_max_nm = m.q_max_nm;
+    params_.max_tension_mN = m.max_tension_mN;
+    params_.deadline_ticks = m.deadline_ticks;
+    params_.telemetry_divider = m.telemetry_divider;
+    params_.boot_mode = m.boot_mode;
+    apply_params();
+    if (m.save && !storage_.save_params(reinterpret_cast<const uint8_t*>(&params_), sizeof(params_)))
+        return msg::Status::storage;
+    return msg::Status::ok;
+}
+
+void App::handle_frame() {
+    const uint8_t type = deframer_.type();
+    const uint8_t seq = deframer_.seq();
+    const uint8_t* payload = deframer_.payload();
+    const size_t len = deframer_.payload_len();
+    const bool repeat = type == last_reliable_type_ && seq == last_reliable_seq_;
+
+#define TC_DECODE(M, var)                      \
+    msg::M var;                                \
+    if (!var.decode(payload, len)) {           \
+        ++bad_payloads_;                       \
+        if (msg::M::kReliable)                 \
+            ack(type, seq, msg::Status::bad_value); \
+        return;                                \
+    }                                          \
+    if (msg::M::kReliable && repeat) {         \
+        ack(type, seq, msg::Status(last_status_)); \
+        return;                                \
+    }
+
+    switch (type) {
+        case msg::Hello::kId: {
+            TC_DECODE(Hello, m)
+            last_reliable_type_ = last_reliable_seq_ = -1;  // a new session: its sequence numbers start over
+            send_hello();
+            return;
+        }
+        case msg::SetMode::kId: {
+            TC_DECODE(SetMode, m)
+            msg::Status s = msg::Status::ok;
+            if (m.mode > uint8_t(msg::Mode::hold))
+                s = msg::Status::bad_value;
+            else if (mode_ == msg::Mode::fault)
+                s = msg::Status::bad_state;  // only clear_fault leaves a fault
+            else if (m.mode == uint8_t(msg::Mode::compliant) && hidden_ == 0)
+                s = msg::Status::bad_state;
+            else {
+                faults_ &= uint16_t(~msg::kFault_deadline);
+                enter(msg::Mode(m.mode));
+            }
+            ack(type, seq, s);
+            return;
+        }
+        case msg::ClearFault::kId: {
+            TC_DECODE(ClearFault, m)
+            faults_ = 0;
+            if (mode_ == msg::Mode::fault) enter(msg::Mode::idle);
+            for (int k = 0; k < kInputs; ++k) railed_[k] = 0;
+            ack(type, seq, msg::Status::ok);
+            return;
+        }
+        case msg::SetParams::kId: {
+            TC_DECODE(SetParams, m)
+            ack(type, seq, handle_set_params(m));
+            return;
+        }
+        case msg::Setpoints::kId: {
+            TC_DECODE(Setpoints, m)
+            if (mode_ != msg::Mode::collect || m.q_nm_len % 12 != 0) return;
+            const int n = m.q_nm_len / 12;
+            for (int t = 0; t < n && queued_ < kQueueTicks; ++t) {
+                int32_t* slot = queue_[(queue_head_ + queued_) % kQueueTicks];
+                for (int k = 0; k < kInputs; ++k) {
+                    const uint8_t* b = m.q_nm + 12 * t + 4 * k;
+                    slot[k] = int32_t(uint32_t(b[0]) | (uint32_t(b[1]) << 8) | (uint32_t(b[2]) << 16) |
+                                      (uint32_t(b[3]) << 24));
+                }
+                ++queued_;
+            }
+            since_command_ = 0;
+            return;
+        }
+        case msg::Inject::kId: {
+            TC_DECODE(Inject, m)
+            if (m.adc_q4_len % 6 != 0) return;
+            for (int t = 0; t < m.adc_q4_len / 6 && injected_ < kQueueTicks; ++t) {
+                uint16_t* slot = inject_[(inject_head_ + injected_) % kQueueTicks];
+                for (int k = 0; k < kInputs; ++k)
+                    slot[k] = uint16_t(m.adc_q4[6 * t + 2 * k] | (m.adc_q4[6 * t + 2 * k + 1] << 8));
+                ++injected_;
+            }
+            return;
+        }
+        case msg::Tare::kId: {
+            TC_DECODE(Tare, m)
+            if (m.log2_samples > 16) {
+                ack(type, seq, msg::Status::bad_value);
+                return;
+            }
+            tare_.begin(m.log2_samples);
+            taring_ = true;
+            ack(type, seq, msg::Status::ok);
+            return;
+        }
+        case msg::UploadBegin::kId: {
+            TC_DECODE(UploadBegin, m)
+            upload_crc_ = m.crc32;
+            ack(type, seq, storage_.begin_weights(m.size) ? msg::Status::ok : msg::Status::bad_upload);
+            return;
+        }
+        case msg::UploadChunk::kId: {
+            TC_DECODE(UploadChunk, m)
+            ack(type, seq, storage_.write_weights(m.offset, m.data, m.data_len) ? msg::Status::ok : msg::Status::bad_upload);
+            return;
+        }
+        case msg::UploadCommit::kId: {
+            TC_DECODE(UploadCommit, m)
+            BlobInfo info;
+            const bool whole = storage_.upload_size() > 0 && storage_.upload_written() == storage_.upload_size();
+            const bool valid = whole && check_blob(storage_.pending_weights(), storage_.upload_size(), &info) == BlobStatus::ok;
+            ack(type, seq, valid && storage_.commit_weights(upload_crc_) ? msg::Status::ok : msg::Status::bad_upload);
+            return;
+        }
+        case msg::UploadActivate::kId: {
+            TC_DECODE(UploadActivate, m)
+            if (mode_ == msg::Mode::compliant) {
+                ack(type, seq, msg::Status::bad_state);  // never swap the model under the controller
+                return;
+            }
+            size_t n = 0;
+            if (!storage_.activate_weights()) {
+                ack(type, seq, msg::Status::bad_upload);
+                return;
+            }
+            const uint8_t* blob = storage_.active_weights(&n, nullptr);
+            const bool ok = bind_weights(blob, n);
+            apply_params();
+            reset_pipeline(last_.command_nm[0] ? last_.command_nm : params_.home_nm);
+            if (ok) faults_ &= uint16_t(~msg::kFault_weights);
+            ack(type, seq, ok ? msg::Status::ok : msg::Status::storage);
+            return;
+        }
+        default:
+            ++bad_payloads_;
+            ack(type, seq, msg::Status::unknown);
+    }
+#undef TC_DECODE
+}
+
+}  // namespace tc

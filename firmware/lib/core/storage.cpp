@@ -1,0 +1,140 @@
+// Two-slot flash storage with sequence numbers and CRCs.
+#include "storage.h"
+
+#include "weights.h"
+
+namespace tc {
+
+static constexpr uint32_t kWeightMagic = 0x544C5357u;  // "WSLT"
+static constexpr uint32_t kParamMagic = 0x4D524150u;   // "PARM"
+static constexpr uint32_t kActivated = 0xA5A5A5A5u;
+
+bool Storage::slot_valid(size_t addr, uint32_t magic, bool need_activated, size_t max_len, uint32_t* seq) const {
+    Header h;
+    const uint8_t* p = flash_.read(addr);
+    uint8_t* hp = reinterpret_cast<uint8_t*>(&h);
+    for (size_t k = 0; k < sizeof(h); ++k) hp[k] = p[k];
+    if (h.magic != magic || h.length == 0 || h.length > max_len) return false;
+    if (need_activated && h.activated != kActivated) return false;
+    if (crc32(p + kHeader, h.length) != h.crc32) return false;
+    *seq = h.sequence;
+    return true;
+}
+
+int Storage::newest(bool weights) const {
+    int best = -1;
+    uint32_t best_seq = 0;
+    for (int s = 0; s < 2; ++s) {
+        uint32_t seq;
+        const bool ok = weights ? slot_valid(weight_addr(s), kWeightMagic, true,
+                                             layout_.weight_slot_sectors * flash_.sector_size() - kHeader, &seq)
+                                : slot_valid(param_addr(s), kParamMagic, false, flash_.sector_size() - kHeader, &seq);
+        if (ok && (best < 0 || int32_t(seq - best_seq) > 0)) {  // wrap-safe comparison
+            best = s;
+            best_seq = seq;
+        }
+    }
+    return best;
+}
+
+const uint8_t* Storage::active_weights(size_t* len, int* slot) const {
+    const int s = newest(true);
+    if (slot) *slot = s;
+    if (s < 0) return nullptr;
+    Header h;
+    const uint8_t* p = flash_.read(weight_addr(s));
+    uint8_t* hp = reinterpret_cast<uint8_t*>(&h);
+    for (size_t k = 0; k < sizeof(h); ++k) hp[k] = p[k];
+    *len = h.length;
+    return p + kHeader;
+}
+
+bool Storage::begin_weights(uint32_t size) {
+    committed_ = false;
+    upload_slot_ = -1;
+    if (size == 0 || size > layout_.weight_slot_sectors * flash_.sector_size() - kHeader) return false;
+    const int active = newest(true);
+    const int target = active == 0 ? 1 : 0;
+    for (size_t k = 0; k < layout_.weight_slot_sectors; ++k)
+        if (!flash_.erase(layout_.weight_slot[target] + k)) return false;
+    upload_slot_ = target;
+    upload_size_ = size;
+    upload_written_ = 0;
+    return true;
+}
+
+bool Storage::write_weights(uint32_t offset, const uint8_t* data, size_t len) {
+    if (upload_slot_ < 0 || committed_ || offset != upload_written_ || offset + len > upload_size_) return false;
+    if (!flash_.program(weight_addr(upload_slot_) + kHeader + offset, data, len)) return false;
+    upload_written_ += uint32_t(len);
+    return true;
+}
+
+const uint8_t* Storage::pending_weights() const {
+    return upload_slot_ < 0 ? nullptr : flash_.read(weight_addr(upload_slot_) + kHeader);
+}
+
+bool Storage::commit_weights(uint32_t expected_crc) {
+    if (upload_slot_ < 0 || committed_ || upload_written_ != upload_size_) return false;
+    const uint8_t* data = pending_weights();
+    if (crc32(data, upload_size_) != expected_crc) return false;
+    int active;
+    size_t len;
+    const uint8_t* current = active_weights(&len, &active);
+    uint32_t seq = 1;
+    if (current) {
+        Header h;
+        const uint8_t* p = flash_.read(weight_addr(active));
+        uint8_t* hp = reinterpret_cast<uint8_t*>(&h);
+        for (size_t k = 0; k < sizeof(h); ++k) hp[k] = p[k];
+        seq = h.sequence + 1;
+    }
+    Header h = {kWeightMagic, seq, upload_size_, expected_crc, 0xFFFFFFFFu, {}};
+    for (uint32_t& r : h.reserved) r = 0xFFFFFFFFu;
+    if (!flash_.program(weight_addr(upload_slot_), reinterpret_cast<const uint8_t*>(&h), sizeof(h))) return false;
+    uint32_t check;
+    if (!slot_valid(weight_addr(upload_slot_), kWeightMagic, false, upload_size_, &check)) return false;
+    committed_ = true;
+    return true;
+}
+
+bool Storage::activate_weights() {
+    if (upload_slot_ < 0 || !committed_) return false;
+    const uint32_t word = kActivated;
+    if (!flash_.program(weight_addr(upload_slot_) + 16, reinterpret_cast<const uint8_t*>(&word), 4)) return false;
+    int slot;
+    size_t len;
+    const bool ok = active_weights(&len, &slot) != nullptr && slot == upload_slot_;
+    upload_slot_ = -1;
+    committed_ = false;
+    return ok;
+}
+
+bool Storage::load_params(uint8_t* out, size_t len) const {
+    const int s = newest(false);
+    if (s < 0) return false;
+    const uint8_t* p = flash_.read(param_addr(s));
+    if (p[8] != uint8_t(len) || p[9] != uint8_t(len >> 8) || p[10] != 0 || p[11] != 0) return false;
+    for (size_t k = 0; k < len; ++k) out[k] = p[kHeader + k];
+    return true;
+}
+
+bool Storage::save_params(const uint8_t* data, size_t len) {
+    if (len == 0 || len > flash_.sector_size() - kHeader) return false;
+    const int s = newest(false);
+    uint32_t seq = 1;
+    if (s >= 0) {
+        const uint8_t* p = flash_.read(param_addr(s));
+        seq = uint32_t(p[4] | (p[5] << 8) | (p[6] << 16) | (uint32_t(p[7]) << 24)) + 1;
+    }
+    const int target = s == 0 ? 1 : 0;
+    if (!flash_.erase(layout_.param_slot[target])) return false;
+    if (!flash_.program(param_addr(target) + kHeader, data, len)) return false;
+    Header h = {kParamMagic, seq, uint32_t(len), crc32(data, len), 0xFFFFFFFFu, {}};
+    for (uint32_t& r : h.reserved) r = 0xFFFFFFFFu;
+    if (!flash_.program(param_addr(target), reinterpret_cast<const uint8_t*>(&h), sizeof(h))) return false;
+    uint32_t check;
+    return slot_valid(param_addr(target), kParamMagic, false, len, &check);
+}
+
+}  // namespace tc

@@ -1,0 +1,104 @@
+// Flash storage of weights and parameters: two slots each, with a sequence number and a CRC, so the old copy
+// stays valid until the new one is written and verified. The flash driver is an interface; SimFlash models
+// NOR flash (erase a sector to 0xFF, programming only clears bits) for native builds and tests.
+#pragma once
+
+#include <stddef.h>
+#include <stdint.h>
+
+namespace tc {
+
+class Flash {
+public:
+    virtual size_t sector_size() const = 0;
+    virtual size_t sector_count() const = 0;
+    virtual bool erase(size_t sector) = 0;
+    // programs len bytes at addr; fails if that would need a 0 bit to become 1 (not erased)
+    virtual bool program(size_t addr, const uint8_t* data, size_t len) = 0;
+    virtual const uint8_t* read(size_t addr) const = 0;  // memory-mapped
+};
+
+template <size_t SectorSize, size_t Sectors>
+class SimFlash : public Flash {
+public:
+    SimFlash() {
+        for (size_t k = 0; k < sizeof(mem_); ++k) mem_[k] = 0xFF;
+    }
+    size_t sector_size() const override { return SectorSize; }
+    size_t sector_count() const override { return Sectors; }
+    bool erase(size_t sector) override {
+        if (sector >= Sectors || writes_left_ == 0) return false;
+        --writes_left_;
+        ++writes_;
+        for (size_t k = 0; k < SectorSize; ++k) mem_[sector * SectorSize + k] = 0xFF;
+        return true;
+    }
+    bool program(size_t addr, const uint8_t* data, size_t len) override {
+        if (addr + len > sizeof(mem_) || writes_left_ == 0) return false;
+        --writes_left_;
+        ++writes_;
+        for (size_t k = 0; k < len; ++k) {
+            if ((mem_[addr + k] & data[k]) != data[k]) return false;
+            mem_[addr + k] &= data[k];
+        }
+        return true;
+    }
+    const uint8_t* read(size_t addr) const override { return mem_ + addr; }
+    uint8_t* raw() { return mem_; }
+    // fault injection: after n more erase/program calls every write fails (a power cut)
+    void cut_power_after(uint32_t n) { writes_left_ = n; }
+    uint32_t writes() const { return writes_; }  // erase and program calls so far
+
+private:
+    uint32_t writes_ = 0;
+    alignas(8) uint8_t mem_[SectorSize * Sectors];
+    uint32_t writes_left_ = 0xFFFFFFFFu;
+};
+
+struct StorageLayout {
+    size_t weight_slot[2];       // first sector of each weight slot
+    size_t weight_slot_sectors;  // sectors per weight slot
+    size_t param_slot[2];        // one sector each
+};
+
+// A slot: a 64-byte header (magic, sequence, length, CRC32, activation word), then the data, 8-byte aligned.
+class Storage {
+public:
+    static constexpr size_t kHeader = 64;
+
+    Storage(Flash& flash, const StorageLayout& layout) : flash_(flash), layout_(layout) {}
+
+    // the newest valid, activated weight blob (nullptr when none); slot gets its index
+    const uint8_t* active_weights(size_t* len, int* slot) const;
+    // weight upload into the slot that is not active: begin erases it, chunks program it in order,
+    // commit verifies and writes the header, activate marks it the active one
+    bool begin_weights(uint32_t size);
+    bool write_weights(uint32_t offset, const uint8_t* data, size_t len);
+    const uint8_t* pending_weights() const;  // the data written so far
+    bool commit_weights(uint32_t crc32);
+    bool activate_weights();
+    uint32_t upload_size() const { return upload_size_; }
+    uint32_t upload_written() const { return upload_written_; }
+
+    // parameters: a fixed-size record, newest valid copy wins
+    bool load_params(uint8_t* out, size_t len) const;
+    bool save_params(const uint8_t* data, size_t len);
+
+private:
+    struct Header {
+        uint32_t magic, sequence, length, crc32, activated, reserved[11];
+    };
+    static_assert(sizeof(Header) == kHeader, "slot header size");
+    size_t weight_addr(int slot) const { return layout_.weight_slot[slot] * flash_.sector_size(); }
+    size_t param_addr(int slot) const { return layout_.param_slot[slot] * flash_.sector_size(); }
+    bool slot_valid(size_t addr, uint32_t magic, bool need_activated, size_t max_len, uint32_t* seq) const;
+    int newest(bool weights) const;
+
+    Flash& flash_;
+    StorageLayout layout_;
+    int upload_slot_ = -1;
+    uint32_t upload_size_ = 0, upload_written_ = 0;
+    bool committed_ = false;
+};
+
+}  // namespace tc

@@ -1,0 +1,153 @@
+// Software-in-the-loop port: the firmware application on the PC, lock-stepped with the simulator (host/sitl.py).
+//
+// Hardware channel (stdin/stdout, binary, little-endian): per control tick the simulator sends
+// samples_per_tick x 3 uint16 raw ADC samples; the firmware answers with 3 int32 servo commands (nm), the
+// mode (u8) and the fault flags (u16). The serial protocol runs on the file descriptor --serial-fd (a pty the
+// simulator side created). Flash is a SimFlash image kept in --flash FILE across runs.
+#include "sitl.h"
+
+#include <fcntl.h>
+#include <poll.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "app.h"
+#include "default_weights_select.h"
+
+namespace {
+
+using SitlFlash = tc::SimFlash<16384, 8>;
+SitlFlash g_flash;  // 128 KB: weight slots of 3 x 16 KB at sectors 0 and 3, parameters at 6 and 7
+constexpr tc::StorageLayout kLayout = {{0, 3}, 3, {6, 7}};
+
+class SitlIo : public tc::BoardIo {
+public:
+    explicit SitlIo(int fd) : fd_(fd) {}
+    void write_servos(const int32_t command_nm[tc::kInputs]) override {
+        for (int k = 0; k < tc::kInputs; ++k) command_[k] = command_nm[k];
+    }
+    void serial_write(const uint8_t* data, size_t len) override {
+        while (len > 0) {  // blocking: the simulation waits for a slow reader instead of dropping frames
+            const ssize_t n = write(fd_, data, len);
+            if (n <= 0) {
+                pollfd p = {fd_, POLLOUT, 0};
+                if (poll(&p, 1, 1000) <= 0) return;  // nobody reads for a second: drop the rest of this frame
+                continue;
+            }
+            data += n;
+            len -= size_t(n);
+        }
+    }
+    uint32_t cycle_count() override {
+        timespec ts;
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        return uint32_t(uint64_t(ts.tv_sec) * 1000000000u + uint64_t(ts.tv_nsec));
+    }
+    int32_t command_[tc::kInputs] = {};
+
+private:
+    int fd_;
+};
+
+bool read_all(int fd, void* buf, size_t len) {
+    uint8_t* p = static_cast<uint8_t*>(buf);
+    while (len > 0) {
+        const ssize_t n = read(fd, p, len);
+        if (n <= 0) return false;
+        p += n;
+        len -= size_t(n);
+    }
+    return true;
+}
+
+bool write_all(int fd, const void* buf, size_t len) {
+    const uint8_t* p = static_cast<const uint8_t*>(buf);
+    while (len > 0) {
+        const ssize_t n = write(fd, p, len);
+        if (n <= 0) return false;
+        p += n;
+        len -= size_t(n);
+    }
+    return true;
+}
+
+void load_flash(const char* path) {
+    FILE* f = fopen(path, "rb");
+    if (!f) return;  // first run: erased flash
+    const size_t n = fread(g_flash.raw(), 1, 16384 * 8, f);
+    fclose(f);
+    if (n != 16384 * 8) memset(g_flash.raw(), 0xFF, 16384 * 8);
+}
+
+void save_flash(const char* path) {
+    char tmp[4096];
+    snprintf(tmp, sizeof(tmp), "%s.tmp", path);
+    FILE* f = fopen(tmp, "wb");
+    if (!f) return;
+    const bool ok = fwrite(g_flash.raw(), 1, 16384 * 8, f) == 16384 * 8;
+    if (fclose(f) == 0 && ok) rename(tmp, path);
+}
+
+// Feed whatever the host has sent; when the app waits for host setpoints, block up to wait_ms for them.
+void pump_serial(int fd, tc::App& app, int wait_ms) {
+    uint8_t buf[512];
+    for (;;) {
+        pollfd p = {fd, POLLIN, 0};
+        const int timeout = app.starved() ? wait_ms : 0;
+        if (poll(&p, 1, timeout) <= 0 || !(p.revents & POLLIN)) return;
+        const ssize_t n = read(fd, buf, sizeof(buf));
+        if (n <= 0) return;
+        for (ssize_t k = 0; k < n; ++k) app.receive(buf[k]);
+    }
+}
+
+}  // namespace
+
+int run_sitl(int argc, char** argv) {
+    int serial_fd = -1, rate = 100, wait_ms = 2000;
+    const char* flash_path = nullptr;
+    for (int k = 2; k + 1 < argc; k += 2) {
+        if (strcmp(argv[k], "--serial-fd") == 0) serial_fd = atoi(argv[k + 1]);
+        else if (strcmp(argv[k], "--rate") == 0) rate = atoi(argv[k + 1]);
+        else if (strcmp(argv[k], "--flash") == 0) flash_path = argv[k + 1];
+        else if (strcmp(argv[k], "--wait-ms") == 0) wait_ms = atoi(argv[k + 1]);
+        else {
+            fprintf(stderr, "error: unknown sitl option %s\n", argv[k]);
+            return 2;
+        }
+    }
+    if (serial_fd < 0 || rate < 1 || rate > 20000 || 20000 % rate != 0) {
+        fprintf(stderr, "error: sitl needs --serial-fd FD and a --rate that divides 20000 Hz\n");
+        return 2;
+    }
+    if (flash_path) load_flash(flash_path);
+    const int per_tick = 20000 / rate;
+    SitlIo io(serial_fd);
+    const tc::AppConfig config = {uint16_t(rate), 20000, kFirmwareVersion, tc::kDefaultWeights,
+                                  sizeof(tc::kDefaultWeights), 4095};
+    static tc::App app(io, g_flash, kLayout, config);
+    app.boot();
+    static uint16_t raw[1000][tc::kInputs];
+    uint32_t saved_writes = g_flash.writes();
+    for (;;) {
+        if (!read_all(0, raw, sizeof(uint16_t) * tc::kInputs * size_t(per_tick))) break;  // simulator closed
+        for (int s = 0; s < per_tick; ++s) app.sample(raw[s]);
+        pump_serial(serial_fd, app, wait_ms);
+        app.tick();
+        uint8_t reply[15];
+        memcpy(reply, io.command_, 12);
+        reply[12] = uint8_t(app.mode());
+        const uint16_t faults = app.faults();
+        memcpy(reply + 13, &faults, 2);
+        if (!write_all(1, reply, sizeof(reply))) break;
+        if (flash_path && g_flash.writes() != saved_writes) {  // persist every flash change
+            save_flash(flash_path);
+            saved_writes = g_flash.writes();
+        }
+    }
+    if (flash_path) save_flash(flash_path);
+    return 0;
+}

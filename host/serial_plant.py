@@ -1,0 +1,119 @@
+"""A Plant behind the firmware's serial protocol: collect mode, setpoints out, telemetry back (board, SITL or QEMU).
+
+`step` streams the commands as setpoints (a few ticks ahead of the firmware, never more than its queue holds) and
+returns the telemetry of exactly those ticks. Ground truth is unknown (NaN), as on a real robot.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+
+import numpy as np
+
+from host import protocol_messages as pm
+from host.commands import params_message, set_mode
+from host.link import Link, LinkError
+from host.plant import Plant, PlantSamples
+
+BATCH = 20  # setpoints per frame (the schema's maximum)
+AHEAD = 60  # ticks queued ahead of the firmware (its queue holds 128)
+
+
+class SerialPlant(Plant):
+    def __init__(self, port: str, home_mm=None, counts_per_N: float = 50.0, zero_counts: float = 200.0):
+        self.link = Link(port)
+        try:
+            self.hello = self.link.handshake()
+            self.rate_hz = float(self.hello.control_rate_hz)
+            self._home = np.asarray(home_mm if home_mm is not None else np.full(3, 14.5), float)
+            self.link.request(params_message(self.rate_hz, self._home, deadline_s=0.5))
+            set_mode(self.link, "collect")
+        except LinkError:
+            self.link.close()
+            raise
+        self.counts_per_N, self.zero_counts = counts_per_N, zero_counts
+        self._ticks = 0
+        self._telemetry = self.link.subscribe()
+
+    @property
+    def time(self) -> float:
+        return self._ticks / self.rate_hz
+
+    def home_cables(self) -> np.ndarray:
+        return self._home.copy()
+
+    def describe(self) -> dict:
+        out = {"plant": "serial", "port": self.link.name, "rate_hz": self.rate_hz,
+               "firmware_version": self.hello.firmware_version, "model_id": bytes(self.hello.model_id).hex(),
+               "calibration": {"counts_per_N": self.counts_per_N, "zero_counts": self.zero_counts}}
+        out.update(getattr(self, "describe_extra", {}))
+        return out
+
+    def step(self, cables, stage=None, tip_force=None) -> PlantSamples:
+        if tip_force is not None and np.any(np.asarray(tip_force) != 0):
+            raise LinkError("a real robot cannot be given a tip force; that is the simulator's")
+        cables = np.atleast_2d(np.asarray(cables, float))
+        n = len(cables)
+        q_nm = np.round(cables * 1e6).astype("<i4")
+        sent = 0
+        rows: list[pm.Telemetry] = []
+        deadline = time.monotonic() + 10.0 + 2.0 * n / self.rate_hz
+        while len(rows) < n:
+            while sent < n and sent - len(rows) < AHEAD:
+                k = min(BATCH, n - sent)
+                self.link.send(pm.Setpoints(first_tick=self._ticks + sent, q_nm=q_nm[sent:sent + k].tobytes()))
+                sent += k
+            try:
+                t = self._telemetry.get(timeout=max(0.1, deadline - time.monotonic()))
+            except queue.Empty:
+                raise LinkError(f"telemetry stopped on {self.link.name}") from None
+            if t.mode == pm.Mode.COLLECT:
+                rows.append(t)
+            elif t.mode == pm.Mode.FAULT:
+                raise LinkError(f"the firmware latched a fault (flags {pm.Fault(t.faults)!r})")
+            elif t.mode == pm.Mode.HOLD and rows:
+                raise LinkError("the firmware missed setpoints and holds")
+        self._ticks += n
+        tension = np.array([t.tension_mN for t in rows]) / 1e3
+        return PlantSamples(
+            time=(self._ticks - n + 1 + np.arange(n)) / self.rate_hz, command=cables.copy(), tension=tension,
+            adc=tension * self.counts_per_N + self.zero_counts, stage=np.zeros(n),
+            **PlantSamples.unknown_ground_truth(n))
+
+    def close(self) -> None:
+        try:
+            set_mode(self.link, "hold")
+        except LinkError:
+            pass
+        self.link.close()
+        if getattr(self, "owned_sitl", None) is not None:
+            self.owned_sitl.close()
+
+
+def open_port(port: str, seed: int = 0, rate_hz: int = 100, config=None):
+    """(link port name, Sitl or None): the word 'sitl' starts the software-in-the-loop firmware for this command."""
+    if port != "sitl":
+        return port, None
+    from host.sitl import Sitl
+
+    sitl = Sitl(rate_hz=rate_hz, seed=seed, config=config)
+    return sitl.port, sitl
+
+
+def serial_plant_factory(port: str, config=None):
+    """plant_factory(seed, run) for `host collect --port`: the same robot for every run."""
+    def factory(seed: int, run: int):
+        name, sitl = open_port(port, seed=seed, config=config)
+        try:
+            plant = SerialPlant(name, home_mm=sitl.robot.home_cables() if sitl else None)
+        except LinkError:
+            if sitl:
+                sitl.close()
+            raise
+        plant.owned_sitl = sitl
+        if sitl is not None:  # the recording's metadata names the simulated robot behind the firmware
+            plant.describe_extra = {"sitl": sitl.robot.describe()}
+        return plant
+
+    return factory

@@ -1,0 +1,145 @@
+"""Software in the loop: the native firmware build runs the application against the simulator, lock-stepped.
+
+Each control tick the simulator's analogue gauge signal becomes 20 kHz raw ADC samples (interpolated across the
+tick, white noise of the configured rms, rounded and clamped to 12 bits) that go to the firmware; its servo command
+comes back and drives the next tick. The firmware's serial protocol is on a pseudo-terminal, so host commands
+connect with pyserial exactly as to a board. Time is the simulator's: runs are faster than real time, and in
+collect mode the firmware waits for the host's setpoints instead of missing its deadline.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+import tty
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from host.sim import SimulatedRobot, load_config
+
+SAMPLE_RATE_HZ = 20_000
+REPLY_BYTES = 15  # 3 x int32 command (nm), u8 mode, u16 faults
+
+
+class SitlError(RuntimeError):
+    pass
+
+
+@dataclass
+class Scenario:
+    """What happens to the robot outside the firmware's control: insertion stage, tip force, obstacles."""
+
+    def inputs(self, tick: int) -> tuple[float | None, np.ndarray | None]:
+        return None, None
+
+    def record(self, tick: int, samples, command_nm: np.ndarray, mode: int, faults: int) -> None:
+        pass
+
+
+@dataclass
+class Trace(Scenario):
+    """Keeps the simulator's ground truth of every tick (for tests and experiments): tick, true tension, external
+    tension, contact force, tip, the firmware's command (mm), mode, faults, actual cable take-up (mm)."""
+
+    rows: list = field(default_factory=list)
+
+    def record(self, tick, samples, command_nm, mode, faults):
+        self.rows.append((tick, samples.tension_true[0].copy(), samples.tension_external[0].copy(),
+                          float(samples.contact_force[0]), samples.tip[0].copy(), command_nm / 1e6, mode, faults,
+                          samples.cable[0].copy()))
+
+
+class Sitl:
+    """Start with `with Sitl() as s:`; connect a Link to `s.port`."""
+
+    def __init__(self, program: str | Path | None = None, rate_hz: int = 100, seed: int = 0, config=None,
+                 flash: str | Path | None = None, scenario: Scenario | None = None, wait_ms: int = 2000):
+        if SAMPLE_RATE_HZ % rate_hz:
+            raise SitlError(f"the control rate must divide {SAMPLE_RATE_HZ} Hz, got {rate_hz}")
+        if program is None:
+            from host.firmware import build
+
+            program = build("native")
+        self.rate_hz = rate_hz
+        self.per_tick = SAMPLE_RATE_HZ // rate_hz
+        self.robot = SimulatedRobot(config or load_config(), seed=seed, control_rate_hz=rate_hz)
+        self.scenario = scenario or Scenario()
+        self.rng = np.random.default_rng([seed, 7])
+        self.noise_counts = float(self.robot.config.si("sensor.noise"))
+        self.adc_max = 2 ** int(self.robot.config.si("sensor.adc_bits")) - 1
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self._slave = slave  # held open so the pty survives while no client is connected
+        self.port = os.ttyname(slave)
+        args = [str(program), "sitl", "--serial-fd", str(master), "--rate", str(rate_hz), "--wait-ms", str(wait_ms)]
+        if flash is not None:
+            args += ["--flash", str(flash)]
+        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     pass_fds=(master,))
+        os.close(master)
+        self.tick = 0
+        self.command_mm = self.robot.home_cables()
+        self.mode = 0
+        self.faults = 0
+        self._analog = self._analog_now(self.robot.step(self.command_mm[None]))
+        self._stop = threading.Event()
+        self._paused = threading.Event()
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="sitl", daemon=True)
+        self._thread.start()
+
+    def _analog_now(self, samples) -> np.ndarray:
+        r = self.robot
+        return r.gain_true * samples.tension_true[0] + r.offset_true + r.drift
+
+    def _raw(self, analog: np.ndarray) -> np.ndarray:
+        frac = (np.arange(1, self.per_tick + 1) / self.per_tick)[:, None]
+        clean = self._analog + (analog - self._analog)[None, :] * frac
+        noisy = clean + self.rng.normal(0.0, self.noise_counts, clean.shape)
+        return np.clip(np.round(noisy), 0, self.adc_max).astype("<u2")
+
+    def _run(self) -> None:
+        stdin, stdout = self.proc.stdin, self.proc.stdout
+        try:
+            while not self._stop.is_set():
+                stage, tip_force = self.scenario.inputs(self.tick)
+                samples = self.robot.step(self.command_mm[None], stage=stage, tip_force=tip_force)
+                analog = self._analog_now(samples)
+                stdin.write(self._raw(analog).tobytes())
+                stdin.flush()
+                self._analog = analog
+                reply = stdout.read(REPLY_BYTES)
+                if len(reply) != REPLY_BYTES:
+                    raise SitlError("the firmware process ended")
+                command = np.frombuffer(reply[:12], "<i4").astype(np.int64)
+                self.mode = reply[12]
+                self.faults = int.from_bytes(reply[13:15], "little")
+                self.scenario.record(self.tick, samples, command, self.mode, self.faults)
+                self.command_mm = command / 1e6
+                self.tick += 1
+        except (BrokenPipeError, OSError, ValueError, SitlError) as exc:  # ValueError: stdin closed by close()
+            if not self._stop.is_set():
+                err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.poll() is not None else ""
+                self.error = err or str(exc)
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self._thread.join(timeout=5)
+        os.close(self._slave)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
