@@ -424,6 +424,26 @@ def cmd_export_weights(args) -> int:
     return 0
 
 
+def cmd_experiment(args) -> int:
+    from host import experiments as E
+
+    out = Path(args.out)
+    _writable_dir(out)
+    runner = {"impulse": E.impulse, "insertion": E.insertion, "tip-calibration": E.tip_calibration}[args.name]
+    rows = []
+    for rate in args.rate:
+        path = out / (f"{args.name}-{rate}hz")
+        try:
+            m = runner(path, rate_hz=rate, seed=args.seed)
+        except RuntimeError as exc:
+            raise UserError(str(exc)) from None
+        rows.append((rate, m))
+        print(f"wrote {path}.png and {path}.json")
+    for rate, m in rows:
+        print(E.summary_line(m))
+    return 0
+
+
 def cmd_bench_train(args) -> int:
     from host.bench import TRAIN_TABLE, bench_train, print_table, write_json
     from host.train import DataError
@@ -552,6 +572,13 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("--seconds", type=_positive(float), help="stop after this many seconds")
     mo.add_argument("--interval", type=_positive(float), default=0.2)
     mo.set_defaults(func=cmd_monitor)
+
+    exp = sub.add_parser("experiment", help="the paper's experiments through the firmware in SITL (PNG + JSON)")
+    exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration"))
+    exp.add_argument("--out", default="out/experiments", help="directory for NAME-RATEhz.png/.json")
+    exp.add_argument("--rate", type=int, nargs="+", default=[100], help="control rate(s) in Hz, e.g. 100 1000")
+    exp.add_argument("--seed", type=int, default=0)
+    exp.set_defaults(func=cmd_experiment)
 
     ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
     ew.add_argument("model")

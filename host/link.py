@@ -84,12 +84,12 @@ class Link:
             self.deframer.bad_frames += 1
             return
         if isinstance(message, pm.Telemetry):
-            self.telemetry.append(message)
-            self.telemetry_received += 1
+            with self._cond:
+                self.telemetry.append(message)
+                self.telemetry_received += 1
+                self._cond.notify_all()
             for q in self._subscribers:
                 q.put(message)
-            with self._cond:
-                self._cond.notify_all()
         elif isinstance(message, pm.Ack):
             with self._cond:
                 self._acks[(message.acked_type, message.acked_seq)] = Ack(message.acked_type, message.acked_seq,
@@ -150,6 +150,11 @@ class Link:
                 return reply
         raise LinkError(f"no answer from firmware on {self.name}")
 
+    def snapshot(self) -> list:
+        """Every buffered telemetry frame, copied consistently while the reader keeps adding."""
+        with self._cond:
+            return list(self.telemetry)
+
     def subscribe(self) -> queue.SimpleQueue:
         """A queue that receives every telemetry frame from now on, for consumers that must see each one."""
         q: queue.SimpleQueue = queue.SimpleQueue()
@@ -166,7 +171,7 @@ class Link:
                 if left <= 0:
                     raise LinkError(f"telemetry stopped on {self.name}")
                 self._cond.wait(left)
-        return list(self.telemetry)[-count:]
+            return list(self.telemetry)[-count:]
 
     def close(self) -> None:
         self._stop.set()

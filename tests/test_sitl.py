@@ -43,7 +43,7 @@ def test_collect_mode_follows_setpoints_and_holds_when_they_stop(program):
             tel = link.wait_telemetry(50, timeout=20)
             if tel[-1].mode == pm.Mode.HOLD:
                 break
-        tel = list(link.telemetry)
+        tel = link.snapshot()
         followed = [t for t in tel if t.mode == pm.Mode.COLLECT]
         assert len(followed) >= 100
         last = np.array(followed[-1].command_nm)
