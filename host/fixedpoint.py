@@ -181,11 +181,13 @@ class QuantizedLSTM:
     FIELDS = ("in_offset_nm", "in_mult", "in_shift", "w_ih", "w_hh", "lstm_frac", "lstm_bias", "fc1_w", "fc1_frac",
               "fc1_bias", "fc2_w", "fc2_frac", "fc2_bias", "out_offset_mN", "out_mult", "out_shift")
 
-    def __init__(self, hidden: int, cell_frac: int, head_frac: int, lambda_mN, model_id: bytes, **arrays):
+    def __init__(self, hidden: int, cell_frac: int, head_frac: int, lambda_mN, model_id: bytes,
+                 model_rate_hz: int = 100, **arrays):
         if hidden not in SUPPORTED_HIDDEN:
             raise ValueError(f"LSTM with {hidden} units is not supported by the firmware (supported: "
                              f"{', '.join(map(str, SUPPORTED_HIDDEN))})")
         self.hidden, self.cell_frac, self.head_frac = hidden, int(cell_frac), int(head_frac)
+        self.model_rate_hz = int(model_rate_hz)  # the rate of the training data: the LSTM steps at this rate
         self.lambda_mN = np.asarray(lambda_mN, np.int64)
         self.model_id = bytes(model_id)
         missing = set(self.FIELDS) - set(arrays)
@@ -260,11 +262,13 @@ def deadband_step(offset_nm, setpoint_nm, f_ext_mN, lambda_mN, gain, max_step_nm
 
 
 # --------------------------------------------------------------------------- one control tick
-def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, control: dict, compliant) -> dict:
+def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, control: dict, compliant,
+                 model_divider: int = 1) -> dict:
     """The firmware's tick sequence over T ticks: raw (T, S, 3) ADC samples, setpoints (T, 3), compliant (T,) flags.
 
     Per tick: the tick's S samples go through the filter (primed by the very first sample); then
-    F_int = model(command applied this tick), tension = calibrated filter state, F_ext = tension - F_int,
+    F_int = model(command applied this tick) on every model_divider-th tick (held in between, so a model trained at
+    100 Hz serves a 1 kHz loop), tension = calibrated filter state, F_ext = tension - F_int,
     and the next command comes from the deadband controller (compliant tick) or the clamped setpoint, which also
     clears the controller's offset.
     `control` holds lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm. Returns (T, 3) int64 arrays.
@@ -282,8 +286,10 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
     out = {k: np.empty((ticks, 3), np.int64) for k in ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm")}
     out["tension_mN"][:] = tension
     lstm_state = model.zero_state(1)
+    f_int = np.zeros((1, 3), np.int64)
     for t in range(ticks):
-        lstm_state, f_int = model.step(lstm_state, command[None])
+        if t % model_divider == 0:
+            lstm_state, f_int = model.step(lstm_state, command[None])
         f_ext = sat32(tension[t] - f_int[0])
         if compliant[t]:
             offset, command = deadband_step(offset, setpoints[t], f_ext, control["lambda_mN"], control["gain_q16"],

@@ -104,7 +104,7 @@ def quantize(file: dict, model, ranges: dict) -> fx.QuantizedLSTM:
     outputs = [fx.multiplier(s / 2.0 ** fx.Y_FRAC) for s in ten_std_mN]
     lam = np.round(np.asarray(file["deadband_N"]) * 1e3).astype(np.int64)
     return fx.QuantizedLSTM(
-        hidden, cell_frac, head_frac, lam, model_id(file),
+        hidden, cell_frac, head_frac, lam, model_id(file), int(round(file["data"].get("rate_hz", 100.0))),
         in_offset_nm=np.round(cmd_mean_nm), in_mult=[m for m, _ in inputs], in_shift=[s for _, s in inputs],
         w_ih=_q(parts["w_ih"], lstm_frac), w_hh=_q(parts["w_hh"], lstm_frac), lstm_frac=lstm_frac,
         lstm_bias=np.round(parts["b"] * np.exp2(lstm_frac + fx.Q15)),

@@ -17,8 +17,8 @@ import numpy as np
 from host import fixedpoint as fx
 
 MAGIC = 0x50524354  # "TCRP" little-endian
-VERSION = 1
-REPLAY_FIELDS = ("magic", "version", "ticks", "samples_per_tick", "tare_log2",
+VERSION = 2  # 2: model_divider
+REPLAY_FIELDS = ("magic", "version", "ticks", "samples_per_tick", "tare_log2", "model_divider",
                  "gain_q16_0", "gain_q16_1", "gain_q16_2", "offset_q16_0", "offset_q16_1", "offset_q16_2",
                  "lambda_mN_0", "lambda_mN_1", "lambda_mN_2", "control_gain_q16", "max_step_nm", "q_min_nm",
                  "q_max_nm")
@@ -34,12 +34,13 @@ class Replay:
     control: dict  # lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm
     compliant: np.ndarray  # (T,) bool: the deadband controller acts on this tick
     tare_raw: np.ndarray | None = None  # (2^k, 3) samples, slack cables, replacing offset_q16
+    model_divider: int = 1  # the LSTM steps every this many ticks
     extra: dict = field(default_factory=dict)
 
     def header(self) -> np.ndarray:
         c = self.control
         tare_log2 = -1 if self.tare_raw is None else len(self.tare_raw).bit_length() - 1
-        words = [MAGIC, VERSION, len(self.setpoints_nm), self.raw.shape[1], tare_log2,
+        words = [MAGIC, VERSION, len(self.setpoints_nm), self.raw.shape[1], tare_log2, self.model_divider,
                  *self.gain_q16, *self.offset_q16, *c["lambda_mN"], c["gain_q16"], c["max_step_nm"], c["q_min_nm"],
                  c["q_max_nm"]]
         assert len(words) == len(REPLAY_FIELDS)
@@ -60,7 +61,8 @@ class Replay:
     def reference(self, model: fx.QuantizedLSTM) -> dict:
         """What the firmware must output, from the Python specification."""
         offset = self.offset_q16 if self.tare_raw is None else fx.tare_offset(self.tare_raw)
-        return fx.run_pipeline(model, self.setpoints_nm, self.raw, self.gain_q16, offset, self.control, self.compliant)
+        return fx.run_pipeline(model, self.setpoints_nm, self.raw, self.gain_q16, offset, self.control, self.compliant,
+                               self.model_divider)
 
 
 def read_output(path: str | Path) -> dict:

@@ -16,14 +16,14 @@ import numpy as np
 from host import fixedpoint as fx
 
 MAGIC = b"TCLW"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: model_rate_hz in the header
 HEADER_BYTES = 64
 ALIGN = 8
 # the header's fields in order, with their struct codes
 HEADER_FIELDS = (("magic", "4s"), ("format_version", "H"), ("header_bytes", "H"), ("hidden", "H"), ("inputs", "H"),
                  ("head", "H"), ("outputs", "H"), ("cell_frac", "B"), ("head_frac", "B"), ("lut_bits", "B"),
                  ("sigmoid_range_log2", "B"), ("tanh_range_log2", "B"), ("z_frac", "B"), ("x_frac", "B"),
-                 ("reserved0", "B"), ("payload_bytes", "I"), ("reserved1", "I"), ("model_id", "16s"),
+                 ("reserved0", "B"), ("payload_bytes", "I"), ("model_rate_hz", "I"), ("model_id", "16s"),
                  ("lambda_mN", "3i"), ("reserved2", "I"))
 HEADER = struct.Struct("<" + "".join(code for _, code in HEADER_FIELDS))
 assert HEADER.size == HEADER_BYTES
@@ -98,7 +98,7 @@ def pack(q: fx.QuantizedLSTM) -> bytes:
     h = q.hidden
     header = HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_BYTES, h, fx.INPUTS, fx.HEAD, fx.OUTPUTS, q.cell_frac,
                          q.head_frac, fx.LUT_BITS, fx.SIGMOID_RANGE_LOG2, fx.TANH_RANGE_LOG2, fx.Z_FRAC, fx.X_FRAC, 0,
-                         payload_bytes(h), 0, q.model_id, *[int(v) for v in q.lambda_mN], 0)
+                         payload_bytes(h), int(q.model_rate_hz), q.model_id, *[int(v) for v in q.lambda_mN], 0)
     buf = bytearray(header) + bytearray(payload_bytes(h))
     arrays = q.arrays()
     for name, ctype, n, offset in layout(h):
@@ -120,6 +120,7 @@ class BlobInfo:
     lambda_mN: list[int]
     size: int
     crc32: int
+    model_rate_hz: int = 100
 
 
 def check(blob: bytes) -> BlobInfo:
@@ -127,7 +128,7 @@ def check(blob: bytes) -> BlobInfo:
     if len(blob) < HEADER_BYTES + 4:
         raise BlobError(f"weight blob too short: {len(blob)} bytes")
     (magic, version, header_bytes, hidden, inputs, head, outputs, cell_frac, head_frac, lut_bits, sig_range,
-     tanh_range, z_frac, x_frac, _, payload, _, mid, l0, l1, l2, _) = HEADER.unpack_from(blob)
+     tanh_range, z_frac, x_frac, _, payload, model_rate, mid, l0, l1, l2, _) = HEADER.unpack_from(blob)
     if magic != MAGIC:
         raise BlobError("not a weight blob (bad magic)")
     if version != FORMAT_VERSION:
@@ -142,13 +143,15 @@ def check(blob: bytes) -> BlobInfo:
         raise BlobError("weight blob made for other activation tables or number formats")
     if not fx.CELL_FRAC_RANGE[0] <= cell_frac <= fx.CELL_FRAC_RANGE[1] or head_frac > fx.Q15:
         raise BlobError(f"weight blob has invalid formats (cell {cell_frac}, head {head_frac} fractional bits)")
+    if not 1 <= model_rate <= 20000:
+        raise BlobError(f"weight blob has an invalid model rate of {model_rate} Hz")
     if payload != payload_bytes(hidden) or len(blob) != blob_bytes(hidden):
         raise BlobError(f"weight blob of {len(blob)} bytes, LSTM-{hidden} needs {blob_bytes(hidden)}")
     stored = struct.unpack_from("<I", blob, len(blob) - 4)[0]
     actual = zlib.crc32(blob[:-4])
     if stored != actual:
         raise BlobError(f"weight blob CRC mismatch (stored {stored:08x}, computed {actual:08x})")
-    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored)
+    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate)
 
 
 def unpack(blob: bytes) -> fx.QuantizedLSTM:
@@ -162,7 +165,9 @@ def unpack(blob: bytes) -> fx.QuantizedLSTM:
     arrays["w_hh"] = arrays["w_hh"].reshape(4 * h, h)
     arrays["fc1_w"] = arrays["fc1_w"].reshape(fx.HEAD, h)
     arrays["fc2_w"] = arrays["fc2_w"].reshape(fx.OUTPUTS, fx.HEAD)
-    return fx.QuantizedLSTM(h, cell_frac, head_frac, info.lambda_mN, info.model_id, **arrays)
+    q = fx.QuantizedLSTM(h, cell_frac, head_frac, info.lambda_mN, info.model_id, **arrays)
+    q.model_rate_hz = info.model_rate_hz
+    return q
 
 
 def header_text(blob: bytes, summary: dict) -> str:

@@ -54,7 +54,8 @@ def lstm32(recording, tmp_path_factory):
     return out, summary
 
 
-def _replay(recording, blob_path, ticks, samples_per_tick=200, compliant_every=500, tare=False, seed=1):
+def _replay(recording, blob_path, ticks, samples_per_tick=200, compliant_every=500, tare=False, seed=1,
+            model_divider=1):
     rec = open_recording(recording)
     commands = rec.cable_array("command")[:ticks]
     counts = rec.cable_array("tension")[:ticks] * COUNTS_PER_N + ZERO_COUNTS
@@ -67,7 +68,7 @@ def _replay(recording, blob_path, ticks, samples_per_tick=200, compliant_every=5
         tare_raw = np.random.default_rng(seed + 1).normal(ZERO_COUNTS, 6, (1024, 3)).round().astype(np.uint16)
     return R.Replay(np.round(commands * 1e6).astype(np.int64), R.raw_from_recording(counts, samples_per_tick, 6.0, seed),
                     fx.gain_q16([1000.0 / COUNTS_PER_N] * 3), np.full(3, int(ZERO_COUNTS) << 16), control, compliant,
-                    tare_raw), q
+                    tare_raw, model_divider=model_divider), q
 
 
 def _compare(program, blob, replay, model, tmp_path):
@@ -99,8 +100,10 @@ def test_lstm64_pipeline_is_bit_exact_over_100k_ticks(recording, program, lstm64
 
 
 def test_lstm32_with_tare_and_1khz_sampling_is_bit_exact(recording, program, lstm32, tmp_path):
+    """A 1 kHz loop: 20 samples per tick, the LSTM stepping every 10th tick (its 100 Hz training rate)."""
     out, _ = lstm32
-    replay, q = _replay(recording, out / "weights.bin", 20_000, samples_per_tick=20, compliant_every=100, tare=True)
+    replay, q = _replay(recording, out / "weights.bin", 20_000, samples_per_tick=20, compliant_every=100, tare=True,
+                        model_divider=10)
     ref = _compare(program, out / "weights.bin", replay, q, tmp_path)
     assert np.abs(ref["command_nm"] - replay.setpoints_nm).max() > 0
 

@@ -34,6 +34,9 @@ bool App::bind_weights(const uint8_t* blob, size_t len) {
     if (!blob || check_blob(blob, len, &info) != BlobStatus::ok) return false;
     info_ = info;
     hidden_ = info.hidden;
+    // the LSTM steps at its training rate; the control loop may run faster (F_int held in between)
+    model_divider_ = info.model_rate_hz && config_.control_rate_hz % info.model_rate_hz == 0
+                         ? int(config_.control_rate_hz / info.model_rate_hz) : 1;
     with_pipeline([&](auto& p) { p.bind(blob, info); });
     return true;
 }
@@ -149,7 +152,8 @@ void App::tick() {
     }
     const bool compliant = mode_ == msg::Mode::compliant;
     if (hidden_ != 0) {
-        with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_); });
+        const bool step_model = tick_ % uint32_t(model_divider_) == 0;
+        with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_, step_model); });
     } else {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = setpoint_[k];
     }

@@ -97,6 +97,7 @@ private:
     Params params_;
     BlobInfo info_;
     int hidden_ = 0;
+    int model_divider_ = 1;
     CompliancePipeline<32> p32_;
     CompliancePipeline<64> p64_;
     DeadbandParams control_ = {};

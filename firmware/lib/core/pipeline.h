@@ -27,6 +27,7 @@ public:
         model_.reset();
         controller_.reset();
         primed_ = false;
+        for (int k = 0; k < kInputs; ++k) f_int_mN_[k] = 0;
         for (int k = 0; k < kInputs; ++k)
             command_nm_[k] = int32_t(clamp64(first_setpoint_nm[k], control.q_min_nm, control.q_max_nm));
     }
@@ -40,9 +41,11 @@ public:
         filter_.sample(raw);
     }
 
-    // every control tick; compliant: the deadband controller adds its offset, else the setpoint is followed
-    void tick(const int32_t setpoint_nm[kInputs], bool compliant, TickOutput* out) {
-        model_.step(command_nm_, out->f_int_mN);
+    // every control tick; compliant: the deadband controller adds its offset, else the setpoint is followed.
+    // step_model: run the LSTM this tick (it runs at its training rate; F_int is held in between)
+    void tick(const int32_t setpoint_nm[kInputs], bool compliant, TickOutput* out, bool step_model = true) {
+        if (step_model) model_.step(command_nm_, f_int_mN_);
+        for (int k = 0; k < kInputs; ++k) out->f_int_mN[k] = f_int_mN_[k];
         for (int k = 0; k < kInputs; ++k) {
             out->tension_mN[k] = cal_.tension_mN(k, filter_.state(k));
             out->f_ext_mN[k] = sat32(int64_t(out->tension_mN[k]) - out->f_int_mN[k]);
@@ -68,6 +71,7 @@ private:
     TensionModel<H> model_;
     DeadbandController controller_;
     int32_t command_nm_[kInputs] = {0, 0, 0};
+    int32_t f_int_mN_[kInputs] = {0, 0, 0};
     bool primed_ = false;
 };
 

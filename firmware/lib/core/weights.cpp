@@ -13,6 +13,7 @@ const char* blob_status_text(BlobStatus status) {
         case BlobStatus::unsupported_shape: return "unsupported model shape (supported: LSTM-32/64, 3 inputs, FC-32, 3 outputs)";
         case BlobStatus::format_mismatch: return "weight blob made for other activation tables or number formats";
         case BlobStatus::bad_formats: return "weight blob has invalid cell or head formats";
+        case BlobStatus::bad_rate: return "weight blob has an invalid model rate";
         case BlobStatus::bad_length: return "weight blob length does not match its model shape";
         case BlobStatus::bad_crc: return "weight blob CRC mismatch";
         case BlobStatus::misaligned: return "weight blob not 8-byte aligned in memory";
@@ -47,6 +48,8 @@ BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
     const int cell_frac = blob[kHeader_cell_frac];
     const int head_frac = blob[kHeader_head_frac];
     if (cell_frac < kCellFracMin || cell_frac > kCellFracMax || head_frac > kQ15) return BlobStatus::bad_formats;
+    const uint32_t model_rate = read_u32(blob + kHeader_model_rate_hz);
+    if (model_rate < 1 || model_rate > 20000) return BlobStatus::bad_rate;
     if (read_u32(blob + kHeader_payload_bytes) + kBlobHeaderBytes + 4 != blob_total_bytes(hidden) ||
         len != blob_total_bytes(hidden))
         return BlobStatus::bad_length;
@@ -66,6 +69,7 @@ BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
         for (int k = 0; k < kInputs; ++k)
             info->lambda_mN[k] = int32_t(read_u32(blob + kHeader_lambda_mN + 4 * k));
         info->size = len;
+        info->model_rate_hz = model_rate;
     }
     return BlobStatus::ok;
 }

@@ -18,6 +18,7 @@ enum class BlobStatus : uint8_t {
     unsupported_shape,
     format_mismatch,
     bad_formats,
+    bad_rate,
     bad_length,
     bad_crc,
     misaligned,
@@ -31,6 +32,7 @@ struct BlobInfo {
     int head_frac = 0;
     uint8_t model_id[16] = {};
     int32_t lambda_mN[kInputs] = {};
+    uint32_t model_rate_hz = 0;  // the rate of the training data: the LSTM steps at this rate
     uint32_t crc32 = 0;
     uint32_t stored_crc32 = 0;  // what the blob claims, for the error message
     size_t size = 0;

@@ -91,6 +91,8 @@ int replay(const uint8_t* blob, const tc::BlobInfo& info, FILE* in, FILE* out) {
     control.q_min_nm = hdr[tc::kReplay_q_min_nm];
     control.q_max_nm = hdr[tc::kReplay_q_max_nm];
 
+    const int32_t model_divider = hdr[tc::kReplay_model_divider];
+    if (model_divider < 1) return fail("replay header has a bad model divider");
     const int32_t tare_log2 = hdr[tc::kReplay_tare_log2];
     if (tare_log2 > 16) return fail("replay tare too long");
     if (tare_log2 >= 0) {
@@ -118,7 +120,7 @@ int replay(const uint8_t* blob, const tc::BlobInfo& info, FILE* in, FILE* out) {
         if (t == 0) pipeline.reset(cal, control, setpoint);
         for (int32_t s = 0; s < per_tick; ++s) pipeline.sample(raw[s]);
         tc::TickOutput o;
-        pipeline.tick(setpoint, mode != 0, &o);
+        pipeline.tick(setpoint, mode != 0, &o, t % model_divider == 0);
         if (fwrite(&o, sizeof(o), 1, out) != 1) return fail("cannot write the replay output");
     }
     return 0;

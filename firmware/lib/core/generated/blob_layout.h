@@ -7,7 +7,7 @@
 namespace tc {
 
 inline constexpr char kBlobMagic[5] = "TCLW";
-inline constexpr uint16_t kBlobFormatVersion = 1;
+inline constexpr uint16_t kBlobFormatVersion = 2;
 inline constexpr size_t kBlobHeaderBytes = 64;
 
 // byte offsets of the header fields
@@ -27,7 +27,7 @@ inline constexpr size_t kHeader_z_frac = 21;
 inline constexpr size_t kHeader_x_frac = 22;
 inline constexpr size_t kHeader_reserved0 = 23;
 inline constexpr size_t kHeader_payload_bytes = 24;
-inline constexpr size_t kHeader_reserved1 = 28;
+inline constexpr size_t kHeader_model_rate_hz = 28;
 inline constexpr size_t kHeader_model_id = 32;
 inline constexpr size_t kHeader_lambda_mN = 48;
 inline constexpr size_t kHeader_reserved2 = 60;

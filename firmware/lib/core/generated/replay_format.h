@@ -6,7 +6,7 @@
 namespace tc {
 
 inline constexpr int32_t kReplayMagic = 0x50524354;
-inline constexpr int32_t kReplayVersion = 1;
+inline constexpr int32_t kReplayVersion = 2;
 
 // indices of the int32 words of a replay file's header
 enum ReplayField : int {
@@ -15,20 +15,21 @@ enum ReplayField : int {
     kReplay_ticks = 2,
     kReplay_samples_per_tick = 3,
     kReplay_tare_log2 = 4,
-    kReplay_gain_q16_0 = 5,
-    kReplay_gain_q16_1 = 6,
-    kReplay_gain_q16_2 = 7,
-    kReplay_offset_q16_0 = 8,
-    kReplay_offset_q16_1 = 9,
-    kReplay_offset_q16_2 = 10,
-    kReplay_lambda_mN_0 = 11,
-    kReplay_lambda_mN_1 = 12,
-    kReplay_lambda_mN_2 = 13,
-    kReplay_control_gain_q16 = 14,
-    kReplay_max_step_nm = 15,
-    kReplay_q_min_nm = 16,
-    kReplay_q_max_nm = 17,
-    kReplayHeaderWords = 18,
+    kReplay_model_divider = 5,
+    kReplay_gain_q16_0 = 6,
+    kReplay_gain_q16_1 = 7,
+    kReplay_gain_q16_2 = 8,
+    kReplay_offset_q16_0 = 9,
+    kReplay_offset_q16_1 = 10,
+    kReplay_offset_q16_2 = 11,
+    kReplay_lambda_mN_0 = 12,
+    kReplay_lambda_mN_1 = 13,
+    kReplay_lambda_mN_2 = 14,
+    kReplay_control_gain_q16 = 15,
+    kReplay_max_step_nm = 16,
+    kReplay_q_min_nm = 17,
+    kReplay_q_max_nm = 18,
+    kReplayHeaderWords = 19,
 };
 
 }  // namespace tc
