@@ -15,12 +15,14 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/host sim sweep --out $(OUT)/sweep
-	$(VENV)/bin/host collect --out $(OUT)/recording --minutes 10 --overwrite
+	$(VENV)/bin/host collect --out $(OUT)/recording --minutes 20 --overwrite
 	$(VENV)/bin/host data info $(OUT)/recording
-	$(VENV)/bin/host bench sim --hours 0.5 --json $(OUT)/bench/sim.json
-	$(VENV)/bin/host export-weights models/lstm64.pt --out $(OUT)/weights --data $(OUT)/recording
+	$(VENV)/bin/host train --data $(OUT)/recording --out $(OUT)/models/lstm64 --threads 1
+	$(VENV)/bin/host export-weights $(OUT)/models/lstm64.pt --out $(OUT)/weights --data $(OUT)/recording
 	$(VENV)/bin/pio run -e native -s
 	.pio/build/native/program check $(OUT)/weights/weights.bin
+	$(VENV)/bin/host experiment all --weights $(OUT)/weights/weights.bin --out $(OUT)/experiments
+	$(VENV)/bin/host bench sim --hours 0.5 --json $(OUT)/bench/sim.json
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest

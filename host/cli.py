@@ -427,20 +427,34 @@ def cmd_export_weights(args) -> int:
 def cmd_experiment(args) -> int:
     from host import experiments as E
 
+    from host.weights_blob import BlobError, check
+
     out = Path(args.out)
     _writable_dir(out)
-    runner = {"impulse": E.impulse, "insertion": E.insertion, "tip-calibration": E.tip_calibration}[args.name]
-    rows = []
-    for rate in args.rate:
-        path = out / (f"{args.name}-{rate}hz")
+    blob = None
+    if args.weights:
         try:
-            m = runner(path, rate_hz=rate, seed=args.seed)
-        except RuntimeError as exc:
-            raise UserError(str(exc)) from None
-        rows.append((rate, m))
-        print(f"wrote {path}.png and {path}.json")
-    for rate, m in rows:
-        print(E.summary_line(m))
+            blob = Path(args.weights).read_bytes()
+            check(blob)
+        except OSError as exc:
+            raise UserError(f"cannot read weights '{args.weights}': {exc.strerror}") from None
+        except BlobError as exc:
+            raise UserError(f"'{args.weights}': {exc}") from None
+    runners = {"impulse": E.impulse, "insertion": E.insertion, "tip-calibration": E.tip_calibration}
+    names = list(runners) if args.name == "all" else [args.name]
+    rows = []
+    for name in names:
+        for rate in args.rate:
+            path = out / f"{name}-{rate}hz"
+            try:
+                m = runners[name](path, rate_hz=rate, seed=args.seed, blob=blob)
+            except RuntimeError as exc:
+                raise UserError(str(exc)) from None
+            rows.append(m)
+            print(f"wrote {path}.png and {path}.json", flush=True)
+    print("\nsummary (ours; the paper's after the semicolon):")
+    for m in rows:
+        print("  " + E.summary_line(m))
     return 0
 
 
@@ -574,7 +588,8 @@ def build_parser() -> argparse.ArgumentParser:
     mo.set_defaults(func=cmd_monitor)
 
     exp = sub.add_parser("experiment", help="the paper's experiments through the firmware in SITL (PNG + JSON)")
-    exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration"))
+    exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration", "all"))
+    exp.add_argument("--weights", help="weights.bin to upload into the firmware first (default: its compiled-in model)")
     exp.add_argument("--out", default="out/experiments", help="directory for NAME-RATEhz.png/.json")
     exp.add_argument("--rate", type=int, nargs="+", default=[100], help="control rate(s) in Hz, e.g. 100 1000")
     exp.add_argument("--seed", type=int, default=0)

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from host import protocol_messages as pm
-from host.commands import params_message, set_mode
+from host import weights_blob as wb
+from host.commands import params_message, set_mode, upload_weights
 from host.link import Link
 from host.plant import Plane, Tube
 from host.sim import load_config
@@ -121,14 +121,18 @@ class Insertions(Scripted):
 
 
 def _run(scenario: Scripted, rate_hz: int, compliant: bool, program=None, seed: int = 0,
-         beta: float = 5.0, obstacles=()) -> dict:
-    """Run one scripted disturbance through SITL; returns per-tick arrays of ground truth and telemetry."""
+         beta: float = 5.0, obstacles=(), blob: bytes | None = None) -> dict:
+    """Run one scripted disturbance through SITL; returns per-tick arrays of ground truth and telemetry.
+
+    blob: weights to upload over the protocol first (default: the firmware's compiled-in ones)."""
     with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=scenario) as sitl:
         scenario.robot = sitl.robot
         if obstacles:
             sitl.robot.set_obstacles(list(obstacles))
         with Link(sitl.port) as link:
             link.handshake()
+            if blob is not None:
+                upload_weights(link, blob)
             home = sitl.robot.home_cables()
             link.request(params_message(rate_hz, home, beta_mm_s_N=beta))
             set_mode(link, "compliant")
@@ -152,16 +156,20 @@ def _run(scenario: Scripted, rate_hz: int, compliant: bool, program=None, seed: 
         t = by_tick.get(tk)
         if t is not None:
             f_ext[i] = np.array(t.f_ext_mN) / 1e3
-    lam = _model_lambda()
+    lam = _model_lambda(blob)
     return {"t": (ticks[keep] - scenario.start) / rate_hz, "contact_N": np.array([r[3] for r in rows])[keep],
             "f_ext_N": f_ext[keep], "command_mm": np.array([r[5] for r in rows])[keep],
             "external_true_N": np.array([r[2] for r in rows])[keep], "lambda_N": lam,
             "mode": np.array([r[6] for r in rows])[keep]}
 
 
-def _model_lambda() -> np.ndarray:
-    info = json.loads((Path(__file__).resolve().parent.parent / "firmware" / "weights" / "weights.json").read_text())
-    return np.asarray(info["deadband_mN"]) / 1e3
+def _model_lambda(blob: bytes | None) -> np.ndarray:
+    """The deadband of the model the firmware runs: the uploaded blob's, else the compiled-in one's."""
+    return np.asarray(wb.check(blob if blob is not None else _default_blob()).lambda_mN) / 1e3
+
+
+def _default_blob() -> bytes:
+    return (Path(__file__).resolve().parent.parent / "firmware" / "weights" / "weights.bin").read_bytes()
 
 
 def _impulse_curves(run: dict, scenario: BlockPushes, window_s: float = 2.0) -> np.ndarray:
@@ -183,7 +191,8 @@ def _impulse_curves(run: dict, scenario: BlockPushes, window_s: float = 2.0) -> 
     return np.array(curves)
 
 
-def impulse(out: Path, rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20) -> dict:
+def impulse(out: Path, rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20,
+            blob: bytes | None = None) -> dict:
     cfg = load_config()
     from host.sim import SimulatedRobot
 
@@ -194,7 +203,7 @@ def impulse(out: Path, rate_hz: int = 100, program=None, seed: int = 0, impulses
     results = {}
     for name, compliant in (("compliant", True), ("controller off", False)):
         sc = BlockPushes(depths, tip, rate_hz)
-        run = _run(sc, rate_hz, compliant, program, seed)
+        run = _run(sc, rate_hz, compliant, program, seed, blob=blob)
         curves = _impulse_curves(run, sc)
         mean = curves.mean(0)
         t = np.arange(len(mean)) / rate_hz
@@ -218,14 +227,15 @@ def impulse(out: Path, rate_hz: int = 100, program=None, seed: int = 0, impulses
     return metrics
 
 
-def insertion(out: Path, rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10) -> dict:
+def insertion(out: Path, rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10,
+              blob: bytes | None = None) -> dict:
     cfg = load_config()
     tube = Tube.from_config(cfg)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     results = {}
     for name, compliant in (("compliant", True), ("controller off", False)):
         sc = Insertions(rate_hz, cycles=cycles)
-        run = _run(sc, rate_hz, compliant, program, seed, obstacles=[tube])
+        run = _run(sc, rate_hz, compliant, program, seed, obstacles=[tube], blob=blob)
         f = run["contact_N"]
         t = run["t"]
         dt = 1.0 / rate_hz
@@ -336,7 +346,7 @@ class CoinLoads(Scripted):
 
 
 def tip_calibration(out: Path, rate_hz: int = 100, program=None, seed: int = 0, poses: int = 4,
-                    directions: int = 6) -> dict:
+                    directions: int = 6, blob: bytes | None = None) -> dict:
     """Paper Sec. IV-C: known tip loads at several poses; fit alpha in F_tip = alpha/2 M T_ext (eq. 10).
 
     The controller is off (idle at each pose); T_ext is the firmware's F_ext averaged over the last second of each
@@ -351,6 +361,8 @@ def tip_calibration(out: Path, rate_hz: int = 100, program=None, seed: int = 0, 
         with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=sc) as sitl:
             with Link(sitl.port) as link:
                 link.handshake()
+                if blob is not None:
+                    upload_weights(link, blob)
                 home = sitl.robot.home_cables() + np.asarray(delta)
                 link.request(params_message(rate_hz, home))
                 set_mode(link, "idle")

@@ -169,3 +169,17 @@ def test_monitor_and_run_against_sitl(program, capsys):
     assert main(["monitor", "--port", "sitl", "--seconds", "0.5"]) == 0
     out = capsys.readouterr().out
     assert "LSTM-64" in out and "idle" in out
+
+
+def test_injected_sensor_readings_replace_the_converter(program):
+    """Hardware-in-the-loop: the host's ADC levels drive the firmware's whole sensor chain."""
+    with Sitl(program) as sitl, Link(sitl.port) as link:
+        link.handshake()
+        level = np.full((40, 3), [1200 * 16, 700 * 16, 450 * 16 + 8], "<u2")  # counts x 16; the last one dithered
+        for _ in range(8):  # 320 ticks: long enough for the filter (12.8 ms) to settle
+            link.send(pm.Inject(first_tick=0, adc_q4=level.tobytes()))
+        tel = link.wait_telemetry(400, timeout=20)
+        readings = np.array([t.tension_mN for t in tel])
+        settled = readings[np.all(np.abs(readings - [20000, 10000, 5010]) <= 12, axis=1)]
+        assert len(settled) > 100  # (counts - 200) x 20 mN: 20 N, 10 N and, from 450.5 counts, 5.01 N
+        assert np.abs(readings[-1] - [20000, 10000, 5010]).max() > 1000  # and the converter is back afterwards

@@ -30,17 +30,23 @@ public:
         for (int k = 0; k < tc::kInputs; ++k) command_[k] = command_nm[k];
     }
     void serial_write(const uint8_t* data, size_t len) override {
-        while (len > 0) {  // blocking: the simulation waits for a slow reader instead of dropping frames
-            const ssize_t n = write(fd_, data, len);
-            if (n <= 0) {
-                pollfd p = {fd_, POLLOUT, 0};
-                if (poll(&p, 1, 1000) <= 0) return;  // nobody reads for a second: drop the rest of this frame
-                continue;
+        // Like a UART with a reader that keeps up: wait briefly for a slow reader (lock-step with the host), but
+        // when nobody drains the pty, drop frames instead of stalling the simulation, until someone reads again.
+        while (len > 0) {
+            pollfd p = {fd_, POLLOUT, 0};
+            if (poll(&p, 1, unread_ ? 0 : 200) <= 0) {
+                unread_ = true;
+                ++dropped_;
+                return;
             }
+            unread_ = false;
+            const ssize_t n = write(fd_, data, len);
+            if (n <= 0) continue;
             data += n;
             len -= size_t(n);
         }
     }
+    uint32_t dropped() const { return dropped_; }
     uint32_t cycle_count() override {
         timespec ts;
         clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -50,6 +56,8 @@ public:
 
 private:
     int fd_;
+    bool unread_ = false;
+    uint32_t dropped_ = 0;
 };
 
 bool read_all(int fd, void* buf, size_t len) {
@@ -124,6 +132,7 @@ int run_sitl(int argc, char** argv) {
         return 2;
     }
     if (flash_path) load_flash(flash_path);
+    fcntl(serial_fd, F_SETFL, fcntl(serial_fd, F_GETFL) | O_NONBLOCK);  // writes wait only through poll()
     const int per_tick = 20000 / rate;
     SitlIo io(serial_fd);
     const tc::AppConfig config = {uint16_t(rate), 20000, kFirmwareVersion, tc::kDefaultWeights,
