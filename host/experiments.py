@@ -125,28 +125,24 @@ def _run(scenario: Scripted, rate_hz: int, compliant: bool, program=None, seed: 
     """Run one scripted disturbance through SITL; returns per-tick arrays of ground truth and telemetry.
 
     blob: weights to upload over the protocol first (default: the firmware's compiled-in ones)."""
-    with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=scenario) as sitl:
+    with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=scenario, paced=True) as sitl:
         scenario.robot = sitl.robot
         if obstacles:
             sitl.robot.set_obstacles(list(obstacles))
         with Link(sitl.port) as link:
+            sitl.attach(link)  # paced: every message lands in a known tick, so a run is deterministic
             link.handshake()
             if blob is not None:
                 upload_weights(link, blob)
             home = sitl.robot.home_cables()
             link.request(params_message(rate_hz, home, beta_mm_s_N=beta))
             set_mode(link, "compliant")
-            if not compliant:  # baseline: settle like the compliant run, then freeze the cables
-                link.wait_telemetry(int(SETTLE_S * rate_hz) - 1, timeout=120)
+            sitl.advance(int(SETTLE_S * rate_hz))
+            if not compliant:  # baseline: settled like the compliant run, then the cables frozen
                 set_mode(link, "hold")
-            scenario.start = sitl.tick + (0 if not compliant else int(SETTLE_S * rate_hz))
-            end = scenario.start + int(scenario.duration * rate_hz) + 1
-            deadline = time.monotonic() + 600
-            while sitl.tick < end:
-                if sitl.error or time.monotonic() > deadline:
-                    raise RuntimeError(f"SITL stopped: {sitl.error or 'timed out'}")
-                time.sleep(0.02)
-            telemetry = link.snapshot()
+            scenario.start = sitl.tick
+            sitl.advance(int(scenario.duration * rate_hz) + 1)
+            telemetry = _drain(link, sitl.tick)
     rows = scenario.rows
     ticks = np.array([r[0] for r in rows])
     keep = ticks >= scenario.start
@@ -161,6 +157,17 @@ def _run(scenario: Scripted, rate_hz: int, compliant: bool, program=None, seed: 
             "f_ext_N": f_ext[keep], "command_mm": np.array([r[5] for r in rows])[keep],
             "external_true_N": np.array([r[2] for r in rows])[keep], "lambda_N": lam,
             "mode": np.array([r[6] for r in rows])[keep]}
+
+
+def _drain(link: Link, last_tick: int, timeout: float = 10.0) -> list:
+    """Every telemetry frame up to the tick `last_tick`, once the reader has caught up with the port."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        frames = link.snapshot()
+        if frames and frames[-1].tick >= last_tick:
+            return frames
+        time.sleep(0.01)
+    raise RuntimeError("telemetry did not arrive from the SITL firmware")
 
 
 def _model_lambda(blob: bytes | None) -> np.ndarray:
@@ -358,22 +365,19 @@ def tip_calibration(out: Path, rate_hz: int = 100, program=None, seed: int = 0, 
     true_f, est_f, labels = [], [], []
     for pose_name, delta in poses.items():
         sc = CoinLoads(rate_hz, directions=directions)
-        with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=sc) as sitl:
+        with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=sc, paced=True) as sitl:
             with Link(sitl.port) as link:
+                sitl.attach(link)
                 link.handshake()
                 if blob is not None:
                     upload_weights(link, blob)
                 home = sitl.robot.home_cables() + np.asarray(delta)
                 link.request(params_message(rate_hz, home))
                 set_mode(link, "idle")
-                sc.start = sitl.tick + int(SETTLE_S * rate_hz)
-                end = sc.start + int(sc.duration * rate_hz) + 1
-                deadline = time.monotonic() + 600
-                while sitl.tick < end:
-                    if sitl.error or time.monotonic() > deadline:
-                        raise RuntimeError(f"SITL stopped: {sitl.error or 'timed out'}")
-                    time.sleep(0.02)
-                by_tick = {t.tick - 1: np.array(t.f_ext_mN) / 1e3 for t in link.snapshot()}
+                sitl.advance(int(SETTLE_S * rate_hz))
+                sc.start = sitl.tick
+                sitl.advance(int(sc.duration * rate_hz) + 1)
+                by_tick = {t.tick - 1: np.array(t.f_ext_mN) / 1e3 for t in _drain(link, sitl.tick)}
         for k, (f, angle) in enumerate(sc.loads):
             a = sc.start + int(round(k * sc.period * rate_hz))
             on = [by_tick[t] for t in range(a + int((sc.off_s + sc.on_s - 1.0) * rate_hz), a + int(sc.period * rate_hz))

@@ -51,6 +51,8 @@ class Link:
         self._acks: dict[tuple[int, int], Ack] = {}
         self._cond = threading.Condition()
         self._seq = 0
+        self.bytes_written = 0  # a paced SITL hands exactly these to the firmware before its next tick
+        self.after_write = None  # called after every write (a paced SITL advances a tick there)
         self._write_lock = threading.Lock()
         self._stop = threading.Event()
         self._subscribers: list[queue.SimpleQueue] = []
@@ -105,7 +107,11 @@ class Link:
         with self._write_lock:
             seq = self._seq
             self._seq = (self._seq + 1) & 0xFF
-            self.port.write(framing.encode(message.ID, seq, message.pack()))
+            frame = framing.encode(message.ID, seq, message.pack())
+            self.port.write(frame)
+            self.bytes_written += len(frame)
+        if self.after_write is not None:
+            self.after_write()
         return seq
 
     def send(self, message) -> None:

@@ -53,10 +53,17 @@ class Trace(Scenario):
 
 
 class Sitl:
-    """Start with `with Sitl() as s:`; connect a Link to `s.port`."""
+    """Start with `with Sitl() as s:`; connect a Link to `s.port`.
+
+    Free-running by default: the simulation goes as fast as it can and host messages take effect at whatever
+    tick they arrive. Paced (`paced=True`, then `attach(link)`): it runs only the ticks `advance` grants, and
+    every message the link has written is handed to the firmware before the next tick, so a run is a function of
+    the seed and of the host's script alone: deterministic to the bit.
+    """
 
     def __init__(self, program: str | Path | None = None, rate_hz: int = 100, seed: int = 0, config=None,
-                 flash: str | Path | None = None, scenario: Scenario | None = None, wait_ms: int = 2000):
+                 flash: str | Path | None = None, scenario: Scenario | None = None, wait_ms: int = 2000,
+                 paced: bool = False):
         if SAMPLE_RATE_HZ % rate_hz:
             raise SitlError(f"the control rate must divide {SAMPLE_RATE_HZ} Hz, got {rate_hz}")
         if program is None:
@@ -74,7 +81,8 @@ class Sitl:
         tty.setraw(slave)
         self._slave = slave  # held open so the pty survives while no client is connected
         self.port = os.ttyname(slave)
-        args = [str(program), "sitl", "--serial-fd", str(master), "--rate", str(rate_hz), "--wait-ms", str(wait_ms)]
+        args = [str(program), "sitl", "--serial-fd", str(master), "--rate", str(rate_hz),
+                "--wait-ms", str(0 if paced else wait_ms)]
         if flash is not None:
             args += ["--flash", str(flash)]
         self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -86,7 +94,10 @@ class Sitl:
         self.faults = 0
         self._analog = self._analog_now(self.robot.step(self.command_mm[None]))
         self._stop = threading.Event()
-        self._paused = threading.Event()
+        self.paced = paced
+        self._granted = 0
+        self._tick_cond = threading.Condition()
+        self._link = None
         self.error: str | None = None
         self._thread = threading.Thread(target=self._run, name="sitl", daemon=True)
         self._thread.start()
@@ -101,14 +112,43 @@ class Sitl:
         noisy = clean + self.rng.normal(0.0, self.noise_counts, clean.shape)
         return np.clip(np.round(noisy), 0, self.adc_max).astype("<u2")
 
+    def attach(self, link) -> None:
+        """Pace this link's messages: each write is followed by one tick that hands them to the firmware."""
+        self._link = link
+        link.after_write = lambda: self.advance(1)
+
+    def advance(self, ticks: int, timeout: float = 600.0) -> None:
+        """Paced mode: run `ticks` more ticks and return when they are done."""
+        with self._tick_cond:
+            target = self.tick + self._pending() + ticks
+            self._granted += ticks
+            self._tick_cond.notify_all()
+            if not self._tick_cond.wait_for(lambda: self.tick >= target or self.error is not None, timeout):
+                raise SitlError("SITL did not advance")
+        if self.error:
+            raise SitlError(self.error)
+
+    def _pending(self) -> int:
+        return self._granted
+
     def _run(self) -> None:
         stdin, stdout = self.proc.stdin, self.proc.stdout
         try:
             while not self._stop.is_set():
+                if self.paced:
+                    with self._tick_cond:
+                        while self._granted == 0 and not self._stop.is_set():
+                            self._tick_cond.wait(0.1)
+                        if self._stop.is_set():
+                            break
+                        self._granted -= 1
+                expected = 0xFFFFFFFF
+                if self.paced:
+                    expected = self._link.bytes_written & 0xFFFFFFFF if self._link is not None else 0
                 stage, tip_force = self.scenario.inputs(self.tick)
                 samples = self.robot.step(self.command_mm[None], stage=stage, tip_force=tip_force)
                 analog = self._analog_now(samples)
-                stdin.write(self._raw(analog).tobytes())
+                stdin.write(np.uint32(expected).tobytes() + self._raw(analog).tobytes())
                 stdin.flush()
                 self._analog = analog
                 reply = stdout.read(REPLY_BYTES)
@@ -119,11 +159,15 @@ class Sitl:
                 self.faults = int.from_bytes(reply[13:15], "little")
                 self.scenario.record(self.tick, samples, command, self.mode, self.faults)
                 self.command_mm = command / 1e6
-                self.tick += 1
+                with self._tick_cond:
+                    self.tick += 1
+                    self._tick_cond.notify_all()
         except (BrokenPipeError, OSError, ValueError, SitlError) as exc:  # ValueError: stdin closed by close()
             if not self._stop.is_set():
                 err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.poll() is not None else ""
                 self.error = err or str(exc)
+                with self._tick_cond:
+                    self._tick_cond.notify_all()
 
     def close(self) -> None:
         self._stop.set()

@@ -34,3 +34,12 @@ def test_tip_calibration_recovers_a_consistent_alpha(program, tmp_path):
     m = E.tip_calibration(tmp_path / "tip", program=program, poses=1, directions=3)
     assert 0.3 < m["alpha"] < 1.0 and m["r2"] > 0.8
     assert m["median_direction_error_deg"] < 15
+
+
+def test_paced_sitl_runs_are_deterministic(program, tmp_path):
+    """Same seed, same script: the same run to the last bit, however busy the machine is."""
+    a = E.impulse(tmp_path / "a", program=program, impulses=2)
+    b = E.impulse(tmp_path / "b", program=program, impulses=2)
+    assert a["runs"] == b["runs"]
+    c = E.impulse(tmp_path / "c", program=program, impulses=2, seed=1)
+    assert c["runs"]["compliant"]["mean_tip_force_N"] != a["runs"]["compliant"]["mean_tip_force_N"]

@@ -1,8 +1,10 @@
 // Software-in-the-loop port: the firmware application on the PC, lock-stepped with the simulator (host/sitl.py).
 //
-// Hardware channel (stdin/stdout, binary, little-endian): per control tick the simulator sends
-// samples_per_tick x 3 uint16 raw ADC samples; the firmware answers with 3 int32 servo commands (nm), the
-// mode (u8) and the fault flags (u16). The serial protocol runs on the file descriptor --serial-fd (a pty the
+// Hardware channel (stdin/stdout, binary, little-endian): per control tick the simulator sends a uint32
+// "serial bytes expected" (0xFFFFFFFF: whatever has arrived) and samples_per_tick x 3 uint16 raw ADC samples;
+// the firmware answers with 3 int32 servo commands (nm), the mode (u8) and the fault flags (u16). With a byte
+// count the firmware first reads the serial port up to that many bytes in total, so every host message is
+// handled in the tick the simulator says: paced runs are deterministic to the bit. The serial protocol runs on the file descriptor --serial-fd (a pty the
 // simulator side created). Flash is a SimFlash image kept in --flash FILE across runs.
 #include "sitl.h"
 
@@ -99,15 +101,25 @@ void save_flash(const char* path) {
     if (fclose(f) == 0 && ok) rename(tmp, path);
 }
 
-// Feed whatever the host has sent; when the app waits for host setpoints, block up to wait_ms for them.
-void pump_serial(int fd, tc::App& app, int wait_ms) {
+uint64_t g_rx_total = 0;
+
+// Feed what the host has sent: exactly up to `expected` bytes in total when paced, else whatever is there
+// (and, when the app waits for host setpoints, up to wait_ms for them).
+void pump_serial(int fd, tc::App& app, int wait_ms, uint32_t expected) {
     uint8_t buf[512];
+    const bool paced = expected != 0xFFFFFFFFu;
     for (;;) {
+        size_t want = sizeof(buf);
+        if (paced) {
+            if (g_rx_total >= expected) return;
+            want = size_t(expected - g_rx_total) < want ? size_t(expected - g_rx_total) : want;
+        }
         pollfd p = {fd, POLLIN, 0};
-        const int timeout = app.starved() ? wait_ms : 0;
+        const int timeout = paced ? 5000 : app.starved() ? wait_ms : 0;
         if (poll(&p, 1, timeout) <= 0 || !(p.revents & POLLIN)) return;
-        const ssize_t n = read(fd, buf, sizeof(buf));
+        const ssize_t n = read(fd, buf, want);
         if (n <= 0) return;
+        g_rx_total += uint64_t(n);
         for (ssize_t k = 0; k < n; ++k) app.receive(buf[k]);
     }
 }
@@ -142,9 +154,12 @@ int run_sitl(int argc, char** argv) {
     static uint16_t raw[1000][tc::kInputs];
     uint32_t saved_writes = g_flash.writes();
     for (;;) {
-        if (!read_all(0, raw, sizeof(uint16_t) * tc::kInputs * size_t(per_tick))) break;  // simulator closed
+        uint32_t expected;
+        if (!read_all(0, &expected, 4) ||
+            !read_all(0, raw, sizeof(uint16_t) * tc::kInputs * size_t(per_tick)))
+            break;  // simulator closed
         for (int s = 0; s < per_tick; ++s) app.sample(raw[s]);
-        pump_serial(serial_fd, app, wait_ms);
+        pump_serial(serial_fd, app, wait_ms, expected);
         app.tick();
         uint8_t reply[15];
         memcpy(reply, io.command_, 12);
