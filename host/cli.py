@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -138,21 +139,28 @@ def _check_port(port: str) -> None:
         raise UserError(f"serial port '{port}' does not exist")
 
 
-def _link(port: str):
-    """(Link, Sitl or None) for --port; 'sitl' starts the software-in-the-loop firmware for this command."""
+@contextlib.contextmanager
+def _connected(port: str):
+    """(Link, Sitl or None) for --port, handshaken; 'sitl' starts the software-in-the-loop firmware for this
+    command. Link failures inside the block become one-line errors; both are closed on the way out."""
     from host.link import Link, LinkError
     from host.serial_plant import open_port
+    from host.weights_blob import BlobError
 
     _check_port(port)
     name, sitl = open_port(port)
+    link = None
     try:
         link = Link(name)
         link.handshake()
-    except LinkError as exc:
+        yield link, sitl
+    except (LinkError, BlobError) as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        if link is not None:
+            link.close()
         if sitl:
             sitl.close()
-        raise UserError(str(exc)) from None
-    return link, sitl
 
 
 def cmd_sitl(args) -> int:
@@ -181,8 +189,6 @@ def cmd_upload_weights(args) -> int:
     import tempfile
 
     from host.commands import upload_weights
-    from host.link import LinkError
-    from host.weights_blob import BlobError
 
     path = Path(args.weights)
     if not path.exists():
@@ -195,15 +201,8 @@ def cmd_upload_weights(args) -> int:
             blob = (Path(tmp) / "weights.bin").read_bytes()
     else:
         blob = path.read_bytes()
-    link, sitl = _link(args.port)
-    try:
+    with _connected(args.port) as (link, _):
         info = upload_weights(link, blob)
-    except (LinkError, BlobError) as exc:
-        raise UserError(str(exc)) from None
-    finally:
-        link.close()
-        if sitl:
-            sitl.close()
     print(f"uploaded LSTM-{info.hidden} ({info.size} bytes, model {info.model_id.hex()}) and activated it")
     return 0
 
@@ -212,10 +211,8 @@ def cmd_run(args) -> int:
     import numpy as np
 
     from host.commands import params_message, set_mode
-    from host.link import LinkError
 
-    link, sitl = _link(args.port)
-    try:
+    with _connected(args.port) as (link, sitl):
         rate = link.hello.control_rate_hz
         if args.beta is not None or args.save or args.boot:
             home = sitl.robot.home_cables() if sitl else np.full(3, args.home)
@@ -225,12 +222,6 @@ def cmd_run(args) -> int:
         if args.seconds:
             tel = link.wait_telemetry(max(1, int(args.seconds * rate)), timeout=args.seconds * 10 + 10)[-1]
             print(f"mode {tel.mode} after {args.seconds:g} s; F_ext {[round(v / 1000, 3) for v in tel.f_ext_mN]} N")
-    except LinkError as exc:
-        raise UserError(str(exc)) from None
-    finally:
-        link.close()
-        if sitl:
-            sitl.close()
     print(f"firmware on {args.port} is in {args.mode} mode")
     return 0
 
@@ -239,32 +230,28 @@ def cmd_monitor(args) -> int:
     import time
 
     from host import protocol_messages as pm
-    from host.link import LinkError
+    from host.link import version_text
 
-    link, sitl = _link(args.port)
-    hello = link.hello
-    print(f"firmware {hello.firmware_version >> 16}.{(hello.firmware_version >> 8) & 255}.{hello.firmware_version & 255}"
-          f", LSTM-{hello.hidden}, {hello.control_rate_hz} Hz, model {bytes(hello.model_id).hex()[:12]}")
-    print(f"{'tick':>9} {'mode':>9} {'faults':>6} | {'tension [N]':^20} | {'F_int [N]':^20} | {'F_ext [N]':^20} | "
-          f"{'command [mm]':^23}")
-    started = time.monotonic()
-    try:
-        while args.seconds is None or time.monotonic() - started < args.seconds:
-            t = link.wait_telemetry(1, timeout=5)[-1]
-            def row(v, scale, fmt):
-                return " ".join(format(x / scale, fmt) for x in v)
-            line = (f"{t.tick:>9} {pm.Mode(t.mode).name.lower():>9} {t.faults:>6x} | {row(t.tension_mN, 1e3, '6.2f')} | "
-                    f"{row(t.f_int_mN, 1e3, '6.2f')} | {row(t.f_ext_mN, 1e3, '6.2f')} | {row(t.command_nm, 1e6, '7.3f')}")
-            print(line, end="\r" if sys.stdout.isatty() else "\n", flush=True)
-            time.sleep(args.interval)
-    except LinkError as exc:
-        raise UserError(str(exc)) from None
-    except KeyboardInterrupt:
-        pass
-    finally:
-        link.close()
-        if sitl:
-            sitl.close()
+    def row(values, scale, fmt):
+        return " ".join(format(v / scale, fmt) for v in values)
+
+    with _connected(args.port) as (link, _):
+        hello = link.hello
+        print(f"firmware {version_text(hello.firmware_version)}, LSTM-{hello.hidden}, {hello.control_rate_hz} Hz, "
+              f"model {bytes(hello.model_id).hex()[:12]}")
+        print(f"{'tick':>9} {'mode':>9} {'faults':>6} | {'tension [N]':^20} | {'F_int [N]':^20} | {'F_ext [N]':^20} | "
+              f"{'command [mm]':^23}")
+        started = time.monotonic()
+        try:
+            while args.seconds is None or time.monotonic() - started < args.seconds:
+                t = link.wait_telemetry(1, timeout=5)[-1]
+                line = (f"{t.tick:>9} {pm.Mode(t.mode).name.lower():>9} {t.faults:>6x} | "
+                        f"{row(t.tension_mN, 1e3, '6.2f')} | {row(t.f_int_mN, 1e3, '6.2f')} | "
+                        f"{row(t.f_ext_mN, 1e3, '6.2f')} | {row(t.command_nm, 1e6, '7.3f')}")
+                print(line, end="\r" if sys.stdout.isatty() else "\n", flush=True)
+                time.sleep(args.interval)
+        except KeyboardInterrupt:
+            pass
     print()
     return 0
 

@@ -181,7 +181,8 @@ def protocol_python() -> str:
         else:
             lines += ["        if len(payload) != n:",
                       f'            raise MessageError(f"bad {m.name} payload of {{len(payload)}} bytes")']
-        lines.append("        v = cls._FIXED.unpack_from(payload)" if fixed else "        v = ()")
+        if fixed:
+            lines.append("        v = cls._FIXED.unpack_from(payload)")
         parts, k = [], 0
         for f in fixed:
             parts.append(f"tuple(v[{k}:{k + f.count}])" if f.count > 1 else f"v[{k}]")

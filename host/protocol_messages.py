@@ -62,7 +62,6 @@ class Hello:
         n = cls._FIXED.size
         if len(payload) != n:
             raise MessageError(f"bad hello payload of {len(payload)} bytes")
-        v = ()
         return cls()
 
 
@@ -162,7 +161,6 @@ class ClearFault:
         n = cls._FIXED.size
         if len(payload) != n:
             raise MessageError(f"bad clear_fault payload of {len(payload)} bytes")
-        v = ()
         return cls()
 
 
@@ -327,7 +325,6 @@ class UploadCommit:
         n = cls._FIXED.size
         if len(payload) != n:
             raise MessageError(f"bad upload_commit payload of {len(payload)} bytes")
-        v = ()
         return cls()
 
 
@@ -349,7 +346,6 @@ class UploadActivate:
         n = cls._FIXED.size
         if len(payload) != n:
             raise MessageError(f"bad upload_activate payload of {len(payload)} bytes")
-        v = ()
         return cls()
 
 
