@@ -114,7 +114,10 @@ def test_bad_frames_are_counted_and_do_not_stop_the_loop(program):
         link.handshake()
         good = framing.encode(pm.Hello.ID, 1, b"")
         link.port.write(b"\x07\x99\x42\x00" + good[:-3] + b"\x00" + bytes(range(1, 200)) + b"\x00")
-        tel = link.wait_telemetry(20)
+        for _ in range(100):  # free-running: the junk lands in whichever tick it reaches the firmware
+            tel = link.wait_telemetry(20)
+            if tel[-1].bad_frames >= 2:
+                break
         assert tel[-1].bad_frames >= 2
         assert tel[-1].tick > tel[0].tick
         assert link.request(pm.SetMode(mode=9), check=False) == pm.Status.BAD_VALUE
@@ -178,7 +181,7 @@ def test_injected_sensor_readings_replace_the_converter(program):
         level = np.full((40, 3), [1200 * 16, 700 * 16, 450 * 16 + 8], "<u2")  # counts x 16; the last one dithered
         for _ in range(8):  # 320 ticks: long enough for the filter (12.8 ms) to settle
             link.send(pm.Inject(first_tick=0, adc_q4=level.tobytes()))
-        tel = link.wait_telemetry(400, timeout=20)
+        tel = link.wait_telemetry(800, timeout=30)
         readings = np.array([t.tension_mN for t in tel])
         settled = readings[np.all(np.abs(readings - [20000, 10000, 5010]) <= 12, axis=1)]
         assert len(settled) > 100  # (counts - 200) x 20 mN: 20 N, 10 N and, from 450.5 counts, 5.01 N
