@@ -28,6 +28,7 @@ PAPER = {
     "insertion": {"contact_force_N": [5.0, 7.0], "seconds_above_N": {"6": 0.54, "7": 0.23, "8": 0.07},
                   "insertions": 10, "seconds": 90, "stage_speed_mm_s": 29.0},
 }
+RUNS = (("compliant", "compliant"), ("controller off", "hold"))  # (label, firmware mode) of each experiment's runs
 SETTLE_S = 3.0  # compliant mode settles its offsets (model bias at rest) before the first disturbance
 
 
@@ -120,10 +121,12 @@ class Insertions(Scripted):
         return stage, None
 
 
-def _run(scenario: Scripted, rate_hz: int, compliant: bool, program=None, seed: int = 0,
-         beta: float = 5.0, obstacles=(), blob: bytes | None = None) -> dict:
-    """Run one scripted disturbance through SITL; returns per-tick arrays of ground truth and telemetry.
+def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = 5.0,
+         obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0)) -> dict:
+    """Run one scripted disturbance through paced SITL; returns per-tick arrays of ground truth and telemetry.
 
+    mode: "compliant"; "hold", the baseline (settled in compliant mode like the compliant run, then the cables
+    frozen); or "idle" at the home pose plus home_offset_mm (controller off, F_ext still computed).
     blob: weights to upload over the protocol first (default: the firmware's compiled-in ones)."""
     with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=scenario, paced=True) as sitl:
         scenario.robot = sitl.robot
@@ -134,11 +137,11 @@ def _run(scenario: Scripted, rate_hz: int, compliant: bool, program=None, seed: 
             link.handshake()
             if blob is not None:
                 upload_weights(link, blob)
-            home = sitl.robot.home_cables()
+            home = sitl.robot.home_cables() + np.asarray(home_offset_mm)
             link.request(params_message(rate_hz, home, beta_mm_s_N=beta))
-            set_mode(link, "compliant")
+            set_mode(link, "idle" if mode == "idle" else "compliant")
             sitl.advance(int(SETTLE_S * rate_hz))
-            if not compliant:  # baseline: settled like the compliant run, then the cables frozen
+            if mode == "hold":
                 set_mode(link, "hold")
             scenario.start = sitl.tick
             sitl.advance(int(scenario.duration * rate_hz) + 1)
@@ -208,9 +211,9 @@ def impulse(out: Path, rate_hz: int = 100, program=None, seed: int = 0, impulses
     depths = np.random.default_rng(seed).permutation(np.linspace(2.0, 10.0, impulses))  # varying intensity
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     results = {}
-    for name, compliant in (("compliant", True), ("controller off", False)):
+    for name, mode in RUNS:
         sc = BlockPushes(depths, tip, rate_hz)
-        run = _run(sc, rate_hz, compliant, program, seed, blob=blob)
+        run = _run(sc, rate_hz, mode, program, seed, blob=blob)
         curves = _impulse_curves(run, sc)
         mean = curves.mean(0)
         t = np.arange(len(mean)) / rate_hz
@@ -240,9 +243,9 @@ def insertion(out: Path, rate_hz: int = 100, program=None, seed: int = 0, cycles
     tube = Tube.from_config(cfg)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     results = {}
-    for name, compliant in (("compliant", True), ("controller off", False)):
+    for name, mode in RUNS:
         sc = Insertions(rate_hz, cycles=cycles)
-        run = _run(sc, rate_hz, compliant, program, seed, obstacles=[tube], blob=blob)
+        run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob)
         f = run["contact_N"]
         t = run["t"]
         dt = 1.0 / rate_hz
@@ -365,25 +368,12 @@ def tip_calibration(out: Path, rate_hz: int = 100, program=None, seed: int = 0, 
     true_f, est_f, labels = [], [], []
     for pose_name, delta in poses.items():
         sc = CoinLoads(rate_hz, directions=directions)
-        with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=sc, paced=True) as sitl:
-            with Link(sitl.port) as link:
-                sitl.attach(link)
-                link.handshake()
-                if blob is not None:
-                    upload_weights(link, blob)
-                home = sitl.robot.home_cables() + np.asarray(delta)
-                link.request(params_message(rate_hz, home))
-                set_mode(link, "idle")
-                sitl.advance(int(SETTLE_S * rate_hz))
-                sc.start = sitl.tick
-                sitl.advance(int(sc.duration * rate_hz) + 1)
-                by_tick = {t.tick - 1: np.array(t.f_ext_mN) / 1e3 for t in _drain(link, sitl.tick)}
+        run = _run(sc, rate_hz, "idle", program, seed, blob=blob, home_offset_mm=delta)
         for k, (f, angle) in enumerate(sc.loads):
-            a = sc.start + int(round(k * sc.period * rate_hz))
-            on = [by_tick[t] for t in range(a + int((sc.off_s + sc.on_s - 1.0) * rate_hz), a + int(sc.period * rate_hz))
-                  if t in by_tick]
-            off = [by_tick[t] for t in range(a, a + int(sc.off_s * rate_hz)) if t in by_tick]
-            t_ext = np.mean(on, axis=0) - np.mean(off, axis=0)
+            t0 = k * sc.period
+            on = (run["t"] >= t0 + sc.period - 1.0) & (run["t"] < t0 + sc.period)  # the last second of the load
+            off = (run["t"] >= t0) & (run["t"] < t0 + sc.off_s)
+            t_ext = np.nanmean(run["f_ext_N"][on], axis=0) - np.nanmean(run["f_ext_N"][off], axis=0)
             true_f.append([f * math.cos(angle), f * math.sin(angle)])
             est_f.append(0.5 * TIP_MATRIX @ t_ext)
             labels.append(pose_name)

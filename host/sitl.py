@@ -120,16 +120,13 @@ class Sitl:
     def advance(self, ticks: int, timeout: float = 600.0) -> None:
         """Paced mode: run `ticks` more ticks and return when they are done."""
         with self._tick_cond:
-            target = self.tick + self._pending() + ticks
+            target = self.tick + self._granted + ticks
             self._granted += ticks
             self._tick_cond.notify_all()
             if not self._tick_cond.wait_for(lambda: self.tick >= target or self.error is not None, timeout):
                 raise SitlError("SITL did not advance")
         if self.error:
             raise SitlError(self.error)
-
-    def _pending(self) -> int:
-        return self._granted
 
     def _run(self) -> None:
         stdin, stdout = self.proc.stdin, self.proc.stdout
