@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,6 @@ class Scripted(Trace):
     rate_hz: float = 100.0
     start: int | None = None
     robot: object = None
-    rows_stage: list = field(default_factory=list)
 
     def at(self, tick: int) -> float | None:
         return None if self.start is None or tick < self.start else (tick - self.start) / self.rate_hz
@@ -116,9 +115,7 @@ class Insertions(Scripted):
 
     def inputs(self, tick):
         t = self.at(tick)
-        stage = 0.0 if t is None else self.stage(t)
-        self.rows_stage.append(stage)
-        return stage, None
+        return (0.0 if t is None else self.stage(t)), None
 
 
 def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = 5.0,
@@ -155,11 +152,8 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
         t = by_tick.get(tk)
         if t is not None:
             f_ext[i] = np.array(t.f_ext_mN) / 1e3
-    lam = _model_lambda(blob)
     return {"t": (ticks[keep] - scenario.start) / rate_hz, "contact_N": np.array([r[3] for r in rows])[keep],
-            "f_ext_N": f_ext[keep], "command_mm": np.array([r[5] for r in rows])[keep],
-            "external_true_N": np.array([r[2] for r in rows])[keep], "lambda_N": lam,
-            "mode": np.array([r[6] for r in rows])[keep]}
+            "f_ext_N": f_ext[keep], "lambda_N": _model_lambda(blob)}
 
 
 def _drain(link: Link, last_tick: int, timeout: float = 10.0) -> list:

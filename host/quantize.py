@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -171,8 +172,6 @@ def fixed_predict(q: fx.QuantizedLSTM, commands_mm: np.ndarray) -> np.ndarray:
 
 def peer_dynamic_int8(model):
     """PyTorch's own dynamic int8 quantization of the same model (int8 weights, float activations)."""
-    import warnings
-
     from torch.ao.quantization import quantize_dynamic
 
     with warnings.catch_warnings():  # torch marks its eager quantization deprecated, yet it is the peer we compare to
@@ -190,9 +189,7 @@ def quantization_report(file: dict, model, q: fx.QuantizedLSTM, pieces: Pieces) 
     row = {"float": fl, "fixed": fixed, "fixed_over_float": fixed["mae_N"] / fl["mae_N"],
            "points": pieces.points, "cell_frac": q.cell_frac, "head_frac": q.head_frac}
     try:
-        import warnings
-
-        with warnings.catch_warnings():
+        with warnings.catch_warnings():  # its forward pass warns of the deprecation too
             warnings.simplefilter("ignore")
             peer = scored(float_predict(peer_dynamic_int8(model), file["norm"], pieces.commands_mm))
         row["peer_torch_dynamic_int8"] = peer

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from host import fixedpoint as fx
+from host.sim.sensor import raw_samples
 
 MAGIC = 0x50524354  # "TCRP" little-endian
 VERSION = 2  # 2: model_divider
@@ -84,8 +85,5 @@ def raw_from_recording(adc: np.ndarray, samples_per_tick: int, noise_counts: flo
     Linear interpolation between ticks plus white noise of the given rms, rounded to counts and clamped to 12 bits.
     """
     adc = np.asarray(adc, float)
-    prev = np.vstack([adc[:1], adc[:-1]])
-    frac = (np.arange(1, samples_per_tick + 1) / samples_per_tick)[None, :, None]
-    clean = prev[:, None, :] + (adc - prev)[:, None, :] * frac
-    noise = np.random.default_rng(seed).normal(0.0, noise_counts, clean.shape)
-    return np.clip(np.round(clean + noise), 0, 4095).astype(np.uint16)
+    return raw_samples(np.vstack([adc[:1], adc[:-1]]), adc, samples_per_tick, noise_counts,
+                       np.random.default_rng(seed), 4095)

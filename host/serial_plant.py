@@ -21,7 +21,10 @@ AHEAD = 60  # ticks queued ahead of the firmware (its queue holds 128)
 
 
 class SerialPlant(Plant):
-    def __init__(self, port: str, home_mm=None, counts_per_N: float = 50.0, zero_counts: float = 200.0):
+    def __init__(self, port: str, home_mm=None, counts_per_N: float = 50.0, zero_counts: float = 200.0,
+                 sitl=None):
+        """sitl: the software-in-the-loop firmware behind `port`, if this plant started it (closed with it)."""
+        self.sitl = sitl
         self.link = Link(port)
         try:
             self.hello = self.link.handshake()
@@ -47,7 +50,8 @@ class SerialPlant(Plant):
         out = {"plant": "serial", "port": self.link.name, "rate_hz": self.rate_hz,
                "firmware_version": self.hello.firmware_version, "model_id": bytes(self.hello.model_id).hex(),
                "calibration": {"counts_per_N": self.counts_per_N, "zero_counts": self.zero_counts}}
-        out.update(getattr(self, "describe_extra", {}))
+        if self.sitl is not None:  # the recording's metadata names the simulated robot behind the firmware
+            out["sitl"] = self.sitl.robot.describe()
         return out
 
     def step(self, cables, stage=None, tip_force=None) -> PlantSamples:
@@ -87,8 +91,8 @@ class SerialPlant(Plant):
         except LinkError:
             pass
         self.link.close()
-        if getattr(self, "owned_sitl", None) is not None:
-            self.owned_sitl.close()
+        if self.sitl is not None:
+            self.sitl.close()
 
 
 def open_port(port: str, seed: int = 0, rate_hz: int = 100, config=None):
@@ -106,14 +110,10 @@ def serial_plant_factory(port: str, config=None):
     def factory(seed: int, run: int):
         name, sitl = open_port(port, seed=seed, config=config)
         try:
-            plant = SerialPlant(name, home_mm=sitl.robot.home_cables() if sitl else None)
+            return SerialPlant(name, home_mm=sitl.robot.home_cables() if sitl else None, sitl=sitl)
         except LinkError:
             if sitl:
                 sitl.close()
             raise
-        plant.owned_sitl = sitl
-        if sitl is not None:  # the recording's metadata names the simulated robot behind the firmware
-            plant.describe_extra = {"sitl": sitl.robot.describe()}
-        return plant
 
     return factory

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from host.sim import SimulatedRobot, load_config
+from host.sim.sensor import raw_samples
 
 SAMPLE_RATE_HZ = 20_000
 REPLY_BYTES = 15  # 3 x int32 command (nm), u8 mode, u16 faults
@@ -107,10 +108,7 @@ class Sitl:
         return r.gain_true * samples.tension_true[0] + r.offset_true + r.drift
 
     def _raw(self, analog: np.ndarray) -> np.ndarray:
-        frac = (np.arange(1, self.per_tick + 1) / self.per_tick)[:, None]
-        clean = self._analog + (analog - self._analog)[None, :] * frac
-        noisy = clean + self.rng.normal(0.0, self.noise_counts, clean.shape)
-        return np.clip(np.round(noisy), 0, self.adc_max).astype("<u2")
+        return raw_samples(self._analog, analog, self.per_tick, self.noise_counts, self.rng, self.adc_max)[0]
 
     def attach(self, link) -> None:
         """Pace this link's messages: each write is followed by one tick that hands them to the firmware."""

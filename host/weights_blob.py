@@ -120,7 +120,9 @@ class BlobInfo:
     lambda_mN: list[int]
     size: int
     crc32: int
-    model_rate_hz: int = 100
+    model_rate_hz: int
+    cell_frac: int
+    head_frac: int
 
 
 def check(blob: bytes) -> BlobInfo:
@@ -151,13 +153,12 @@ def check(blob: bytes) -> BlobInfo:
     actual = zlib.crc32(blob[:-4])
     if stored != actual:
         raise BlobError(f"weight blob CRC mismatch (stored {stored:08x}, computed {actual:08x})")
-    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate)
+    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate, cell_frac, head_frac)
 
 
 def unpack(blob: bytes) -> fx.QuantizedLSTM:
     """The quantized model in a valid blob."""
     info = check(blob)
-    (*_, cell_frac, head_frac) = HEADER.unpack_from(blob)[:9]
     arrays = {name: np.frombuffer(blob, NUMPY_TYPE[ctype], n, offset).astype(np.int64)
               for name, ctype, n, offset in layout(info.hidden)}
     h = info.hidden
@@ -165,9 +166,8 @@ def unpack(blob: bytes) -> fx.QuantizedLSTM:
     arrays["w_hh"] = arrays["w_hh"].reshape(4 * h, h)
     arrays["fc1_w"] = arrays["fc1_w"].reshape(fx.HEAD, h)
     arrays["fc2_w"] = arrays["fc2_w"].reshape(fx.OUTPUTS, fx.HEAD)
-    q = fx.QuantizedLSTM(h, cell_frac, head_frac, info.lambda_mN, info.model_id, **arrays)
-    q.model_rate_hz = info.model_rate_hz
-    return q
+    return fx.QuantizedLSTM(h, info.cell_frac, info.head_frac, info.lambda_mN, info.model_id, info.model_rate_hz,
+                            **arrays)
 
 
 def header_text(blob: bytes, summary: dict) -> str:

@@ -32,6 +32,17 @@ def lowpass(x, y0, a):
     return y
 
 
+def raw_samples(prev_counts, counts, per_tick: int, noise_counts: float, rng: np.random.Generator,
+                adc_max: int) -> np.ndarray:
+    """Raw ADC samples (T, per_tick, 3) of an analogue level moving linearly from prev_counts to counts (T, 3)
+    across each tick, plus white noise of rms noise_counts, rounded and clamped to [0, adc_max]: what the
+    firmware's 20 kHz converter reads (SITL, replay files)."""
+    prev, now = np.atleast_2d(np.asarray(prev_counts, float)), np.atleast_2d(np.asarray(counts, float))
+    frac = (np.arange(1, per_tick + 1) / per_tick)[None, :, None]
+    clean = prev[:, None, :] + (now - prev)[:, None, :] * frac
+    return np.clip(np.round(clean + rng.normal(0.0, noise_counts, clean.shape)), 0, adc_max).astype("<u2")
+
+
 def filter_weight(shift: int) -> float:
     """a = 1 - 2**-shift: shift 8 gives the paper's 255/256."""
     return 1.0 - 2.0 ** -shift
