@@ -66,7 +66,7 @@ class Link:
                 data = self.port.read(1)  # waits for the first byte only, then takes what is there: low latency
                 if data:
                     data += self.port.read(self.port.in_waiting)
-            except (serial.SerialException, OSError, TypeError):  # TypeError: pyserial read racing close()
+            except (serial.SerialException, OSError, TypeError, AttributeError):  # pyserial read racing close()
                 if self._stop.is_set():
                     return
                 time.sleep(0.05)

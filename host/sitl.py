@@ -2,8 +2,8 @@
 
 Each control tick the simulator's analogue gauge signal becomes 20 kHz raw ADC samples (interpolated across the
 tick, white noise of the configured rms, rounded and clamped to 12 bits) that go to the firmware; its servo command
-comes back and drives the next tick. The firmware's serial protocol is on a pseudo-terminal, so host commands
-connect with pyserial exactly as to a board. Time is the simulator's: runs are faster than real time, and in
+comes back and drives the next tick. The firmware's serial protocol is on a pseudo-terminal (native build) or a
+TCP port (the STM32 image under QEMU, host/qemu.py), so host commands connect with pyserial exactly as to a board. Time is the simulator's: runs are faster than real time, and in
 collect mode the firmware waits for the host's setpoints instead of missing its deadline.
 """
 
@@ -64,13 +64,11 @@ class Sitl:
 
     def __init__(self, program: str | Path | None = None, rate_hz: int = 100, seed: int = 0, config=None,
                  flash: str | Path | None = None, scenario: Scenario | None = None, wait_ms: int = 2000,
-                 paced: bool = False):
+                 paced: bool = False, qemu: bool = False):
+        """qemu: run the STM32F405 image (`program` is its ELF, default the cross-built QEMU env) under
+        qemu-system-arm instead of the native build; its protocol port is then a `socket://` URL."""
         if SAMPLE_RATE_HZ % rate_hz:
             raise SitlError(f"the control rate must divide {SAMPLE_RATE_HZ} Hz, got {rate_hz}")
-        if program is None:
-            from host.firmware import build
-
-            program = build("native")
         self.rate_hz = rate_hz
         self.per_tick = SAMPLE_RATE_HZ // rate_hz
         self.robot = SimulatedRobot(config or load_config(), seed=seed, control_rate_hz=rate_hz)
@@ -78,17 +76,15 @@ class Sitl:
         self.rng = np.random.default_rng([seed, 7])
         self.noise_counts = float(self.robot.config.si("sensor.noise"))
         self.adc_max = 2 ** int(self.robot.config.si("sensor.adc_bits")) - 1
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        self._slave = slave  # held open so the pty survives while no client is connected
-        self.port = os.ttyname(slave)
-        args = [str(program), "sitl", "--serial-fd", str(master), "--rate", str(rate_hz),
-                "--wait-ms", str(0 if paced else wait_ms)]
-        if flash is not None:
-            args += ["--flash", str(flash)]
-        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     pass_fds=(master,))
-        os.close(master)
+        if qemu:
+            if flash is not None:
+                raise SitlError("the QEMU image keeps its flash in RAM: --flash is for the native build")
+            from host.qemu import QemuHil
+
+            self.firmware = QemuHil(program, rate_hz)
+        else:
+            self.firmware = NativeFirmware(program, rate_hz, 0 if paced else wait_ms, flash)
+        self.port = self.firmware.port
         self.tick = 0
         self.command_mm = self.robot.home_cables()
         self.mode = 0
@@ -127,7 +123,7 @@ class Sitl:
             raise SitlError(self.error)
 
     def _run(self) -> None:
-        stdin, stdout = self.proc.stdin, self.proc.stdout
+        firmware = self.firmware
         try:
             while not self._stop.is_set():
                 if self.paced:
@@ -143,10 +139,9 @@ class Sitl:
                 stage, tip_force = self.scenario.inputs(self.tick)
                 samples = self.robot.step(self.command_mm[None], stage=stage, tip_force=tip_force)
                 analog = self._analog_now(samples)
-                stdin.write(np.uint32(expected).tobytes() + self._raw(analog).tobytes())
-                stdin.flush()
+                firmware.send(np.uint32(expected).tobytes() + self._raw(analog).tobytes())
                 self._analog = analog
-                reply = stdout.read(REPLY_BYTES)
+                reply = firmware.recv(REPLY_BYTES)
                 if len(reply) != REPLY_BYTES:
                     raise SitlError("the firmware process ended")
                 command = np.frombuffer(reply[:12], "<i4").astype(np.int64)
@@ -157,15 +152,56 @@ class Sitl:
                 with self._tick_cond:
                     self.tick += 1
                     self._tick_cond.notify_all()
-        except (BrokenPipeError, OSError, ValueError, SitlError) as exc:  # ValueError: stdin closed by close()
+        except (BrokenPipeError, OSError, ValueError, SitlError) as exc:  # ValueError: closed by close()
             if not self._stop.is_set():
-                err = self.proc.stderr.read().decode(errors="replace").strip() if self.proc.poll() is not None else ""
-                self.error = err or str(exc)
+                self.error = firmware.error_text() or str(exc)
                 with self._tick_cond:
                     self._tick_cond.notify_all()
 
     def close(self) -> None:
         self._stop.set()
+        self.firmware.close()
+        self._thread.join(timeout=5)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class NativeFirmware:
+    """The native build's `program sitl`: sensor/servo records on its stdin/stdout, the protocol on a pty."""
+
+    def __init__(self, program, rate_hz: int, wait_ms: int, flash):
+        if program is None:
+            from host.firmware import build
+
+            program = build("native")
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self._slave = slave  # held open so the pty survives while no client is connected
+        self.port = os.ttyname(slave)
+        args = [str(program), "sitl", "--serial-fd", str(master), "--rate", str(rate_hz), "--wait-ms", str(wait_ms)]
+        if flash is not None:
+            args += ["--flash", str(flash)]
+        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     pass_fds=(master,))
+        os.close(master)
+
+    def send(self, data: bytes) -> None:
+        self.proc.stdin.write(data)
+        self.proc.stdin.flush()
+
+    def recv(self, n: int) -> bytes:
+        return self.proc.stdout.read(n)
+
+    def error_text(self) -> str:
+        if self.proc.poll() is None:
+            return ""
+        return self.proc.stderr.read().decode(errors="replace").strip()
+
+    def close(self) -> None:
         try:
             self.proc.stdin.close()
         except OSError:
@@ -174,11 +210,4 @@ class Sitl:
             self.proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-        self._thread.join(timeout=5)
         os.close(self._slave)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()

@@ -9,6 +9,21 @@ static constexpr uint32_t kWeightMagic = 0x544C5357u;  // "WSLT"
 static constexpr uint32_t kParamMagic = 0x4D524150u;   // "PARM"
 static constexpr uint32_t kActivated = 0xA5A5A5A5u;
 
+size_t Storage::weight_capacity() const {
+    size_t bytes = 0;
+    for (int s = 0; s < 2; ++s) {
+        size_t slot = 0;
+        for (size_t k = 0; k < layout_.weight_slot_sectors; ++k) slot += flash_.sector_size(layout_.weight_slot[s] + k);
+        bytes = s == 0 || slot < bytes ? slot : bytes;
+    }
+    return bytes - kHeader;
+}
+
+size_t Storage::param_capacity() const {
+    const size_t a = flash_.sector_size(layout_.param_slot[0]), b = flash_.sector_size(layout_.param_slot[1]);
+    return (a < b ? a : b) - kHeader;
+}
+
 bool Storage::slot_valid(size_t addr, uint32_t magic, bool need_activated, size_t max_len, uint32_t* seq) const {
     Header h;
     const uint8_t* p = flash_.read(addr);
@@ -27,8 +42,8 @@ int Storage::newest(bool weights) const {
     for (int s = 0; s < 2; ++s) {
         uint32_t seq;
         const bool ok = weights ? slot_valid(weight_addr(s), kWeightMagic, true,
-                                             layout_.weight_slot_sectors * flash_.sector_size() - kHeader, &seq)
-                                : slot_valid(param_addr(s), kParamMagic, false, flash_.sector_size() - kHeader, &seq);
+                                             weight_capacity(), &seq)
+                                : slot_valid(param_addr(s), kParamMagic, false, param_capacity(), &seq);
         if (ok && (best < 0 || int32_t(seq - best_seq) > 0)) {  // wrap-safe comparison
             best = s;
             best_seq = seq;
@@ -52,7 +67,7 @@ const uint8_t* Storage::active_weights(size_t* len, int* slot) const {
 bool Storage::begin_weights(uint32_t size) {
     committed_ = false;
     upload_slot_ = -1;
-    if (size == 0 || size > layout_.weight_slot_sectors * flash_.sector_size() - kHeader) return false;
+    if (size == 0 || size > weight_capacity()) return false;
     const int active = newest(true);
     const int target = active == 0 ? 1 : 0;
     for (size_t k = 0; k < layout_.weight_slot_sectors; ++k)
@@ -120,7 +135,7 @@ bool Storage::load_params(uint8_t* out, size_t len) const {
 }
 
 bool Storage::save_params(const uint8_t* data, size_t len) {
-    if (len == 0 || len > flash_.sector_size() - kHeader) return false;
+    if (len == 0 || len > param_capacity()) return false;
     const int s = newest(false);
     uint32_t seq = 1;
     if (s >= 0) {

@@ -10,7 +10,9 @@ namespace tc {
 
 class Flash {
 public:
-    virtual size_t sector_size() const = 0;
+    // sectors may differ in size (STM32F4: 16, 64 and 128 KB); offsets are from the start of the mapped area
+    virtual size_t sector_size(size_t sector) const = 0;
+    virtual size_t sector_offset(size_t sector) const = 0;
     virtual size_t sector_count() const = 0;
     virtual bool erase(size_t sector) = 0;
     // programs len bytes at addr; fails if that would need a 0 bit to become 1 (not erased)
@@ -24,7 +26,8 @@ public:
     SimFlash() {
         for (size_t k = 0; k < sizeof(mem_); ++k) mem_[k] = 0xFF;
     }
-    size_t sector_size() const override { return SectorSize; }
+    size_t sector_size(size_t) const override { return SectorSize; }
+    size_t sector_offset(size_t sector) const override { return sector * SectorSize; }
     size_t sector_count() const override { return Sectors; }
     bool erase(size_t sector) override {
         if (sector >= Sectors || writes_left_ == 0) return false;
@@ -57,7 +60,7 @@ private:
 
 struct StorageLayout {
     size_t weight_slot[2];       // first sector of each weight slot
-    size_t weight_slot_sectors;  // sectors per weight slot
+    size_t weight_slot_sectors;  // sectors per weight slot, contiguous
     size_t param_slot[2];        // one sector each
 };
 
@@ -89,8 +92,10 @@ private:
         uint32_t magic, sequence, length, crc32, activated, reserved[11];
     };
     static_assert(sizeof(Header) == kHeader, "slot header size");
-    size_t weight_addr(int slot) const { return layout_.weight_slot[slot] * flash_.sector_size(); }
-    size_t param_addr(int slot) const { return layout_.param_slot[slot] * flash_.sector_size(); }
+    size_t weight_addr(int slot) const { return flash_.sector_offset(layout_.weight_slot[slot]); }
+    size_t param_addr(int slot) const { return flash_.sector_offset(layout_.param_slot[slot]); }
+    size_t weight_capacity() const;  // data bytes a weight slot holds (its sectors are contiguous)
+    size_t param_capacity() const;
     bool slot_valid(size_t addr, uint32_t magic, bool need_activated, size_t max_len, uint32_t* seq) const;
     int newest(bool weights) const;
 

@@ -11,7 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "default_weights_select.h"
+#include "firmware_identity.h"
 #include "generated/replay_format.h"
 #include "pipeline.h"
 #include "sitl.h"

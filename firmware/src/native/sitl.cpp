@@ -17,7 +17,7 @@
 #include <unistd.h>
 
 #include "app.h"
-#include "default_weights_select.h"
+#include "firmware_identity.h"
 
 namespace {
 

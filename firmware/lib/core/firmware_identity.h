@@ -1,4 +1,4 @@
-// The native build's compiled-in weights and firmware version.
+// What every firmware image compiles in: the default weights and the firmware version (one definition for all ports).
 #pragma once
 
 #include <stdint.h>
