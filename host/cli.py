@@ -163,16 +163,19 @@ def _connected(port: str):
             sitl.close()
 
 
-def cmd_sitl(args) -> int:
+def cmd_sitl(args, qemu: bool = False) -> int:
     import time
 
     from host.sitl import Sitl, SitlError
 
     try:
-        sitl = Sitl(rate_hz=args.rate, seed=args.seed, config=_robot_config(args), flash=args.flash)
+        sitl = Sitl(rate_hz=args.rate, seed=args.seed, config=_robot_config(args),
+                    flash=None if qemu else args.flash, qemu=qemu)
     except SitlError as exc:
         raise UserError(str(exc)) from None
-    print(f"SITL firmware on {sitl.port} ({args.rate} Hz control, 20 kHz sensors); Ctrl-C stops", flush=True)
+    what = "STM32F405 image under QEMU" if qemu else "SITL firmware"
+    print(f"{what} on {sitl.port} ({args.rate} Hz control, 20 kHz sensors from the simulator); Ctrl-C stops",
+          flush=True)
     try:
         while sitl.error is None and (args.seconds is None or sitl.tick < args.seconds * args.rate):
             time.sleep(0.1)
@@ -181,7 +184,100 @@ def cmd_sitl(args) -> int:
     finally:
         sitl.close()
     if sitl.error:
-        raise UserError(f"SITL stopped: {sitl.error}")
+        raise UserError(f"{what} stopped: {sitl.error}")
+    return 0
+
+
+def cmd_qemu(args) -> int:
+    from host.qemu import QemuError
+    from host.xbuild import XbuildError
+
+    try:
+        return cmd_sitl(args, qemu=True)
+    except (QemuError, XbuildError) as exc:
+        raise UserError(str(exc).splitlines()[0]) from None
+
+
+def cmd_xbuild(args) -> int:
+    from host.bench import write_json
+    from host.xbuild import STM32_ENVS, XbuildError, build
+
+    if args.json:
+        _writable_file(Path(args.json))
+    envs = args.env or list(STM32_ENVS)
+    rows = {}
+    print(f"{'env':<24} {'flash [B]':>10} {'RAM [B]':>9} {'text':>7} {'data':>6} {'bss':>7}  image")
+    for env in envs:
+        try:
+            im = build(env)
+        except XbuildError as exc:
+            print(str(exc), file=sys.stderr)
+            raise UserError(str(exc).splitlines()[0]) from None
+        rows[env] = {"flash": im.flash, "ram": im.ram, "text": im.text, "data": im.data, "bss": im.bss,
+                     "elf": str(im.elf), "bin": str(im.bin)}
+        print(f"{env:<24} {im.flash:>10} {im.ram:>9} {im.text:>7} {im.data:>6} {im.bss:>7}  {im.bin}")
+    if args.json:
+        write_json({"benchmark": "xbuild", "images": rows}, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_flash(args) -> int:
+    import subprocess
+
+    from host.export_weights import export
+    from host.firmware import ROOT, pio_env, pio_executable
+    from host.xbuild import BOARD_ENVS, XbuildError, build
+
+    if args.env not in BOARD_ENVS:
+        raise UserError(f"--env must be one of {', '.join(BOARD_ENVS)}, not '{args.env}'")
+    if not Path(args.model).is_file():
+        raise UserError(f"no model file '{args.model}'")
+    weights = ROOT / ".pio" / "flash" / args.env / "weights"
+    weights.mkdir(parents=True, exist_ok=True)
+    summary = export(args.model, weights, args.data, evaluate=False)
+    header = weights / "default_weights.h"
+    print(f"LSTM-{summary['hidden']} weights (sha256 {summary['blob_sha256']}) compiled into the {args.env} image")
+    try:  # the offline image first, so there is one to flash by other means whatever PlatformIO does
+        im = build(args.env, out_dir=ROOT / ".pio" / "flash" / args.env / "xbuild",
+                   defines={"TC_DEFAULT_WEIGHTS_HEADER": f'"{header}"'})
+        print(f"image: {im.bin} (flash {im.flash} B, RAM {im.ram} B)")
+    except XbuildError as exc:
+        print(f"note: {str(exc).splitlines()[0]}", file=sys.stderr)
+        im = None
+    if args.no_upload:
+        return 0
+    # the same define for PlatformIO, whose build flags pass through a shell: the quotes escaped
+    env = pio_env({"PLATFORMIO_BUILD_FLAGS": f'-DTC_DEFAULT_WEIGHTS_HEADER=\\"{header}\\"'})
+    r = subprocess.run([pio_executable(), "run", "-e", args.env, "-t", "upload"], cwd=ROOT, env=env,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        text = r.stdout + r.stderr
+        if "HTTPClientError" in text or "Could not resolve" in text or "registry" in text.lower():
+            where = f"; the image is {im.bin}, flash it with st-flash or dfu-util" if im else ""
+            raise UserError(f"PlatformIO cannot reach its registry to install the ststm32 platform{where}")
+        tail = "\n".join(text.strip().splitlines()[-12:])
+        print(tail, file=sys.stderr)
+        raise UserError(f"pio run -e {args.env} -t upload failed (its output is above)")
+    print(f"flashed {args.env}")
+    return 0
+
+
+def cmd_bench_firmware(args) -> int:
+    from host.bench import write_json
+    from host.budget import bench_firmware, print_budget
+    from host.xbuild import XbuildError
+
+    if args.json:
+        _writable_file(Path(args.json))
+    try:
+        result = bench_firmware()
+    except XbuildError as exc:
+        raise UserError(str(exc).splitlines()[0]) from None
+    print_budget(result)
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -553,6 +649,26 @@ def build_parser() -> argparse.ArgumentParser:
     robot_config_arg(st)
     st.set_defaults(func=cmd_sitl)
 
+    qm = sub.add_parser("qemu", help="run the STM32F405 image under qemu-system-arm against the simulator; "
+                        "protocol on a socket:// URL")
+    qm.add_argument("--rate", type=int, default=100, help="control rate in Hz (divides 20000)")
+    qm.add_argument("--seed", type=int, default=0)
+    qm.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
+    robot_config_arg(qm)
+    qm.set_defaults(func=cmd_qemu)
+
+    xb = sub.add_parser("xbuild", help="cross-build the STM32 envs of platformio.ini with arm-none-eabi-gcc; sizes")
+    xb.add_argument("--env", action="append", help="env to build (repeatable; default: all STM32 envs)")
+    xb.add_argument("--json", metavar="PATH")
+    xb.set_defaults(func=cmd_xbuild)
+
+    fl = sub.add_parser("flash", help="compile a model's weights into a board image and `pio run -t upload` it")
+    fl.add_argument("model", help="a trained .pt model (host train)")
+    fl.add_argument("--env", required=True, help="nucleo_f446re or adafruit_feather_f405")
+    fl.add_argument("--data", help="recording to calibrate the fixed-point ranges on (default: the model's own)")
+    fl.add_argument("--no-upload", action="store_true", help="build the image only")
+    fl.set_defaults(func=cmd_flash)
+
     uw = sub.add_parser("upload-weights", help="send a weight blob (or a model file) to the firmware and activate it")
     uw.add_argument("weights", help="weights.bin from host export-weights, or a .pt model file")
     uw.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
@@ -611,6 +727,10 @@ def build_parser() -> argparse.ArgumentParser:
     bcol.add_argument("--repeat", type=_positive(int), default=1, help="repeats; the median is reported")
     robot_config_arg(bcol)
     bcol.set_defaults(func=cmd_bench_collect)
+    bfw = bench.add_parser("firmware", help="instructions per 20 kHz sample and per control tick on a Cortex-M4, "
+                           "image sizes")
+    bfw.add_argument("--json", metavar="PATH")
+    bfw.set_defaults(func=cmd_bench_firmware)
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
     btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")

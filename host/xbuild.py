@@ -138,13 +138,15 @@ def _stale(obj: Path, dep: Path, stamp: Path, digest: str) -> bool:
     return any(not Path(d).exists() or Path(d).stat().st_mtime > built for d in deps)
 
 
-def build(env: str, out_dir: Path | None = None, defines: dict | None = None, jobs: int = 2) -> Image:
-    """Compile and link one env; returns the image with its section sizes."""
+def build(env: str, out_dir: Path | None = None, defines: dict | None = None, jobs: int = 2,
+          extra_flags: tuple[str, ...] = ()) -> Image:
+    """Compile and link one env; returns the image with its section sizes. extra_flags: e.g. ("-g",) for
+    line-level profiles (keep such builds apart with out_dir)."""
     missing = toolchain_missing()
     if missing:
         raise XbuildError(missing)
     flags = env_flags(env)
-    extra = [f"-D{k}={v}" for k, v in (defines or {}).items()]
+    extra = [f"-D{k}={v}" for k, v in (defines or {}).items()] + list(extra_flags)
     out = Path(out_dir) if out_dir else ROOT / ".pio" / "xbuild" / env
     out.mkdir(parents=True, exist_ok=True)
     compile_flags = flags.compile + extra

@@ -9,6 +9,10 @@ command -v python3 >/dev/null || need_apt+=(python3)
 python3 -c "import venv, ensurepip" 2>/dev/null || need_apt+=(python3-venv)
 command -v gcc >/dev/null || need_apt+=(gcc)  # Numba needs none, but sdists among the dependencies may
 command -v g++ >/dev/null || need_apt+=(g++)  # the native firmware build
+command -v arm-none-eabi-g++ >/dev/null || need_apt+=(gcc-arm-none-eabi)  # the STM32 images (host xbuild)
+[ -e /usr/lib/arm-none-eabi/newlib/libc_nano.a ] || [ -e /usr/lib/arm-none-eabi/lib/libc_nano.a ] \
+    || need_apt+=(libnewlib-arm-none-eabi)
+command -v qemu-system-arm >/dev/null || need_apt+=(qemu-system-arm)  # the STM32F405 image under emulation
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq

@@ -12,6 +12,10 @@ namespace tc {
 
 // One step per control tick: cable commands (nm) in, predicted unloaded tensions F_int (mN) out.
 // State is h (int16, Q0.15) and c (int32, cell_frac bits); weights stay in the blob (flash), nothing is copied.
+static_assert(max_step(kSigmoidTable) < (1 << 13) && max_step(kTanhTable) < (1 << 13),
+              "lut32 needs table steps below 2^13");
+static_assert(kCellFracMax + kTanhRangeLog2 < 31, "lut32 needs the cell's table range inside 31 bits");
+
 template <int H>
 class TensionModel {
 public:
@@ -47,27 +51,38 @@ public:
         const int16_t* w_hh = at<int16_t>(Layout::w_hh);
         const uint8_t* frac = at<uint8_t>(Layout::lstm_frac);
         const int64_t* bias = at<int64_t>(Layout::lstm_bias);
-        for (int r = 0; r < 4 * H; ++r) {
-            const int64_t from_x = dot16(w_ih + kInputs * r, x, kInputs);
-            const int64_t acc = bias[r] + scale_up(from_x, kQ15 - kXFrac) + dot16(w_hh + H * r, h_, H);
-            z_[r] = sat16(round_shift(acc, frac[r] + kQ15 - kZFrac));
+        for (int r = 0; r < 4 * H; r += 2) {
+            int64_t acc[2];
+            for (int q = 0; q < 2; ++q) {
+                const int16_t* w = w_ih + kInputs * (r + q);
+                const int64_t from_x = int64_t(int32_t(w[0]) * x[0]) + int32_t(w[1]) * x[1] + int32_t(w[2]) * x[2];
+                acc[q] = bias[r + q] + scale_up(from_x, kQ15 - kXFrac);
+            }
+            dot16_rows2<H>(w_hh + H * r, w_hh + H * (r + 1), h_, &acc[0], &acc[1]);
+            z_[r] = round_shift_sat16(acc[0], frac[r] + kQ15 - kZFrac);
+            z_[r + 1] = round_shift_sat16(acc[1], frac[r + 1] + kQ15 - kZFrac);
         }
         // PyTorch's gate order: input, forget, cell candidate, output
         for (int j = 0; j < H; ++j) {
-            const int64_t i = sigmoid_q15(z_[j]);
-            const int64_t f = sigmoid_q15(z_[H + j]);
-            const int64_t g = tanh_q15(z_[2 * H + j]);
-            const int64_t o = sigmoid_q15(z_[3 * H + j]);
-            c_[j] = sat32(round_shift(f * c_[j] + scale_up(i * g, cell_frac_ - kQ15), kQ15));
-            h_[j] = sat16(round_shift(o * tanh_q15(c_[j], cell_frac_), kQ15));
+            const int32_t i = lut32(kSigmoidTable, kSigmoidRangeLog2, z_[j], kZFrac, false);
+            const int32_t f = lut32(kSigmoidTable, kSigmoidRangeLog2, z_[H + j], kZFrac, false);
+            const int32_t g = lut32(kTanhTable, kTanhRangeLog2, z_[2 * H + j], kZFrac, true);
+            const int32_t o = lut32(kSigmoidTable, kSigmoidRangeLog2, z_[3 * H + j], kZFrac, false);
+            c_[j] = sat32(round_shift(int64_t(f) * c_[j] + scale_up(i * g, cell_frac_ - kQ15), kQ15));
+            const int32_t hv = (o * lut32(kTanhTable, kTanhRangeLog2, c_[j], cell_frac_, true) + (1 << (kQ15 - 1))) >> kQ15;
+            h_[j] = int16_t(hv < INT16_MIN ? INT16_MIN : hv > INT16_MAX ? INT16_MAX : hv);
         }
 
         const int16_t* w1 = at<int16_t>(Layout::fc1_w);
         const uint8_t* frac1 = at<uint8_t>(Layout::fc1_frac);
         const int64_t* b1 = at<int64_t>(Layout::fc1_bias);
-        for (int r = 0; r < kHead; ++r) {
-            const int16_t v = sat16(round_shift(b1[r] + dot16(w1 + H * r, h_, H), frac1[r] + kQ15 - head_frac_));
-            a_[r] = v < 0 ? 0 : v;
+        for (int r = 0; r < kHead; r += 2) {
+            int64_t acc[2] = {b1[r], b1[r + 1]};
+            dot16_rows2<H>(w1 + H * r, w1 + H * (r + 1), h_, &acc[0], &acc[1]);
+            for (int q = 0; q < 2; ++q) {
+                const int16_t v = round_shift_sat16(acc[q], frac1[r + q] + kQ15 - head_frac_);
+                a_[r + q] = v < 0 ? 0 : v;
+            }
         }
         const int16_t* w2 = at<int16_t>(Layout::fc2_w);
         const uint8_t* frac2 = at<uint8_t>(Layout::fc2_frac);
@@ -91,10 +106,10 @@ private:
     const uint8_t* blob_ = nullptr;
     int cell_frac_ = kCellFracMin;
     int head_frac_ = 0;
-    int16_t h_[H] = {};
+    alignas(8) int16_t h_[H] = {};  // aligned for the word loads of dot16_rows2
     int32_t c_[H] = {};
     int16_t z_[4 * H] = {};
-    int16_t a_[kHead] = {};
+    alignas(8) int16_t a_[kHead] = {};
 };
 
 }  // namespace tc

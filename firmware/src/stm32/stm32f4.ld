@@ -17,6 +17,7 @@ SECTIONS
     .isr_vector : { KEEP(*(.isr_vector)) } > VECTORS
 
     .text : {
+        KEEP(*(.text.bench))  /* `host bench firmware` entry points of the QEMU image (bench.cpp) */
         *(.text .text.*)
         *(.rodata .rodata.*)
         . = ALIGN(4);
