@@ -211,15 +211,26 @@ def cmd_xbuild(args) -> int:
         try:
             im = build(env)
         except XbuildError as exc:
-            print(str(exc), file=sys.stderr)
-            raise UserError(str(exc).splitlines()[0]) from None
+            lines = str(exc).splitlines()
+            if len(lines) > 1:  # the compiler's own messages, before our one-line summary
+                print("\n".join(lines[1:]), file=sys.stderr)
+            raise UserError(lines[0]) from None
         rows[env] = {"flash": im.flash, "ram": im.ram, "text": im.text, "data": im.data, "bss": im.bss,
-                     "elf": str(im.elf), "bin": str(im.bin)}
+                     "elf": _relative(im.elf), "bin": _relative(im.bin)}
         print(f"{env:<24} {im.flash:>10} {im.ram:>9} {im.text:>7} {im.data:>6} {im.bss:>7}  {im.bin}")
     if args.json:
         write_json({"benchmark": "xbuild", "images": rows}, args.json)
         print(f"wrote {args.json}")
     return 0
+
+
+def _relative(path: Path) -> str:
+    from host.firmware import ROOT
+
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
 
 
 def cmd_flash(args) -> int:

@@ -118,3 +118,27 @@ def test_emulated_cortex_m4_pipeline_matches_the_python_specification(images):
         assert counts["model_step_and_control"] > 10 * counts["control_only"]  # the LSTM did run
         again = count_model(CortexM4(images["qemu_netduinoplus2"].elf), path.read_bytes(), ticks=4, seed=hidden)
         assert again == counts  # instruction counts are deterministic
+
+
+def test_flash_compiles_the_models_weights_into_the_board_image(tmp_path, capsys):
+    from host.cli import main
+
+    assert main(["flash", str(ROOT / "models" / "lstm32.pt"), "--env", "nucleo_f446re", "--no-upload"]) == 0
+    out = capsys.readouterr().out
+    image = ROOT / ".pio" / "flash" / "nucleo_f446re" / "xbuild" / "firmware.bin"
+    blob = (ROOT / ".pio" / "flash" / "nucleo_f446re" / "weights" / "weights.bin").read_bytes()
+    assert wb.check(blob).hidden == 32 and "LSTM-32" in out
+    assert blob in image.read_bytes()  # the board boots with these weights when its flash slots are empty
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["flash", "no-such-model.pt", "--env", "nucleo_f446re"], "no model file"),
+    (["flash", "models/lstm32.pt", "--env", "uno"], "--env must be one of"),
+    (["xbuild", "--env", "uno"], "no [env:uno]"),
+])
+def test_board_commands_reject_bad_input_in_one_line(argv, message, capsys):
+    from host.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
