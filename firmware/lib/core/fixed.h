@@ -23,6 +23,14 @@ inline int64_t scale_up(int64_t v, int s) { return v * (int64_t(1) << s); }
 
 inline int16_t sat16(int64_t v) { return v < INT16_MIN ? INT16_MIN : v > INT16_MAX ? INT16_MAX : int16_t(v); }
 inline int32_t sat32(int64_t v) { return v < INT32_MIN ? INT32_MIN : v > INT32_MAX ? INT32_MAX : int32_t(v); }
+// an int32 saturated to int16 (one SSAT on the Cortex-M4)
+inline int16_t sat16_32(int32_t v) {
+#ifdef TC_DSP
+    return int16_t(__ssat(v, 16));
+#else
+    return int16_t(v < INT16_MIN ? INT16_MIN : v > INT16_MAX ? INT16_MAX : v);
+#endif
+}
 inline int64_t clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : v > hi ? hi : v; }
 
 // sat16(round_shift(v, s)), s >= 1. When the shifted value fits in 32 bits (always, for the LSTM's sums)
@@ -30,12 +38,22 @@ inline int64_t clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo :
 // instructions of the 64-bit path on a 32-bit core.
 inline int16_t round_shift_sat16(int64_t v, int s) {
     if (s < 1 || s > 31) return sat16(round_shift(v, s));
-    const int64_t t = v + (int64_t(1) << (s - 1));
+    const int64_t t = int64_t(uint64_t(v) + (uint32_t(1) << (s - 1)));  // a 32-bit constant: ADDS + ADC
     const uint32_t lo = uint32_t(t);
     const int32_t hi = int32_t(t >> 32);
     const int32_t r = int32_t((lo >> s) | (uint32_t(hi) << (32 - s)));
     if ((hi >> s) != (r >> 31)) return sat16(t >> s);  // does not fit in 32 bits
-    return int16_t(r < INT16_MIN ? INT16_MIN : r > INT16_MAX ? INT16_MAX : r);
+    return sat16_32(r);
+}
+
+// sat32(round_shift(v, s)), 1 <= s <= 31, by the same 32-bit halves as round_shift_sat16
+inline int32_t round_shift_sat32(int64_t v, int s) {
+    const int64_t t = int64_t(uint64_t(v) + (uint32_t(1) << (s - 1)));  // a 32-bit constant: ADDS + ADC
+    const uint32_t lo = uint32_t(t);
+    const int32_t hi = int32_t(t >> 32);
+    const int32_t r = int32_t((lo >> s) | (uint32_t(hi) << (32 - s)));
+    if ((hi >> s) != (r >> 31)) return hi < 0 ? INT32_MIN : INT32_MAX;  // beyond 32 bits: saturate by sign
+    return r;
 }
 
 // v * mult / 2^shift, rounded and saturated (mult / 2^shift is a real scale factor)

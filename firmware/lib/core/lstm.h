@@ -51,16 +51,17 @@ public:
         const int16_t* w_hh = at<int16_t>(Layout::w_hh);
         const uint8_t* frac = at<uint8_t>(Layout::lstm_frac);
         const int64_t* bias = at<int64_t>(Layout::lstm_bias);
+        // the input part enters at Q15 scale: x * 2^(15 - 12) fits an int32, and w * (8 x) = 8 (w x) exactly,
+        // so each term is one 32 x 32 -> 64 multiply-accumulate (SMLAL)
+        int32_t x_q15[kInputs];
+        for (int k = 0; k < kInputs; ++k) x_q15[k] = int32_t(x[k]) * (1 << (kQ15 - kXFrac));
         for (int r = 0; r < 4 * H; r += 2) {
-            int64_t acc[2];
-            for (int q = 0; q < 2; ++q) {
-                const int16_t* w = w_ih + kInputs * (r + q);
-                const int64_t from_x = int64_t(int32_t(w[0]) * x[0]) + int32_t(w[1]) * x[1] + int32_t(w[2]) * x[2];
-                acc[q] = bias[r + q] + scale_up(from_x, kQ15 - kXFrac);
-            }
-            dot16_rows2<H>(w_hh + H * r, w_hh + H * (r + 1), h_, &acc[0], &acc[1]);
-            z_[r] = round_shift_sat16(acc[0], frac[r] + kQ15 - kZFrac);
-            z_[r + 1] = round_shift_sat16(acc[1], frac[r + 1] + kQ15 - kZFrac);
+            const int16_t* u = w_ih + kInputs * r;  // rows r and r + 1, 3 weights each
+            int64_t a0 = bias[r] + int64_t(u[0]) * x_q15[0] + int64_t(u[1]) * x_q15[1] + int64_t(u[2]) * x_q15[2];
+            int64_t a1 = bias[r + 1] + int64_t(u[3]) * x_q15[0] + int64_t(u[4]) * x_q15[1] + int64_t(u[5]) * x_q15[2];
+            dot16_rows2<H>(w_hh + H * r, w_hh + H * (r + 1), h_, &a0, &a1);
+            z_[r] = round_shift_sat16(a0, frac[r] + kQ15 - kZFrac);
+            z_[r + 1] = round_shift_sat16(a1, frac[r + 1] + kQ15 - kZFrac);
         }
         // PyTorch's gate order: input, forget, cell candidate, output
         for (int j = 0; j < H; ++j) {
@@ -68,9 +69,11 @@ public:
             const int32_t f = lut32(kSigmoidTable, kSigmoidRangeLog2, z_[H + j], kZFrac, false);
             const int32_t g = lut32(kTanhTable, kTanhRangeLog2, z_[2 * H + j], kZFrac, true);
             const int32_t o = lut32(kSigmoidTable, kSigmoidRangeLog2, z_[3 * H + j], kZFrac, false);
-            c_[j] = sat32(round_shift(int64_t(f) * c_[j] + scale_up(i * g, cell_frac_ - kQ15), kQ15));
+            // i g < 2^30 and the scale 2^(cell_frac - 15) <= 2^9: both terms are 32 x 32 -> 64 products
+            const int64_t cell = int64_t(f) * c_[j] + int64_t(i * g) * (int32_t(1) << (cell_frac_ - kQ15));
+            c_[j] = round_shift_sat32(cell, kQ15);
             const int32_t hv = (o * lut32(kTanhTable, kTanhRangeLog2, c_[j], cell_frac_, true) + (1 << (kQ15 - 1))) >> kQ15;
-            h_[j] = int16_t(hv < INT16_MIN ? INT16_MIN : hv > INT16_MAX ? INT16_MAX : hv);
+            h_[j] = sat16_32(hv);
         }
 
         const int16_t* w1 = at<int16_t>(Layout::fc1_w);
