@@ -3,12 +3,25 @@
 
 namespace tc {
 
+namespace {
+// CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF), a byte at a time from a table built at compile time from the
+// polynomial: 8x fewer steps than bit by bit, which mattered at 1 kHz telemetry (~5 000 instructions a frame)
+struct Crc16Table {
+    uint16_t v[256];
+    constexpr Crc16Table() : v() {
+        for (int n = 0; n < 256; ++n) {
+            uint16_t crc = uint16_t(n << 8);
+            for (int b = 0; b < 8; ++b) crc = (crc & 0x8000) ? uint16_t((crc << 1) ^ 0x1021) : uint16_t(crc << 1);
+            v[n] = crc;
+        }
+    }
+};
+constexpr Crc16Table kCrc16;
+}  // namespace
+
 uint16_t crc16(const uint8_t* data, size_t len) {
     uint16_t crc = 0xFFFF;
-    for (size_t i = 0; i < len; ++i) {
-        crc ^= uint16_t(data[i]) << 8;
-        for (int b = 0; b < 8; ++b) crc = (crc & 0x8000) ? uint16_t((crc << 1) ^ 0x1021) : uint16_t(crc << 1);
-    }
+    for (size_t i = 0; i < len; ++i) crc = uint16_t((crc << 8) ^ kCrc16.v[(crc >> 8) ^ data[i]]);
     return crc;
 }
 
