@@ -23,6 +23,23 @@ inline int64_t scale_up(int64_t v, int s) { return v * (int64_t(1) << s); }
 
 inline int16_t sat16(int64_t v) { return v < INT16_MIN ? INT16_MIN : v > INT16_MAX ? INT16_MAX : int16_t(v); }
 inline int32_t sat32(int64_t v) { return v < INT32_MIN ? INT32_MIN : v > INT32_MAX ? INT32_MAX : int32_t(v); }
+// a * b as a 64-bit product: one SMULL (GCC emits a full 64 x 64 multiply when a is a sign-extended int16)
+inline int64_t mul32x32(int32_t a, int32_t b) {
+#ifdef TC_DSP
+    int32_t lo, hi;
+    asm("smull %0, %1, %2, %3" : "=r"(lo), "=r"(hi) : "r"(a), "r"(b));
+    return int64_t((uint64_t(uint32_t(hi)) << 32) | uint32_t(lo));
+#else
+    return int64_t(a) * b;
+#endif
+}
+
+// round_shift(v, s) known to fit 32 bits, 1 <= s <= 31 (the caller has bounded v): the 32-bit halves only
+inline int32_t round_shift_to32(int64_t v, int s) {
+    const uint64_t t = uint64_t(v) + (uint32_t(1) << (s - 1));
+    return int32_t((uint32_t(t) >> s) | (uint32_t(t >> 32) << (32 - s)));
+}
+
 // an int32 saturated to int16 (one SSAT on the Cortex-M4)
 inline int16_t sat16_32(int32_t v) {
 #ifdef TC_DSP

@@ -27,6 +27,7 @@ public:
         blob_ = blob;
         cell_frac_ = info.cell_frac;
         head_frac_ = info.head_frac;
+        bounded_gates_ = gates_fit_32_bits();
         reset();
     }
     bool bound() const { return blob_ != nullptr; }
@@ -60,8 +61,13 @@ public:
             int64_t a0 = bias[r] + int64_t(u[0]) * x_q15[0] + int64_t(u[1]) * x_q15[1] + int64_t(u[2]) * x_q15[2];
             int64_t a1 = bias[r + 1] + int64_t(u[3]) * x_q15[0] + int64_t(u[4]) * x_q15[1] + int64_t(u[5]) * x_q15[2];
             dot16_rows2<H>(w_hh + H * r, w_hh + H * (r + 1), h_, &a0, &a1);
-            z_[r] = round_shift_sat16(a0, frac[r] + kQ15 - kZFrac);
-            z_[r + 1] = round_shift_sat16(a1, frac[r + 1] + kQ15 - kZFrac);
+            if (bounded_gates_) {
+                z_[r] = sat16_32(round_shift_to32(a0, frac[r] + kQ15 - kZFrac));
+                z_[r + 1] = sat16_32(round_shift_to32(a1, frac[r + 1] + kQ15 - kZFrac));
+            } else {
+                z_[r] = round_shift_sat16(a0, frac[r] + kQ15 - kZFrac);
+                z_[r + 1] = round_shift_sat16(a1, frac[r + 1] + kQ15 - kZFrac);
+            }
         }
         // PyTorch's gate order: input, forget, cell candidate, output
         for (int j = 0; j < H; ++j) {
@@ -70,7 +76,7 @@ public:
             const int32_t g = lut32(kTanhTable, kTanhRangeLog2, z_[2 * H + j], kZFrac, true);
             const int32_t o = lut32(kSigmoidTable, kSigmoidRangeLog2, z_[3 * H + j], kZFrac, false);
             // i g < 2^30 and the scale 2^(cell_frac - 15) <= 2^9: both terms are 32 x 32 -> 64 products
-            const int64_t cell = int64_t(f) * c_[j] + int64_t(i * g) * (int32_t(1) << (cell_frac_ - kQ15));
+            const int64_t cell = mul32x32(f, c_[j]) + mul32x32(i * g, int32_t(1) << (cell_frac_ - kQ15));
             c_[j] = round_shift_sat32(cell, kQ15);
             const int32_t hv = (o * lut32(kTanhTable, kTanhRangeLog2, c_[j], cell_frac_, true) + (1 << (kQ15 - 1))) >> kQ15;
             h_[j] = sat16_32(hv);
@@ -106,9 +112,25 @@ private:
     template <typename T>
     const T* at(size_t offset) const { return reinterpret_cast<const T*>(blob_ + offset); }
 
+    // Whether every gate sum, shifted, fits 32 bits, so step() may skip that check: |sum| <= |bias| +
+    // 3 * 2^15 * 2^18 (input part) + H * 2^30 (recurrent part) < 2^37 once |bias| <= 2^35, and a shift of 6 or
+    // more then leaves < 2^31. Checked once per blob.
+    bool gates_fit_32_bits() const {
+        const uint8_t* frac = at<uint8_t>(Layout::lstm_frac);
+        const int64_t* bias = at<int64_t>(Layout::lstm_bias);
+        static_assert(3 * (int64_t(1) << 33) + H * (int64_t(1) << 30) + (int64_t(1) << 35) < (int64_t(1) << 37),
+                      "gate sums bounded by 2^37");
+        for (int r = 0; r < 4 * H; ++r) {
+            const int s = frac[r] + kQ15 - kZFrac;
+            if (s < 6 || s > 31 || bias[r] > (int64_t(1) << 35) || bias[r] < -(int64_t(1) << 35)) return false;
+        }
+        return true;
+    }
+
     const uint8_t* blob_ = nullptr;
     int cell_frac_ = kCellFracMin;
     int head_frac_ = 0;
+    bool bounded_gates_ = false;
     alignas(8) int16_t h_[H] = {};  // aligned for the word loads of dot16_rows2
     int32_t c_[H] = {};
     int16_t z_[4 * H] = {};
