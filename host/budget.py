@@ -60,7 +60,7 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     ref = fx.run_pipeline(wb.unpack(blob), setpoints.astype(np.int64), raw, gain, offset, control, True)
     if not np.array_equal(ref["command_nm"], np.array(commands)):
         raise RuntimeError("the emulated Cortex-M4 pipeline disagrees with host/fixedpoint.py")
-    return {"hidden": info.hidden, "macs": 4 * info.hidden * (info.hidden + 3) + 32 * info.hidden + 96,
+    return {"hidden": info.hidden, "model_rate_hz": rate, "macs": 4 * info.hidden * (info.hidden + 3) + 32 * info.hidden + 96,
             "sample": _median(sample), "model_step_and_control": _median(step),
             "control_only": _median(control_only), "app_tick": _median(app_tick)}
 
@@ -80,6 +80,10 @@ def bench_firmware(elf: str | Path | None = None, blobs: dict | None = None) -> 
         r["per_1khz_tick_total"] = per_ms
         r["cpu_share_1khz"] = per_ms * 1000 / CLOCK_HZ
         r["instructions_per_mac"] = r["model_step_and_control"] / r["macs"]
+        # a 1 kHz loop steps the model at its training rate only (F_int held in between)
+        without_model = r["app_tick"] - (r["model_step_and_control"] - r["control_only"])
+        divider = max(1, 1000 // r["model_rate_hz"])
+        r["per_1khz_ms_average"] = 20 * r["sample"] + without_model + (r["app_tick"] - without_model) / divider
     images = {}
     for env in BOARD_ENVS:
         im = build(env)
@@ -91,12 +95,13 @@ def bench_firmware(elf: str | Path | None = None, blobs: dict | None = None) -> 
 def print_budget(result: dict) -> None:
     goals = result["goals"]
     header = f"{'model':<8} {'sample':>7} {'LSTM+ctrl':>10} {'ctrl only':>10} {'app tick':>9} {'1 ms total':>11} " \
-             f"{'CPU @1kHz':>10} {'instr/MAC':>9}"
+             f"{'CPU @1kHz':>10} {'instr/MAC':>9} {'1 ms avg*':>10}"
     print(header)
     for r in result["models"]:
         print(f"LSTM-{r['hidden']:<3} {r['sample']:>7} {r['model_step_and_control']:>10} {r['control_only']:>10} "
               f"{r['app_tick']:>9} {r['per_1khz_tick_total']:>11} {100 * r['cpu_share_1khz']:>9.1f}% "
-              f"{r['instructions_per_mac']:>9.2f}")
+              f"{r['instructions_per_mac']:>9.2f} {r['per_1khz_ms_average']:>10.0f}")
+    print("* per ms at 1 kHz with the model stepping at its training rate, the firmware's default")
     print(f"goals: sample <= {goals['sample']}, LSTM-64 + control <= {goals['tick']} instructions "
           f"(25 % of 168 MHz at 1 kHz)")
     for env, im in result["images"].items():

@@ -767,6 +767,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("host: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of our output went away (`host ... | head`): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
