@@ -274,6 +274,23 @@ def cmd_flash(args) -> int:
     return 0
 
 
+def cmd_fuzz(args) -> int:
+    from host.fuzz import CORPUS, FuzzError, run
+
+    if args.runs is None and args.seconds is None:
+        raise UserError("give --runs N or --seconds S")
+    corpus = Path(args.corpus) if args.corpus else CORPUS
+    try:
+        result = run(runs=args.runs, seconds=args.seconds, corpus=corpus, grow_corpus=not args.keep_corpus)
+    except FuzzError as exc:
+        raise UserError(str(exc).splitlines()[0]) from None
+    print(f"{result.runs} executions in {result.seconds:.0f} s, corpus {result.corpus_files} inputs")
+    if result.crashed:
+        print(result.output_tail, file=sys.stderr)
+        raise UserError("the fuzz target failed: its report is above, the input under .pio/fuzz/work/")
+    return 0
+
+
 def cmd_bench_firmware(args) -> int:
     from host.bench import write_json
     from host.budget import bench_firmware, print_budget
@@ -679,6 +696,13 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--data", help="recording to calibrate the fixed-point ranges on (default: the model's own)")
     fl.add_argument("--no-upload", action="store_true", help="build the image only")
     fl.set_defaults(func=cmd_flash)
+
+    fz = sub.add_parser("fuzz", help="libFuzzer (ASan, UBSan) on the firmware's frame parser and command handler")
+    fz.add_argument("--runs", type=_positive(int), help="stop after this many executions")
+    fz.add_argument("--seconds", type=_positive(int), help="stop after this much time")
+    fz.add_argument("--corpus", help="corpus directory (default firmware/fuzz/corpus)")
+    fz.add_argument("--keep-corpus", action="store_true", help="read the corpus but add nothing to it")
+    fz.set_defaults(func=cmd_fuzz)
 
     uw = sub.add_parser("upload-weights", help="send a weight blob (or a model file) to the firmware and activate it")
     uw.add_argument("weights", help="weights.bin from host export-weights, or a .pt model file")

@@ -13,6 +13,7 @@ command -v arm-none-eabi-g++ >/dev/null || need_apt+=(gcc-arm-none-eabi)  # the 
 [ -e /usr/lib/arm-none-eabi/newlib/libc_nano.a ] || [ -e /usr/lib/arm-none-eabi/lib/libc_nano.a ] \
     || need_apt+=(libnewlib-arm-none-eabi)
 command -v qemu-system-arm >/dev/null || need_apt+=(qemu-system-arm)  # the STM32F405 image under emulation
+command -v clang++ >/dev/null || need_apt+=(clang)  # libFuzzer with ASan/UBSan for `host fuzz`
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq
