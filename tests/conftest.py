@@ -1,4 +1,4 @@
-"""Shared fixtures: simulator factories with deterministic seeds."""
+"""Shared fixtures: simulator factories with deterministic seeds, the native firmware program."""
 
 import numpy as np
 import pytest
@@ -20,3 +20,11 @@ def hold(robot, seconds, cables=None, **kw):
     """Hold the cables (home by default) for `seconds`; returns the samples."""
     cables = robot.home_cables() if cables is None else np.asarray(cables, float)
     return robot.step(np.tile(cables, (int(round(seconds * robot.rate_hz)), 1)), **kw)
+
+
+@pytest.fixture(scope="session")
+def program():
+    """The native firmware program (PlatformIO env native), built once per test session."""
+    from host.firmware import build
+
+    return build("native")

@@ -32,11 +32,6 @@ def recording(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def program():
-    return build("native")
-
-
-@pytest.fixture(scope="module")
 def lstm64(recording, tmp_path_factory):
     """The committed LSTM-64, calibrated on this recording."""
     out = tmp_path_factory.mktemp("w64")

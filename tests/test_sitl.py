@@ -6,14 +6,8 @@ import pytest
 from host import framing
 from host import protocol_messages as pm
 from host.commands import params_message, set_mode, upload_weights
-from host.firmware import build
 from host.link import Link, LinkError
 from host.sitl import Sitl, Trace
-
-
-@pytest.fixture(scope="module")
-def program():
-    return build("native")
 
 
 def _setpoints(rows_nm: np.ndarray) -> pm.Setpoints:

@@ -66,6 +66,7 @@ public:
     msg::Mode mode() const { return mode_; }
     uint16_t faults() const { return faults_; }
     int hidden() const { return hidden_; }
+    const uint8_t* model_id() const { return info_.model_id; }
     // collect mode with nothing queued: a lock-stepped port (SITL) waits for the host before ticking
     bool starved() const { return mode_ == msg::Mode::collect && queued_ == 0; }
     const TickOutput& last() const { return last_; }

@@ -31,31 +31,41 @@ public:
     size_t sector_count() const override { return Sectors; }
     bool erase(size_t sector) override {
         if (sector >= Sectors || writes_left_ == 0) return false;
-        --writes_left_;
         ++writes_;
+        if (--writes_left_ == 0 && torn_) {  // power fails during the erase: half the sector is erased
+            for (size_t k = 0; k < SectorSize / 2; ++k) mem_[sector * SectorSize + k] = 0xFF;
+            return false;
+        }
         for (size_t k = 0; k < SectorSize; ++k) mem_[sector * SectorSize + k] = 0xFF;
         return true;
     }
     bool program(size_t addr, const uint8_t* data, size_t len) override {
         if (addr + len > sizeof(mem_) || writes_left_ == 0) return false;
-        --writes_left_;
         ++writes_;
-        for (size_t k = 0; k < len; ++k) {
+        const bool cut = --writes_left_ == 0 && torn_;  // power fails during it: only the first half lands
+        const size_t n = cut ? len / 2 : len;
+        for (size_t k = 0; k < n; ++k) {
             if ((mem_[addr + k] & data[k]) != data[k]) return false;
             mem_[addr + k] &= data[k];
         }
-        return true;
+        return !cut;
     }
     const uint8_t* read(size_t addr) const override { return mem_ + addr; }
     uint8_t* raw() { return mem_; }
-    // fault injection: after n more erase/program calls every write fails (a power cut)
-    void cut_power_after(uint32_t n) { writes_left_ = n; }
+    // fault injection, a power cut: after n more erase/program calls every write fails; torn: the n-th call
+    // itself is cut halfway (half a sector erased, half the bytes programmed)
+    void cut_power_after(uint32_t n, bool torn = false) {
+        writes_left_ = n;
+        torn_ = torn;
+    }
+    void restore_power() { writes_left_ = 0xFFFFFFFFu; }
     uint32_t writes() const { return writes_; }  // erase and program calls so far
 
 private:
     uint32_t writes_ = 0;
     alignas(8) uint8_t mem_[SectorSize * Sectors];
     uint32_t writes_left_ = 0xFFFFFFFFu;
+    bool torn_ = false;
 };
 
 struct StorageLayout {

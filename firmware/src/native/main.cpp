@@ -4,6 +4,7 @@
 //   program check BLOB                 validate a weight blob file
 //   program replay BLOB|default IN OUT run a replay file (host/replay.py) through the core, write its outputs
 //   program sitl --serial-fd FD [--rate HZ] [--flash FILE]   software-in-the-loop (sitl.cpp)
+//   program powercut BLOB_A BLOB_B [--torn]   a power cut at every flash write of an upload (powercut.cpp)
 //
 // Errors are one line on stderr and a non-zero exit. This file may use the C library's file I/O and a heap-free
 // static buffer; the core itself (firmware/lib/core) uses neither.
@@ -14,6 +15,7 @@
 #include "firmware_identity.h"
 #include "generated/replay_format.h"
 #include "pipeline.h"
+#include "powercut.h"
 #include "sitl.h"
 #include "weights.h"
 
@@ -164,6 +166,7 @@ int main(int argc, char** argv) {
     if (argc == 3 && strcmp(argv[1], "check") == 0) return cmd_check(argv[2]);
     if (argc == 5 && strcmp(argv[1], "replay") == 0) return cmd_replay(argv[2], argv[3], argv[4]);
     if (argc >= 2 && strcmp(argv[1], "sitl") == 0) return run_sitl(argc, argv);
+    if (argc >= 2 && strcmp(argv[1], "powercut") == 0) return run_powercut(argc, argv);
     fprintf(stderr, "usage: %s info | check BLOB | replay BLOB|default IN OUT | sitl --serial-fd FD ...\n", argv[0]);
     return 2;
 }

@@ -1,0 +1,101 @@
+// `program powercut BLOB_A BLOB_B [--torn]`: a power cut at every write step of a weight upload, on the
+// simulated flash. For n = 0, 1, 2, ...: a fresh board gets model A by a complete upload, then receives the
+// frames of an upload of B with the power failing after n flash writes (--torn: the n-th write itself is cut
+// halfway); then it boots again with power restored. One line per n: "n <writes done> <model id booted> <hidden>".
+// The sequence ends at the first n the upload completes. The host (tests/test_reliability.py) checks every
+// boot ran a valid model: A before the activation word is written, B after.
+#include <new>
+#include <stdio.h>
+#include <string.h>
+
+#include "app.h"
+#include "firmware_identity.h"
+#include "powercut.h"
+
+namespace {
+
+class QuietIo : public tc::BoardIo {
+public:
+    void write_servos(const int32_t*) override {}
+    void serial_write(const uint8_t*, size_t) override {}
+    uint32_t cycle_count() override { return 0; }
+};
+
+using BoardFlash = tc::SimFlash<16384, 8>;
+BoardFlash g_flash;
+constexpr tc::StorageLayout kLayout = {{0, 3}, 3, {6, 7}};
+QuietIo g_io;
+alignas(tc::App) uint8_t g_app_mem[sizeof(tc::App)];
+constexpr size_t kMaxBlob = 1 << 17;
+uint8_t g_a[kMaxBlob], g_b[kMaxBlob];
+
+tc::App& boot() {
+    const tc::AppConfig config = {100, 20000, kFirmwareVersion, tc::kDefaultWeights, sizeof(tc::kDefaultWeights),
+                                  4095};
+    tc::App& app = *new (g_app_mem) tc::App(g_io, g_flash, kLayout, config);
+    app.boot();
+    return app;
+}
+
+template <typename M>
+void send(tc::App& app, const M& m, uint8_t seq) {
+    uint8_t payload[tc::msg::kMaxPayload], frame[tc::kEncodedMax];
+    const size_t n = tc::encode_frame(M::kId, seq, payload, m.encode(payload), frame);
+    for (size_t k = 0; k < n; ++k) app.receive(frame[k]);
+}
+
+void upload(tc::App& app, const uint8_t* blob, size_t len) {
+    uint8_t seq = 0;
+    tc::msg::UploadBegin begin;
+    begin.size = uint32_t(len);
+    begin.crc32 = tc::crc32(blob, len);
+    send(app, begin, seq++);
+    for (size_t off = 0; off < len; off += sizeof(tc::msg::UploadChunk::data)) {
+        tc::msg::UploadChunk chunk;
+        chunk.offset = uint32_t(off);
+        chunk.data_len = uint8_t(len - off < sizeof(chunk.data) ? len - off : sizeof(chunk.data));
+        memcpy(chunk.data, blob + off, chunk.data_len);
+        send(app, chunk, seq++);
+    }
+    send(app, tc::msg::UploadCommit(), seq++);
+    send(app, tc::msg::UploadActivate(), seq++);
+}
+
+size_t load(const char* path, uint8_t* out) {
+    FILE* f = fopen(path, "rb");
+    if (!f) return 0;
+    const size_t n = fread(out, 1, kMaxBlob, f);
+    fclose(f);
+    return n;
+}
+
+}  // namespace
+
+int run_powercut(int argc, char** argv) {
+    if (argc < 4) {
+        fprintf(stderr, "error: powercut needs BLOB_A BLOB_B [--torn]\n");
+        return 2;
+    }
+    const bool torn = argc > 4 && strcmp(argv[4], "--torn") == 0;
+    const size_t len_a = load(argv[2], g_a), len_b = load(argv[3], g_b);
+    if (!len_a || !len_b) {
+        fprintf(stderr, "error: cannot read the two weight blobs\n");
+        return 2;
+    }
+    for (uint32_t n = torn ? 1 : 0;; ++n) {
+        new (&g_flash) BoardFlash();
+        upload(boot(), g_a, len_a);
+        const uint32_t before = g_flash.writes();
+        g_flash.cut_power_after(n, torn);
+        upload(boot(), g_b, len_b);
+        const uint32_t done = g_flash.writes() - before;
+        g_flash.restore_power();
+        tc::App& app = boot();
+        printf("%u %u ", unsigned(n), unsigned(done));
+        for (int k = 0; k < 16; ++k) printf("%02x", app.model_id()[k]);
+        printf(" %d\n", app.hidden());
+        if (done < n || (torn && done <= n - 1)) break;  // the upload needed fewer writes: it completed
+        if (n > 100000) return 2;
+    }
+    return 0;
+}
