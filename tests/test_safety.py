@@ -1,0 +1,84 @@
+"""Safety states of the firmware, run in SITL against the simulator (paced, so each check names its tick):
+over-tension releases within the tick and latches, a railed sensor faults within 10 ms, and a latched fault
+leaves only on clear_fault."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from host import protocol_messages as pm
+from host.commands import params_message, set_mode
+from host.link import Link
+from host.sitl import Sitl
+
+GAIN_MN_PER_COUNT, ZERO_COUNTS = 20, 200  # the firmware's default calibration (the simulator's nominal amplifier)
+
+
+def _counts_q4(tension_N) -> np.ndarray:
+    counts = ZERO_COUNTS + np.asarray(tension_N, float) * 1000 / GAIN_MN_PER_COUNT
+    return np.round(counts * 16).astype("<u2")
+
+
+def _telemetry(link: Link, upto: int, timeout: float = 10.0) -> list:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        frames = link.snapshot()
+        if frames and frames[-1].tick >= upto:
+            return frames
+        time.sleep(0.01)
+    raise AssertionError("telemetry did not arrive")
+
+
+def test_over_tension_releases_in_the_same_tick_and_latches(program):
+    with Sitl(program, rate_hz=100, seed=2, paced=True) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        home = sitl.robot.home_cables()
+        link.request(params_message(100, home))
+        set_mode(link, "compliant")
+        sitl.advance(100)
+        # the gauges read 70 N on cable 1 for 30 ticks: above the 65 N default limit once the filter catches up
+        levels = np.tile(_counts_q4([20.0, 70.0, 20.0]), (30, 1))
+        link.send(pm.Inject(first_tick=0, adc_q4=levels.tobytes()))
+        sitl.advance(60)
+        tel = _telemetry(link, sitl.tick)
+        over = [t for t in tel if max(t.tension_mN) > 65_000]
+        assert over, "the injected tension never crossed the limit"
+        first = over[0]  # the very tick the measurement crossed 65 N
+        assert first.mode == pm.Mode.FAULT and first.faults & pm.Fault.OVER_TENSION
+        assert np.array_equal(first.command_nm, np.round(home * 1e6).astype(int))  # released to home at once
+        before = [t for t in tel if t.tick < first.tick]
+        assert before[-1].mode == pm.Mode.COMPLIANT
+        # latched: the tension is back to normal, the fault stays; modes are refused; parameters do not clear it
+        assert tel[-1].mode == pm.Mode.FAULT and max(tel[-1].tension_mN) < 65_000
+        assert link.request(pm.SetMode(mode=int(pm.Mode.COMPLIANT)), check=False) == pm.Status.BAD_STATE
+        link.request(params_message(100, home))
+        sitl.advance(20)
+        assert _telemetry(link, sitl.tick)[-1].mode == pm.Mode.FAULT
+        link.request(pm.ClearFault())
+        sitl.advance(5)
+        last = _telemetry(link, sitl.tick)[-1]
+        assert last.mode == pm.Mode.IDLE and last.faults == 0
+
+
+def test_a_railed_sensor_faults_within_10_ms(program):
+    rate = 1000
+    with Sitl(program, rate_hz=rate, seed=3, paced=True) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        link.request(params_message(rate, sitl.robot.home_cables()))
+        set_mode(link, "compliant")
+        sitl.advance(200)
+        # the inject is handed over in tick `sitl.tick`, after that tick's samples: the next tick reads railed
+        first_railed = sitl.tick + 1
+        railed = np.tile(np.array([16 * 4095, _counts_q4(20.0), _counts_q4(20.0)], "<u2"), (30, 1))
+        link.send(pm.Inject(first_tick=0, adc_q4=railed.tobytes()))
+        sitl.advance(40)
+        tel = _telemetry(link, sitl.tick)
+        faulted = [t for t in tel if t.faults & pm.Fault.SENSOR]
+        assert faulted and faulted[0].mode == pm.Mode.FAULT
+        # telemetry's tick counts completed ticks: the fault came at the end of the 10th railed millisecond
+        assert faulted[0].tick - first_railed <= 10 * rate // 1000
+        assert all(not (t.faults & pm.Fault.SENSOR) for t in tel if t.tick <= first_railed)
