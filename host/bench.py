@@ -157,3 +157,65 @@ def write_json(result: dict, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def _rss_kb(pid: int | str = "self") -> int:
+    """Resident memory of a process in KiB (Linux /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def bench_soak(hours: float = 1.0, rate_hz: int = 1000, seed: int = 0, progress=None) -> dict:
+    """SITL for `hours` of robot time at `rate_hz` with telemetry every tick, compliant, read by a Link: telemetry
+    frames lost (gaps in the tick sequence, undecodable frames) and memory growth of both processes after
+    the first tenth of the run."""
+    from host.commands import params_message, set_mode
+    from host.link import Link
+    from host.sitl import Sitl
+
+    ticks = int(hours * 3600 * rate_hz)
+    with Sitl(rate_hz=rate_hz, seed=seed) as sitl, Link(sitl.port) as link:
+        pid = sitl.firmware.proc.pid
+        link.handshake()
+        link.request(params_message(rate_hz, sitl.robot.home_cables(), telemetry_divider=1))
+        set_mode(link, "compliant")
+        frames = link.subscribe()
+        first = last = None
+        gaps = lost = 0
+        warm: tuple[int, int] | None = None
+        start = time.perf_counter()
+        while last is None or last < ticks:
+            if sitl.error:
+                raise RuntimeError(f"SITL stopped: {sitl.error}")
+            t = frames.get(timeout=30).tick
+            if first is None:
+                first = t
+            elif t != last + 1:
+                gaps += 1
+                lost += t - last - 1
+            last = t
+            if warm is None and t - first >= ticks // 10:
+                warm = (_rss_kb(), _rss_kb(pid))
+            if progress and t % (10 * rate_hz) == 0:
+                progress(t, ticks)
+        wall = time.perf_counter() - start
+        end = (_rss_kb(), _rss_kb(pid))
+        bad = link.deframer.bad_frames
+    return {"benchmark": "soak", "robot_hours": hours, "control_rate_hz": rate_hz, "frames": last - first + 1 - lost,
+            "frames_lost": lost, "gaps": gaps, "undecodable_frames": bad, "wall_seconds": wall,
+            "host_rss_growth_kib": end[0] - warm[0], "firmware_rss_growth_kib": end[1] - warm[1],
+            "host_rss_kib": end[0], "firmware_rss_kib": end[1], "machine": machine_info()}
+
+
+SOAK_TABLE = [
+    ("robot_hours", "robot time [h]", ".2f"),
+    ("control_rate_hz", "control and telemetry rate [Hz]", "d"),
+    ("frames", "telemetry frames received", "d"),
+    ("frames_lost", "frames lost", "d"),
+    ("undecodable_frames", "undecodable frames", "d"),
+    ("host_rss_growth_kib", "host memory growth after the first tenth [KiB]", "d"),
+    ("firmware_rss_growth_kib", "firmware memory growth after the first tenth [KiB]", "d"),
+    ("wall_seconds", "wall time [s]", ".0f"),
+]

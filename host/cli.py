@@ -291,6 +291,21 @@ def cmd_fuzz(args) -> int:
     return 0
 
 
+def cmd_bench_soak(args) -> int:
+    from host.bench import SOAK_TABLE, bench_soak, print_table, write_json
+
+    if args.json:
+        _writable_file(Path(args.json))
+    if args.rate < 1 or 20000 % args.rate:
+        raise UserError(f"--rate must divide 20000 Hz, not {args.rate}")
+    result = bench_soak(hours=args.hours, rate_hz=args.rate, seed=args.seed)
+    print_table(result, SOAK_TABLE)
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 1 if result["frames_lost"] or result["undecodable_frames"] else 0
+
+
 def cmd_bench_firmware(args) -> int:
     from host.bench import write_json
     from host.budget import bench_firmware, print_budget
@@ -766,6 +781,13 @@ def build_parser() -> argparse.ArgumentParser:
                            "image sizes")
     bfw.add_argument("--json", metavar="PATH")
     bfw.set_defaults(func=cmd_bench_firmware)
+    bsk = bench.add_parser("soak", help="SITL for hours of robot time with telemetry every tick: frames lost, "
+                           "memory growth")
+    bsk.add_argument("--hours", type=_positive(float), default=1.0)
+    bsk.add_argument("--rate", type=int, default=1000, help="control and telemetry rate in Hz")
+    bsk.add_argument("--seed", type=int, default=0)
+    bsk.add_argument("--json", metavar="PATH")
+    bsk.set_defaults(func=cmd_bench_soak)
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
     btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")

@@ -46,8 +46,10 @@ def set_mode(link: Link, mode: str | int) -> None:
 def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = 5.0, max_speed_mm_s: float = 20.0,
                    q_range_mm=(0.0, 60.0), max_tension_N: float = 65.0, deadline_s: float = 0.2,
                    telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=(0.0, 0.0, 0.0),
-                   save: bool = False) -> pm.SetParams:
-    """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband."""
+                   save: bool = False, overrun_limit: int = 10, slack_N: float = 0.5) -> pm.SetParams:
+    """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband; overrun_limit: control
+    overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for 50 ms is slack
+    (reported; a host-driven collection then holds), 0 for never."""
     from host.fixedpoint import control_gain_q16
 
     return pm.SetParams(
@@ -55,4 +57,5 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = 5.0, max_speed_
         max_step_nm=int(round(max_speed_mm_s * 1e6 / rate_hz)), q_min_nm=int(round(q_range_mm[0] * 1e6)),
         q_max_nm=int(round(q_range_mm[1] * 1e6)), home_nm=tuple(int(round(v * 1e6)) for v in np.asarray(home_mm)),
         max_tension_mN=int(round(max_tension_N * 1000)), deadline_ticks=max(1, int(round(deadline_s * rate_hz))),
-        telemetry_divider=telemetry_divider, boot_mode=int(MODES[boot_mode]), save=int(save))
+        telemetry_divider=telemetry_divider, boot_mode=int(MODES[boot_mode]), save=int(save),
+        overrun_limit=overrun_limit, slack_mN=int(round(slack_N * 1000)))

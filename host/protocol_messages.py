@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-PROTOCOL_VERSION = 1
-SCHEMA_HASH = 0xf75e198a
+PROTOCOL_VERSION = 2
+SCHEMA_HASH = 0x895df94e
 MAX_PAYLOAD = 245
 
 
@@ -171,8 +171,8 @@ class SetParams:
     ID: ClassVar[int] = 6
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
-    MAX_PAYLOAD: ClassVar[int] = 50
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<3iiiii3iiHHBB')
+    MAX_PAYLOAD: ClassVar[int] = 56
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<3iiiii3iiHHBBHi')
     lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))
     beta_gain_q16: int = 0
     max_step_nm: int = 0
@@ -184,9 +184,11 @@ class SetParams:
     telemetry_divider: int = 0
     boot_mode: int = 0
     save: int = 0
+    overrun_limit: int = 0
+    slack_mN: int = 0
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(*self.lambda_mN, self.beta_gain_q16, self.max_step_nm, self.q_min_nm, self.q_max_nm, *self.home_nm, self.max_tension_mN, self.deadline_ticks, self.telemetry_divider, self.boot_mode, self.save)
+        return self._FIXED.pack(*self.lambda_mN, self.beta_gain_q16, self.max_step_nm, self.q_min_nm, self.q_max_nm, *self.home_nm, self.max_tension_mN, self.deadline_ticks, self.telemetry_divider, self.boot_mode, self.save, self.overrun_limit, self.slack_mN)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -194,7 +196,7 @@ class SetParams:
         if len(payload) != n:
             raise MessageError(f"bad set_params payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(tuple(v[0:3]), v[3], v[4], v[5], v[6], tuple(v[7:10]), v[10], v[11], v[12], v[13], v[14])
+        return cls(tuple(v[0:3]), v[3], v[4], v[5], v[6], tuple(v[7:10]), v[10], v[11], v[12], v[13], v[14], v[15], v[16])
 
 
 @dataclass

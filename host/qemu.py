@@ -3,7 +3,8 @@
 QEMU's first serial port (USART1) carries the protocol on a TCP port, reached with pyserial's `socket://`. The
 simulator's side (raw 20 kHz samples in, servo commands out: the same records as the native SITL's stdin/stdout,
 host/sitl.py, after a start record "HIL1" + control rate) goes through two named pipes the image opens with ARM
-semihosting; the image blocks on them, so it runs lock-stepped with the simulator.
+semihosting; the image blocks on them, so it runs lock-stepped with the simulator, and when the simulator closes
+them it ends QEMU (semihosting SYS_EXIT).
 """
 
 from __future__ import annotations

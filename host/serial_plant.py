@@ -77,7 +77,7 @@ class SerialPlant(Plant):
             elif t.mode == pm.Mode.FAULT:
                 raise LinkError(f"the firmware latched a fault (flags {pm.Fault(t.faults)!r})")
             elif t.mode == pm.Mode.HOLD and rows:
-                raise LinkError("the firmware missed setpoints and holds")
+                raise LinkError(f"the firmware holds (flags {pm.Fault(t.faults)!r}): it missed setpoints or a cable went slack")
         self._ticks += n
         tension = np.array([t.tension_mN for t in rows]) / 1e3
         return PlantSamples(

@@ -39,6 +39,10 @@ class Scenario:
     def record(self, tick: int, samples, command_nm: np.ndarray, mode: int, faults: int) -> None:
         pass
 
+    def overrun(self, tick: int) -> bool:
+        """Whether the board reports this tick as started late (fault injection; never on the simulator)."""
+        return False
+
 
 @dataclass
 class Trace(Scenario):
@@ -139,7 +143,8 @@ class Sitl:
                 stage, tip_force = self.scenario.inputs(self.tick)
                 samples = self.robot.step(self.command_mm[None], stage=stage, tip_force=tip_force)
                 analog = self._analog_now(samples)
-                firmware.send(np.uint32(expected).tobytes() + self._raw(analog).tobytes())
+                flags = 1 if self.scenario.overrun(self.tick) else 0
+                firmware.send(np.array([expected, flags], "<u4").tobytes() + self._raw(analog).tobytes())
                 self._analog = analog
                 reply = firmware.recv(REPLY_BYTES)
                 if len(reply) != REPLY_BYTES:

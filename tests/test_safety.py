@@ -11,7 +11,7 @@ import numpy as np
 from host import protocol_messages as pm
 from host.commands import params_message, set_mode
 from host.link import Link
-from host.sitl import Sitl
+from host.sitl import Scenario, Sitl, Trace
 
 GAIN_MN_PER_COUNT, ZERO_COUNTS = 20, 200  # the firmware's default calibration (the simulator's nominal amplifier)
 
@@ -82,3 +82,68 @@ def test_a_railed_sensor_faults_within_10_ms(program):
         # telemetry's tick counts completed ticks: the fault came at the end of the 10th railed millisecond
         assert faulted[0].tick - first_railed <= 10 * rate // 1000
         assert all(not (t.faults & pm.Fault.SENSOR) for t in tel if t.tick <= first_railed)
+
+
+def test_control_overruns_are_counted_and_fault_at_the_configured_count(program):
+    class Overruns(Scenario):
+        def overrun(self, tick):
+            return tick in (120, 130, 140, 150)
+
+    with Sitl(program, rate_hz=100, seed=4, paced=True, scenario=Overruns()) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        link.request(params_message(100, sitl.robot.home_cables(), overrun_limit=3))
+        set_mode(link, "compliant")
+        sitl.advance(200 - sitl.tick)
+        tel = {t.tick: t for t in _telemetry(link, 200)}
+        # telemetry of tick k (sent after it, stamped k + 1) shows the overruns reported before it
+        assert tel[121].overruns == 1 and tel[121].mode == pm.Mode.COMPLIANT
+        assert tel[131].overruns == 2 and tel[131].mode == pm.Mode.COMPLIANT
+        assert tel[141].overruns == 3 and tel[141].mode == pm.Mode.FAULT and tel[141].faults & pm.Fault.OVERRUN
+        assert tel[199].mode == pm.Mode.FAULT
+        link.request(pm.ClearFault())
+        sitl.advance(3)
+        last = _telemetry(link, sitl.tick)[-1]
+        assert last.mode == pm.Mode.IDLE and last.overruns == 0
+
+
+def test_overruns_never_fault_with_a_limit_of_zero(program):
+    class Overruns(Scenario):
+        def overrun(self, tick):
+            return tick >= 100 and tick % 5 == 0
+
+    with Sitl(program, rate_hz=100, seed=4, paced=True, scenario=Overruns()) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        link.request(params_message(100, sitl.robot.home_cables(), overrun_limit=0))
+        set_mode(link, "compliant")
+        sitl.advance(300 - sitl.tick)
+        last = _telemetry(link, 300)[-1]
+        assert last.overruns == 40 and last.mode == pm.Mode.COMPLIANT
+
+
+def test_a_slack_cable_is_reported_and_a_host_driven_collection_holds(program):
+    rate = 100
+    trace = Trace()
+    with Sitl(program, rate_hz=rate, seed=5, paced=True, scenario=trace) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        home = sitl.robot.home_cables()
+        link.request(params_message(rate, home))
+        set_mode(link, "collect")
+        # let cable 1 out from home to 4 mm of take-up in 1 s (it is taut from 12 mm), then stay there
+        path = np.tile(home, (200, 1))
+        path[:100, 0] = np.linspace(home[0], 4.0, 100)
+        path[100:, 0] = 4.0
+        for k in range(0, len(path), 20):
+            link.send(pm.Setpoints(first_tick=0, q_nm=np.round(path[k:k + 20] * 1e6).astype("<i4").tobytes()))
+            sitl.advance(19)
+        tel = _telemetry(link, sitl.tick)
+    low = [t for t in tel if t.tension_mN[0] < 500]
+    assert low, "the cable never went slack"
+    flagged = [t for t in tel if t.faults & pm.Fault.SLACK]
+    assert flagged and flagged[0].mode == pm.Mode.HOLD
+    assert flagged[0].tick - low[0].tick <= 50 * rate // 1000  # 50 ms of near-zero tension, then the report
+    after = [t.command_nm for t in tel if t.tick > flagged[0].tick]
+    assert len(after) > 20 and all(c == after[0] for c in after)  # held: the later setpoints are not followed
+    assert all(t.mode != pm.Mode.FAULT for t in tel)  # slack is no reason to release to home

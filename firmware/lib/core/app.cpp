@@ -20,6 +20,8 @@ Params default_params(uint16_t control_rate_hz) {
     p.deadline_ticks = uint16_t(control_rate_hz / 5);  // 200 ms
     p.telemetry_divider = 1;
     p.boot_mode = uint8_t(msg::Mode::idle);
+    p.overrun_limit = 10;
+    p.slack_mN = 500;
     return p;
 }
 
@@ -91,6 +93,11 @@ void App::enter(msg::Mode mode) {
     mode_ = mode;
 }
 
+void App::overrun() {
+    if (overruns_ < 0xFFFF) ++overruns_;
+    if (params_.overrun_limit && overruns_ >= params_.overrun_limit) latch_fault(msg::kFault_overrun);
+}
+
 void App::latch_fault(uint16_t fault) {
     faults_ |= fault;
     mode_ = msg::Mode::fault;
@@ -160,6 +167,17 @@ void App::tick() {
     // safety: any cable above the safe tension releases to the home pose in this same tick, and latches
     for (int k = 0; k < kInputs; ++k)
         if (last_.tension_mN[k] > params_.max_tension_mN) latch_fault(msg::kFault_over_tension);
+    // slack: a cable near zero tension is reported; compliant mode takes it up by itself (F_ext < 0 there), but
+    // a host-driven collection would keep following setpoints that slacken it, so that holds
+    const uint32_t slack_after = uint32_t(kSlackMs) * config_.control_rate_hz / 1000;
+    for (int k = 0; k < kInputs; ++k) {
+        const bool low = params_.slack_mN > 0 && last_.tension_mN[k] < params_.slack_mN;
+        slack_ticks_[k] = low ? slack_ticks_[k] + 1 : 0;
+        if (slack_ticks_[k] == (slack_after > 0 ? slack_after : 1)) {
+            faults_ |= msg::kFault_slack;
+            if (mode_ == msg::Mode::collect) mode_ = msg::Mode::hold;  // holds this tick's command from now on
+        }
+    }
     if (mode_ == msg::Mode::fault) {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = params_.home_nm[k];
         with_pipeline([&](auto& p) { p.reset(cal_, control_, params_.home_nm); });
@@ -246,6 +264,8 @@ msg::Status App::handle_set_params(const msg::SetParams& m) {
     params_.deadline_ticks = m.deadline_ticks;
     params_.telemetry_divider = m.telemetry_divider;
     params_.boot_mode = m.boot_mode;
+    params_.overrun_limit = m.overrun_limit;
+    params_.slack_mN = m.slack_mN;
     apply_params();
     if (m.save && !storage_.save_params(reinterpret_cast<const uint8_t*>(&params_), sizeof(params_)))
         return msg::Status::storage;
@@ -298,6 +318,7 @@ void App::handle_frame() {
         case msg::ClearFault::kId: {
             TC_DECODE(ClearFault, m)
             faults_ = 0;
+            overruns_ = 0;  // the limit counts afresh
             if (mode_ == msg::Mode::fault) enter(msg::Mode::idle);
             for (int k = 0; k < kInputs; ++k) railed_[k] = 0;
             ack(type, seq, msg::Status::ok);

@@ -42,7 +42,9 @@ struct Params {
     uint16_t deadline_ticks;
     uint16_t telemetry_divider;
     uint8_t boot_mode;
-    uint8_t reserved[3];
+    uint8_t reserved;
+    uint16_t overrun_limit;  // fault after this many control overruns; 0: never
+    int32_t slack_mN;        // a cable below it for kSlackMs is slack; 0: never
     int32_t gain_q16[kInputs];
     int32_t offset_q16[kInputs];
 };
@@ -51,9 +53,10 @@ Params default_params(uint16_t control_rate_hz);
 
 class App {
 public:
-    static constexpr uint32_t kParamsVersion = 1;
+    static constexpr uint32_t kParamsVersion = 2;
     static constexpr int kQueueTicks = 128;
     static constexpr int kRailedSamples = 200;  // 10 ms at 20 kHz
+    static constexpr int kSlackMs = 50;
 
     App(BoardIo& io, Flash& flash, const StorageLayout& layout, const AppConfig& config);
 
@@ -61,7 +64,8 @@ public:
     void sample(const uint16_t raw[kInputs]);
     void tick();
     void receive(uint8_t byte);
-    void overrun() { ++overruns_; }
+    // the board saw a control tick start late (its samples overwritten); counted, and past the limit a fault
+    void overrun();
 
     msg::Mode mode() const { return mode_; }
     uint16_t faults() const { return faults_; }
@@ -121,6 +125,7 @@ private:
     int inject_head_ = 0, injected_ = 0, inject_sample_ = 0;
     int samples_per_tick_ = 1;
     int railed_[kInputs] = {};
+    uint32_t slack_ticks_[kInputs] = {};
     Tare tare_;
     bool taring_ = false;
 

@@ -154,10 +154,12 @@ int run_sitl(int argc, char** argv) {
     static uint16_t raw[1000][tc::kInputs];
     uint32_t saved_writes = g_flash.writes();
     for (;;) {
-        uint32_t expected;
-        if (!read_all(0, &expected, 4) ||
+        uint32_t head[2];  // bytes the host had written (paced) or 0xFFFFFFFF; flags (bit 0: this tick overran)
+        if (!read_all(0, head, sizeof(head)) ||
             !read_all(0, raw, sizeof(uint16_t) * tc::kInputs * size_t(per_tick)))
             break;  // simulator closed
+        const uint32_t expected = head[0];
+        if (head[1] & 1u) app.overrun();
         for (int s = 0; s < per_tick; ++s) app.sample(raw[s]);
         pump_serial(serial_fd, app, wait_ms, expected);
         app.tick();

@@ -119,7 +119,7 @@ int semihost(int op, const void* args) {
     asm volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
     return r0;
 }
-constexpr int kSysOpen = 0x01, kSysWrite = 0x05, kSysRead = 0x06;
+constexpr int kSysOpen = 0x01, kSysWrite = 0x05, kSysRead = 0x06, kSysExit = 0x18;
 int hil_in = -1, hil_out = -1;
 
 int hil_open(const char* name, int len, int mode) {  // mode 1: "rb", 5: "wb"
@@ -160,8 +160,11 @@ int main() {
                              ? int(board::kSampleRateHz / rate) : kPerTick;
     tc::App& app = make_app(uint16_t(board::kSampleRateHz / per_tick));
     for (;;) {
-        uint32_t expected;
-        if (!hil_read(&expected, 4) || !hil_read(g_raw, uint32_t(sizeof(uint16_t) * tc::kInputs * per_tick))) break;
+        uint32_t head[2];  // as the native SITL's: expected protocol bytes, flags (bit 0: this tick overran)
+        if (!hil_read(head, sizeof(head)) || !hil_read(g_raw, uint32_t(sizeof(uint16_t) * tc::kInputs * per_tick)))
+            break;  // the simulator has gone
+        const uint32_t expected = head[0];
+        if (head[1] & 1u) app.overrun();
         for (int s = 0; s < per_tick; ++s) app.sample(g_raw[s]);
         // paced: exactly the bytes the host had written before this tick; free-running: whatever has arrived,
         // after a bounded wait when the application waits for host setpoints
@@ -194,6 +197,7 @@ int main() {
         reply[14] = uint8_t(app.faults() >> 8);
         hil_write(reply, sizeof(reply));
     }
+    semihost(kSysExit, reinterpret_cast<const void*>(0x20026));  // ADP_Stopped_ApplicationExit: QEMU exits
     for (;;) {
     }
 }

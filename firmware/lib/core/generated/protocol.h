@@ -9,8 +9,8 @@
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 1;
-inline constexpr uint32_t kSchemaHash = 0xf75e198au;
+inline constexpr uint16_t kProtocolVersion = 2;
+inline constexpr uint32_t kSchemaHash = 0x895df94eu;
 inline constexpr size_t kMaxPayload = 245;
 
 enum class Mode : uint8_t {
@@ -140,7 +140,7 @@ struct ClearFault {
 struct SetParams {
     static constexpr uint8_t kId = 6;
     static constexpr bool kReliable = true;
-    static constexpr size_t kMaxPayload = 50;
+    static constexpr size_t kMaxPayload = 56;
     int32_t lambda_mN[3] = {};
     int32_t beta_gain_q16 = {};
     int32_t max_step_nm = {};
@@ -152,6 +152,8 @@ struct SetParams {
     uint16_t telemetry_divider = {};
     uint8_t boot_mode = {};
     uint8_t save = {};
+    uint16_t overrun_limit = {};
+    int32_t slack_mN = {};
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(lambda_mN, 3);
@@ -165,6 +167,8 @@ struct SetParams {
         w.put(telemetry_divider);
         w.put(boot_mode);
         w.put(save);
+        w.put(overrun_limit);
+        w.put(slack_mN);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -180,6 +184,8 @@ struct SetParams {
         r.get(&telemetry_divider);
         r.get(&boot_mode);
         r.get(&save);
+        r.get(&overrun_limit);
+        r.get(&slack_mN);
         return r.ok() && r.at_end();
     }
 };
