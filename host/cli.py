@@ -459,6 +459,8 @@ def cmd_train(args) -> int:
     _writable_dir(out.parent if str(out.parent) else Path("."))
     try:
         data = load_dataset(args.data)
+        for w in data.warnings:
+            print(f"host: warning: {w}", file=sys.stderr)
         file = train(cfg, data, out, resume=args.resume, progress=not args.quiet)
     except DataError as exc:
         raise UserError(str(exc)) from None

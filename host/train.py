@@ -70,6 +70,7 @@ class Dataset:
     meta: dict
     internal: np.ndarray | None = None  # ground truth, when the recording comes from the simulator
     norm: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)  # what was skipped, for the user
 
     def normalise(self):
         x = (self.commands - np.array(self.norm["command_mean"])) / np.array(self.norm["command_std"])
@@ -101,7 +102,13 @@ def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: flo
         if bad.any():
             raise DataError(f"recording '{path}' has {int(bad.sum())} NaN or infinite {name} values "
                             f"(first at row {int(np.argwhere(bad)[0][0])})")
-    runs = table.column("run").to_numpy()
+    # a part that could not be read leaves a hole in time: no training stream or validation block may cross
+    # it, so the rows on either side become separate stretches (like two runs)
+    skipped = [d for d in rec.damage if "unreadable" in d]
+    t = table.column("t").to_numpy()
+    recorded_runs = table.column("run").to_numpy()
+    boundary = np.concatenate([[False], (np.diff(recorded_runs) != 0) | (np.diff(t) > 1.5 / rate)])
+    runs = np.cumsum(boundary).astype(np.int64)
     internal = rec.cable_array("tension_internal").astype(np.float64)
     if not np.all(np.isfinite(internal)):
         internal = None
@@ -112,7 +119,8 @@ def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: flo
     identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": digest.hexdigest()[:16],
                 "t_range": [float(table.column("t")[0].as_py()), float(table.column("t")[-1].as_py())]}
     data = Dataset(commands, tension, runs, split.train, split.validation, identity,
-                   rec.meta.get("plant", {}).get("robot_config"), rec.meta, internal)
+                   rec.meta.get("plant", {}).get("robot_config"), rec.meta, internal,
+                   warnings=[f"skipped: {d}" for d in skipped])
     train_rows = np.concatenate([np.arange(a, b) for a, b in split.train])
     data.norm = {"command_mean": commands[train_rows].mean(0).tolist(),
                  "command_std": np.maximum(commands[train_rows].std(0), 1e-6).tolist(),
