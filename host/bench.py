@@ -176,7 +176,9 @@ def bench_soak(hours: float = 1.0, rate_hz: int = 1000, seed: int = 0, progress=
     from host.sitl import Sitl
 
     ticks = int(hours * 3600 * rate_hz)
-    with Sitl(rate_hz=rate_hz, seed=seed) as sitl, Link(sitl.port) as link:
+    # the Link keeps a bounded history of telemetry (its deque); 10 s of it here, so after the first tenth of
+    # the run any growth is a leak, not the history filling up
+    with Sitl(rate_hz=rate_hz, seed=seed) as sitl, Link(sitl.port, telemetry_buffer=10 * rate_hz) as link:
         pid = sitl.firmware.proc.pid
         link.handshake()
         link.request(params_message(rate_hz, sitl.robot.home_cables(), telemetry_divider=1))

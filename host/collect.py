@@ -186,6 +186,10 @@ class Collector:
             if self.travel is not None:
                 cmd = np.clip(cmd, 0.0, self.travel)
             s = self.plant.step(cmd)
+            for event in getattr(self.plant, "take_events", list)():  # a plant that lost and regained its link
+                self.writer.log_event({"run": self.run_index, **event, "t_lost": self.t0 + event["t_lost"],
+                                       "t_resumed": self.t0 + event["t_resumed"], "t": self.t0 + event["t_resumed"]})
+                self.stats.events += 1
             outside = np.any((s.tension > self.band.high) | (s.tension < self.band.low), axis=1)
             self._record(s, xyc, sleeping[:n], outside)
             self._back_off(s.tension, self.t0 + s.time[-1])

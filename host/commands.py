@@ -48,8 +48,8 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = 5.0, max_speed_
                    telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=(0.0, 0.0, 0.0),
                    save: bool = False, overrun_limit: int = 10, slack_N: float = 0.5) -> pm.SetParams:
     """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband; overrun_limit: control
-    overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for 50 ms is slack
-    (reported; a host-driven collection then holds), 0 for never."""
+    overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for 50 ms is reported
+    slack, 0 for never."""
     from host.fixedpoint import control_gain_q16
 
     return pm.SetParams(

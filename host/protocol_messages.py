@@ -10,7 +10,7 @@ from enum import IntEnum, IntFlag
 from typing import ClassVar
 
 PROTOCOL_VERSION = 2
-SCHEMA_HASH = 0x895df94e
+SCHEMA_HASH = 0x1b091584
 MAX_PAYLOAD = 245
 
 

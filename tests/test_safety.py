@@ -122,10 +122,9 @@ def test_overruns_never_fault_with_a_limit_of_zero(program):
         assert last.overruns == 40 and last.mode == pm.Mode.COMPLIANT
 
 
-def test_a_slack_cable_is_reported_and_a_host_driven_collection_holds(program):
+def test_a_slack_cable_is_reported_within_50_ms_and_is_no_fault(program):
     rate = 100
-    trace = Trace()
-    with Sitl(program, rate_hz=rate, seed=5, paced=True, scenario=trace) as sitl, Link(sitl.port) as link:
+    with Sitl(program, rate_hz=rate, seed=5, paced=True) as sitl, Link(sitl.port) as link:
         sitl.attach(link)
         link.handshake()
         home = sitl.robot.home_cables()
@@ -139,11 +138,13 @@ def test_a_slack_cable_is_reported_and_a_host_driven_collection_holds(program):
             link.send(pm.Setpoints(first_tick=0, q_nm=np.round(path[k:k + 20] * 1e6).astype("<i4").tobytes()))
             sitl.advance(19)
         tel = _telemetry(link, sitl.tick)
+        link.request(pm.ClearFault())
+        sitl.advance(2)
+        cleared = _telemetry(link, sitl.tick)[-1]
     low = [t for t in tel if t.tension_mN[0] < 500]
     assert low, "the cable never went slack"
+    assert all(not t.faults & pm.Fault.SLACK for t in tel if t.tick < low[0].tick)
     flagged = [t for t in tel if t.faults & pm.Fault.SLACK]
-    assert flagged and flagged[0].mode == pm.Mode.HOLD
-    assert flagged[0].tick - low[0].tick <= 50 * rate // 1000  # 50 ms of near-zero tension, then the report
-    after = [t.command_nm for t in tel if t.tick > flagged[0].tick]
-    assert len(after) > 20 and all(c == after[0] for c in after)  # held: the later setpoints are not followed
-    assert all(t.mode != pm.Mode.FAULT for t in tel)  # slack is no reason to release to home
+    assert flagged and flagged[0].tick - low[0].tick <= 50 * rate // 1000  # 50 ms of near-zero tension
+    assert all(t.mode == pm.Mode.COLLECT for t in tel if t.tick > 10)  # reported, not a reason to stop or release
+    assert not cleared.faults & pm.Fault.SLACK or cleared.tension_mN[0] < 500  # clear_fault clears the report

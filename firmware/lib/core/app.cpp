@@ -167,16 +167,14 @@ void App::tick() {
     // safety: any cable above the safe tension releases to the home pose in this same tick, and latches
     for (int k = 0; k < kInputs; ++k)
         if (last_.tension_mN[k] > params_.max_tension_mN) latch_fault(msg::kFault_over_tension);
-    // slack: a cable near zero tension is reported; compliant mode takes it up by itself (F_ext < 0 there), but
-    // a host-driven collection would keep following setpoints that slacken it, so that holds
+    // slack: a cable near zero tension is reported (until clear_fault). Compliant mode takes it up by itself
+    // (F_ext < 0 there); in a collection the host reacts, as its tension band's back-off does. Holding there
+    // instead stalled collections whose exploration touches low tension for a moment.
     const uint32_t slack_after = uint32_t(kSlackMs) * config_.control_rate_hz / 1000;
     for (int k = 0; k < kInputs; ++k) {
         const bool low = params_.slack_mN > 0 && last_.tension_mN[k] < params_.slack_mN;
         slack_ticks_[k] = low ? slack_ticks_[k] + 1 : 0;
-        if (slack_ticks_[k] == (slack_after > 0 ? slack_after : 1)) {
-            faults_ |= msg::kFault_slack;
-            if (mode_ == msg::Mode::collect) mode_ = msg::Mode::hold;  // holds this tick's command from now on
-        }
+        if (slack_ticks_[k] == (slack_after > 0 ? slack_after : 1)) faults_ |= msg::kFault_slack;
     }
     if (mode_ == msg::Mode::fault) {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = params_.home_nm[k];
@@ -321,6 +319,7 @@ void App::handle_frame() {
             overruns_ = 0;  // the limit counts afresh
             if (mode_ == msg::Mode::fault) enter(msg::Mode::idle);
             for (int k = 0; k < kInputs; ++k) railed_[k] = 0;
+            for (int k = 0; k < kInputs; ++k) slack_ticks_[k] = 0;  // still slack: reported again in 50 ms
             ack(type, seq, msg::Status::ok);
             return;
         }

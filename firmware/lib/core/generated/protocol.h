@@ -10,7 +10,7 @@ namespace tc {
 namespace msg {
 
 inline constexpr uint16_t kProtocolVersion = 2;
-inline constexpr uint32_t kSchemaHash = 0x895df94eu;
+inline constexpr uint32_t kSchemaHash = 0x1b091584u;
 inline constexpr size_t kMaxPayload = 245;
 
 enum class Mode : uint8_t {
