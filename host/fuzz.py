@@ -112,7 +112,10 @@ def run(runs: int | None = None, seconds: int | None = None, corpus: Path = CORP
     write_seeds(corpus)
     work = Path(workdir) if workdir else ROOT / ".pio" / "fuzz" / "work"
     work.mkdir(parents=True, exist_ok=True)
-    args = [str(exe), f"-artifact_prefix={work}/", "-max_len=512", "-print_final_stats=1"]
+    # no RSS limit: started from a large process (pytest with torch), a child's peak-RSS figure begins at the
+    # parent's, so libFuzzer would report out-of-memory at once; a malloc limit still catches runaway allocation
+    args = [str(exe), f"-artifact_prefix={work}/", "-max_len=512", "-print_final_stats=1", "-rss_limit_mb=0",
+            "-malloc_limit_mb=512"]
     if runs is not None:
         args.append(f"-runs={runs}")
     if seconds is not None:
