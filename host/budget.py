@@ -15,6 +15,7 @@ import numpy as np
 
 from host import fixedpoint as fx
 from host import weights_blob as wb
+from host.commands import params_message
 from host.cortex_m import CortexM4
 from host.firmware import ROOT
 
@@ -34,9 +35,11 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     info = wb.check(blob)
     addr = cm.put(0, blob)
     rate = info.model_rate_hz or 100
-    gain, offset = np.full(3, 20 << fx.GAIN_FRAC), np.full(3, 200 << fx.FILTER_FRAC)
-    control = {"lambda_mN": np.asarray(info.lambda_mN, np.int64), "gain_q16": (5000 << fx.CONTROL_GAIN_FRAC) // rate,
-               "max_step_nm": 20_000_000 // rate, "q_min_nm": 0, "q_max_nm": 60_000_000}
+    # the simulator's nominal amplifier (50 counts per N from 200 counts) and the host's default parameters
+    gain, offset = np.full(3, round((1000 / 50) * (1 << fx.GAIN_FRAC))), np.full(3, 200 << fx.FILTER_FRAC)
+    p = params_message(rate, np.full(3, 14.5))
+    control = {"lambda_mN": np.asarray(info.lambda_mN, np.int64), "gain_q16": p.beta_gain_q16,
+               "max_step_nm": p.max_step_nm, "q_min_nm": p.q_min_nm, "q_max_nm": p.q_max_nm}
     words = np.concatenate([gain, offset, control["lambda_mN"],
                             [control[k] for k in ("gain_q16", "max_step_nm", "q_min_nm", "q_max_nm")]])
     hidden, _ = cm.call("tc_bench_init", addr, len(blob), rate, cm.put(50_000, words.astype("<i4").tobytes()))
