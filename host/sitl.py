@@ -3,8 +3,9 @@
 Each control tick the simulator's analogue gauge signal becomes 20 kHz raw ADC samples (interpolated across the
 tick, white noise of the configured rms, rounded and clamped to 12 bits) that go to the firmware; its servo command
 comes back and drives the next tick. The firmware's serial protocol is on a pseudo-terminal (native build) or a
-TCP port (the STM32 image under QEMU, host/qemu.py), so host commands connect with pyserial exactly as to a board. Time is the simulator's: runs are faster than real time, and in
-collect mode the firmware waits for the host's setpoints instead of missing its deadline.
+TCP port (the STM32 image under QEMU, host/qemu.py), so host commands connect with pyserial exactly as to a
+board. Time is the simulator's: runs are faster than real time, and in collect mode the firmware waits for the
+host's setpoints instead of missing its deadline.
 """
 
 from __future__ import annotations
