@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -142,7 +141,7 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
                 set_mode(link, "hold")
             scenario.start = sitl.tick
             sitl.advance(int(scenario.duration * rate_hz) + 1)
-            telemetry = _drain(link, sitl.tick)
+            telemetry = link.telemetry_through(sitl.tick)
     rows = scenario.rows
     ticks = np.array([r[0] for r in rows])
     keep = ticks >= scenario.start
@@ -154,17 +153,6 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
             f_ext[i] = np.array(t.f_ext_mN) / 1e3
     return {"t": (ticks[keep] - scenario.start) / rate_hz, "contact_N": np.array([r[3] for r in rows])[keep],
             "f_ext_N": f_ext[keep], "lambda_N": _model_lambda(blob)}
-
-
-def _drain(link: Link, last_tick: int, timeout: float = 10.0) -> list:
-    """Every telemetry frame up to the tick `last_tick`, once the reader has caught up with the port."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        frames = link.snapshot()
-        if frames and frames[-1].tick >= last_tick:
-            return frames
-        time.sleep(0.01)
-    raise RuntimeError("telemetry did not arrive from the SITL firmware")
 
 
 def _model_lambda(blob: bytes | None) -> np.ndarray:

@@ -179,6 +179,17 @@ class Link:
                 self._cond.wait(left)
             return list(self.telemetry)[-count:]
 
+    def telemetry_through(self, tick: int, timeout: float = 10.0) -> list:
+        """Every buffered telemetry frame, once the one stamped `tick` (or a later one) has arrived."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not self.telemetry or self.telemetry[-1].tick < tick:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise LinkError(f"telemetry up to tick {tick} did not arrive on {self.name}")
+                self._cond.wait(left)
+            return list(self.telemetry)
+
     def close(self) -> None:
         self._stop.set()
         try:

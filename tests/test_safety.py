@@ -4,14 +4,14 @@ leaves only on clear_fault."""
 
 from __future__ import annotations
 
-import time
+from contextlib import contextmanager
 
 import numpy as np
 
 from host import protocol_messages as pm
 from host.commands import params_message, set_mode
 from host.link import Link
-from host.sitl import Scenario, Sitl, Trace
+from host.sitl import Scenario, Sitl
 
 GAIN_MN_PER_COUNT, ZERO_COUNTS = 20, 200  # the firmware's default calibration (the simulator's nominal amplifier)
 
@@ -21,29 +21,26 @@ def _counts_q4(tension_N) -> np.ndarray:
     return np.round(counts * 16).astype("<u2")
 
 
-def _telemetry(link: Link, upto: int, timeout: float = 10.0) -> list:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        frames = link.snapshot()
-        if frames and frames[-1].tick >= upto:
-            return frames
-        time.sleep(0.01)
-    raise AssertionError("telemetry did not arrive")
+@contextmanager
+def _paced(program, rate_hz: int, seed: int, mode: str, scenario=None, **params):
+    """Paced SITL with a handshaken link, the host's parameters (plus `params`) sent and `mode` entered."""
+    with Sitl(program, rate_hz=rate_hz, seed=seed, paced=True, scenario=scenario) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        link.request(params_message(rate_hz, sitl.robot.home_cables(), **params))
+        set_mode(link, mode)
+        yield sitl, link
 
 
 def test_over_tension_releases_in_the_same_tick_and_latches(program):
-    with Sitl(program, rate_hz=100, seed=2, paced=True) as sitl, Link(sitl.port) as link:
-        sitl.attach(link)
-        link.handshake()
+    with _paced(program, 100, 2, "compliant") as (sitl, link):
         home = sitl.robot.home_cables()
-        link.request(params_message(100, home))
-        set_mode(link, "compliant")
         sitl.advance(100)
         # the gauges read 70 N on cable 1 for 30 ticks: above the 65 N default limit once the filter catches up
         levels = np.tile(_counts_q4([20.0, 70.0, 20.0]), (30, 1))
         link.send(pm.Inject(first_tick=0, adc_q4=levels.tobytes()))
         sitl.advance(60)
-        tel = _telemetry(link, sitl.tick)
+        tel = link.telemetry_through(sitl.tick)
         over = [t for t in tel if max(t.tension_mN) > 65_000]
         assert over, "the injected tension never crossed the limit"
         first = over[0]  # the very tick the measurement crossed 65 N
@@ -56,27 +53,23 @@ def test_over_tension_releases_in_the_same_tick_and_latches(program):
         assert link.request(pm.SetMode(mode=int(pm.Mode.COMPLIANT)), check=False) == pm.Status.BAD_STATE
         link.request(params_message(100, home))
         sitl.advance(20)
-        assert _telemetry(link, sitl.tick)[-1].mode == pm.Mode.FAULT
+        assert link.telemetry_through(sitl.tick)[-1].mode == pm.Mode.FAULT
         link.request(pm.ClearFault())
         sitl.advance(5)
-        last = _telemetry(link, sitl.tick)[-1]
+        last = link.telemetry_through(sitl.tick)[-1]
         assert last.mode == pm.Mode.IDLE and last.faults == 0
 
 
 def test_a_railed_sensor_faults_within_10_ms(program):
     rate = 1000
-    with Sitl(program, rate_hz=rate, seed=3, paced=True) as sitl, Link(sitl.port) as link:
-        sitl.attach(link)
-        link.handshake()
-        link.request(params_message(rate, sitl.robot.home_cables()))
-        set_mode(link, "compliant")
+    with _paced(program, rate, 3, "compliant") as (sitl, link):
         sitl.advance(200)
         # the inject is handed over in tick `sitl.tick`, after that tick's samples: the next tick reads railed
         first_railed = sitl.tick + 1
         railed = np.tile(np.array([16 * 4095, _counts_q4(20.0), _counts_q4(20.0)], "<u2"), (30, 1))
         link.send(pm.Inject(first_tick=0, adc_q4=railed.tobytes()))
         sitl.advance(40)
-        tel = _telemetry(link, sitl.tick)
+        tel = link.telemetry_through(sitl.tick)
         faulted = [t for t in tel if t.faults & pm.Fault.SENSOR]
         assert faulted and faulted[0].mode == pm.Mode.FAULT
         # telemetry's tick counts completed ticks: the fault came at the end of the 10th railed millisecond
@@ -89,13 +82,9 @@ def test_control_overruns_are_counted_and_fault_at_the_configured_count(program)
         def overrun(self, tick):
             return tick in (120, 130, 140, 150)
 
-    with Sitl(program, rate_hz=100, seed=4, paced=True, scenario=Overruns()) as sitl, Link(sitl.port) as link:
-        sitl.attach(link)
-        link.handshake()
-        link.request(params_message(100, sitl.robot.home_cables(), overrun_limit=3))
-        set_mode(link, "compliant")
+    with _paced(program, 100, 4, "compliant", Overruns(), overrun_limit=3) as (sitl, link):
         sitl.advance(200 - sitl.tick)
-        tel = {t.tick: t for t in _telemetry(link, 200)}
+        tel = {t.tick: t for t in link.telemetry_through(200)}
         # telemetry of tick k (sent after it, stamped k + 1) shows the overruns reported before it
         assert tel[121].overruns == 1 and tel[121].mode == pm.Mode.COMPLIANT
         assert tel[131].overruns == 2 and tel[131].mode == pm.Mode.COMPLIANT
@@ -103,7 +92,7 @@ def test_control_overruns_are_counted_and_fault_at_the_configured_count(program)
         assert tel[199].mode == pm.Mode.FAULT
         link.request(pm.ClearFault())
         sitl.advance(3)
-        last = _telemetry(link, sitl.tick)[-1]
+        last = link.telemetry_through(sitl.tick)[-1]
         assert last.mode == pm.Mode.IDLE and last.overruns == 0
 
 
@@ -112,24 +101,16 @@ def test_overruns_never_fault_with_a_limit_of_zero(program):
         def overrun(self, tick):
             return tick >= 100 and tick % 5 == 0
 
-    with Sitl(program, rate_hz=100, seed=4, paced=True, scenario=Overruns()) as sitl, Link(sitl.port) as link:
-        sitl.attach(link)
-        link.handshake()
-        link.request(params_message(100, sitl.robot.home_cables(), overrun_limit=0))
-        set_mode(link, "compliant")
+    with _paced(program, 100, 4, "compliant", Overruns(), overrun_limit=0) as (sitl, link):
         sitl.advance(300 - sitl.tick)
-        last = _telemetry(link, 300)[-1]
+        last = link.telemetry_through(300)[-1]
         assert last.overruns == 40 and last.mode == pm.Mode.COMPLIANT
 
 
 def test_a_slack_cable_is_reported_within_50_ms_and_is_no_fault(program):
     rate = 100
-    with Sitl(program, rate_hz=rate, seed=5, paced=True) as sitl, Link(sitl.port) as link:
-        sitl.attach(link)
-        link.handshake()
+    with _paced(program, rate, 5, "collect") as (sitl, link):
         home = sitl.robot.home_cables()
-        link.request(params_message(rate, home))
-        set_mode(link, "collect")
         # let cable 1 out from home to 4 mm of take-up in 1 s (it is taut from 12 mm), then stay there
         path = np.tile(home, (200, 1))
         path[:100, 0] = np.linspace(home[0], 4.0, 100)
@@ -137,10 +118,10 @@ def test_a_slack_cable_is_reported_within_50_ms_and_is_no_fault(program):
         for k in range(0, len(path), 20):
             link.send(pm.Setpoints(first_tick=0, q_nm=np.round(path[k:k + 20] * 1e6).astype("<i4").tobytes()))
             sitl.advance(19)
-        tel = _telemetry(link, sitl.tick)
+        tel = link.telemetry_through(sitl.tick)
         link.request(pm.ClearFault())
         sitl.advance(2)
-        cleared = _telemetry(link, sitl.tick)[-1]
+        cleared = link.telemetry_through(sitl.tick)[-1]
     low = [t for t in tel if t.tension_mN[0] < 500]
     assert low, "the cable never went slack"
     assert all(not t.faults & pm.Fault.SLACK for t in tel if t.tick < low[0].tick)

@@ -4,7 +4,6 @@ bit-identical to the native build on the same closed-loop run; the emulated pipe
 from __future__ import annotations
 
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -73,13 +72,7 @@ def _closed_loop(qemu: bool, rate_hz: int, ticks: int, blob: bytes | None = None
                 hello = link.handshake()
             set_mode(link, "compliant")
             sitl.advance(ticks)
-            deadline_tick = sitl.tick
-            frames = []
-            for _ in range(200):
-                frames = link.snapshot()
-                if frames and frames[-1].tick >= deadline_tick:
-                    break
-                time.sleep(0.02)
+            frames = link.telemetry_through(sitl.tick)
     commands = np.array([r[5] for r in trace.rows])
     states = [(r[6], r[7]) for r in trace.rows]
     telemetry = [(t.tick, t.mode, t.faults, tuple(t.command_nm), tuple(t.tension_mN), tuple(t.f_int_mN),

@@ -144,6 +144,15 @@ void hil_write(const void* buf, uint32_t len) {
 
 uint16_t g_raw[1000][tc::kInputs];
 uint32_t g_rx_total = 0;
+
+// one received protocol byte into the application, counted for pacing; false when none is waiting
+bool receive_one(tc::App& app) {
+    uint8_t b;
+    if (!g_serial.pop(&b)) return false;
+    ++g_rx_total;
+    app.receive(b);
+    return true;
+}
 }  // namespace
 
 int main() {
@@ -168,24 +177,12 @@ int main() {
         for (int s = 0; s < per_tick; ++s) app.sample(g_raw[s]);
         // paced: exactly the bytes the host had written before this tick; free-running: whatever has arrived,
         // after a bounded wait when the application waits for host setpoints
-        uint8_t b;
         if (expected != 0xFFFFFFFFu) {
-            while (g_rx_total != expected)
-                if (g_serial.pop(&b)) {
-                    ++g_rx_total;
-                    app.receive(b);
-                }
+            while (g_rx_total != expected) receive_one(app);
         } else {
             for (uint32_t spin = 0; app.starved() && spin < 20000000u;)
-                if (g_serial.pop(&b)) {
-                    ++g_rx_total;
-                    app.receive(b);
-                } else {
-                    ++spin;
-                }
-            while (g_serial.pop(&b)) {
-                ++g_rx_total;
-                app.receive(b);
+                if (!receive_one(app)) ++spin;
+            while (receive_one(app)) {
             }
         }
         app.tick();
