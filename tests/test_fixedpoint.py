@@ -1,5 +1,7 @@
 """The fixed-point specification on its own: primitives, tables, filter, deadband law, blob format, generated headers."""
 
+import subprocess
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -51,6 +53,26 @@ def test_activation_tables_are_within_one_lsb_everywhere():
     assert fx.sigmoid(int(10.5 * 2 ** fx.Z_FRAC)) > 32760
     c = np.arange(-(1 << 28), 1 << 28, 4099)
     assert np.abs(fx.tanh(c, 22) - np.clip(32768 * np.tanh(c / 2.0 ** 22), -32768, 32767)).max() <= 1.2
+
+
+def test_firmware_segment_tables_give_the_specified_lookups_everywhere(program, tmp_path):
+    """fixed.h's branch-free segment tables (the firmware's lookups) against lut(): every int16 gate input, and
+    cell inputs at every cell format, around each segment edge and the table's end, and at the int32 limits."""
+    rng = np.random.default_rng(3)
+    edges = np.concatenate([np.int64(1) << np.arange(31), 3 * (np.int64(1) << np.arange(29))])
+    cells = np.concatenate([edges + d for d in (-1, 0, 1)] + [rng.integers(-2**31, 2**31, 15_000),
+                           (rng.standard_normal(15_000) * 2.0 ** rng.uniform(0, 30, 15_000)).astype(np.int64)])
+    cells = np.concatenate([cells, -cells, [-2**31, 2**31 - 1, 0]])
+    cells = np.clip(cells, -2**31, 2**31 - 1)
+    (tmp_path / "in").write_bytes(cells.astype("<i4").tobytes())
+    subprocess.run([str(program), "tables", str(tmp_path / "in"), str(tmp_path / "out")], check=True)
+    got = np.frombuffer((tmp_path / "out").read_bytes(), "<i4").astype(np.int64)
+    z = np.arange(-2**15, 2**15)
+    assert np.array_equal(got[:65536], fx.sigmoid(z)) and np.array_equal(got[65536:131072], fx.tanh(z))
+    fracs = range(fx.CELL_FRAC_RANGE[0], fx.CELL_FRAC_RANGE[1] + 1)
+    want = np.concatenate([fx.tanh(cells, frac) for frac in fracs])
+    assert got.size == 131072 + want.size and np.array_equal(got[131072:], want)
+    assert {-32767, 32767} <= set(got[131072:].tolist())  # the cells reached both ends of the table
 
 
 def test_filter_matches_the_float_filter_without_bias():

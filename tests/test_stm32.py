@@ -113,6 +113,91 @@ def test_emulated_cortex_m4_pipeline_matches_the_python_specification(images):
         assert again == counts  # instruction counts are deterministic
 
 
+class _EmulatedModels:
+    """Stand-alone LSTMs of the QEMU image stepped in the Cortex-M4 emulator (bench.cpp's tc_bench_model_*)."""
+
+    def __init__(self, elf):
+        from host.cortex_m import CortexM4
+
+        self.cm = CortexM4(elf)
+        self.next_blob = 0
+
+    def bind(self, blob: bytes) -> int:
+        addr = self.cm.put(self.next_blob, blob)
+        self.next_blob += (len(blob) + 7) // 8 * 8
+        return self.cm.call("tc_bench_model_bind", addr, len(blob))[0]
+
+    def step(self, hidden: int, q_nm) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """F_int, h, c after one step, and the instructions it took."""
+        q = self.cm.put(60_000, np.asarray(q_nm, "<i4").tobytes())
+        out = self.cm.put(60_100, bytes(4 * (3 + 2 * hidden)))
+        _, count = self.cm.call("tc_bench_model_step", hidden, q, out)
+        v = np.frombuffer(self.cm.get(out, 4 * (3 + 2 * hidden)), "<i4").astype(np.int64)
+        return v[:3], v[3:3 + hidden], v[3 + hidden:], count
+
+
+def _saturating(q: "wb.fx.QuantizedLSTM") -> bytes:
+    """The model with its input, forget and candidate gates pinned open (and the candidate negative for half the
+    units), the cell at its finest format: cells run into both int32 limits within ~130 steps."""
+    h = q.hidden
+    arrays = q.arrays()
+    frac, bias = arrays["lstm_frac"].copy(), arrays["lstm_bias"].copy()
+    frac[:3 * h] = 10  # shift 14: a bias of 2^35 is a pre-activation of 2^21, far beyond int16
+    bias[:2 * h] = 1 << 35
+    bias[2 * h:3 * h] = np.where(np.arange(h) < h // 2, 1 << 35, -(1 << 35))
+    arrays.update(lstm_frac=frac, lstm_bias=bias)
+    return wb.pack(wb.fx.QuantizedLSTM(h, 24, q.head_frac, q.lambda_mN, q.model_id, q.model_rate_hz, **arrays))
+
+
+def _unbounded(q: "wb.fx.QuantizedLSTM") -> bytes:
+    """One gate bias beyond the M4 loops' 2^35 bound: the image must take its portable path for this blob."""
+    arrays = q.arrays()
+    bias = arrays["lstm_bias"].copy()
+    bias[5] = (1 << 36) + 12345
+    arrays.update(lstm_bias=bias)
+    return wb.pack(wb.fx.QuantizedLSTM(q.hidden, q.cell_frac, q.head_frac, q.lambda_mN, q.model_id,
+                                       q.model_rate_hz, **arrays))
+
+
+def test_emulated_lstm_matches_the_specification_at_saturation_and_off_the_fast_path(images):
+    rng = np.random.default_rng(7)
+    q32 = wb.unpack((ROOT / "models" / "lstm32-weights" / "weights.bin").read_bytes())
+    q64 = wb.unpack((ROOT / "firmware" / "weights" / "weights.bin").read_bytes())
+    blobs = {"saturating": _saturating(q32), "unbounded": _unbounded(q32), "lstm64": wb.pack(q64)}
+    models = {name: wb.unpack(b) for name, b in blobs.items()}
+    emulated = {}
+    for name in ("saturating", "unbounded", "lstm64"):  # one emulator each: a model per size at a time
+        emulated[name] = _EmulatedModels(images["qemu_netduinoplus2"].elf)
+        assert emulated[name].bind(blobs[name]) == models[name].hidden
+    # the saturating model and LSTM-64 also alternate in one emulator, so its records are refilled each step
+    shared = _EmulatedModels(images["qemu_netduinoplus2"].elf)
+    assert shared.bind(blobs["saturating"]) == 32 and shared.bind(blobs["lstm64"]) == 64
+
+    steps = 160
+    commands = (14_500_000 + np.cumsum(rng.integers(-400_000, 400_000, size=(steps, 3)), axis=0)).astype(np.int64)
+    state = {name: m.zero_state(1) for name, m in models.items()}
+    counts = {name: [] for name in models}
+    saturated_at = []
+    for t in range(steps):
+        for name, m in models.items():
+            state[name], f_int = m.step(state[name], commands[t][None])
+            h, c = state[name][0][0], state[name][1][0]
+            runs = [emulated[name]] + ([shared] if name in ("saturating", "lstm64") else [])
+            for em in runs:
+                got_f, got_h, got_c, count = em.step(m.hidden, commands[t])
+                assert np.array_equal(got_f, f_int[0]) and np.array_equal(got_h, h) and np.array_equal(got_c, c), \
+                    f"{name}: step {t} differs from host/fixedpoint.py"
+                if em is emulated[name]:
+                    counts[name].append(count)
+            if name == "saturating":
+                saturated_at.append((np.sum(c == 2**31 - 1), np.sum(c == -2**31)))
+    # the cells did reach both limits during the run, not only at its end
+    first = next(t for t, (hi, lo) in enumerate(saturated_at) if hi and lo)
+    assert first < steps - 10 and saturated_at[-1][0] >= 8 and saturated_at[-1][1] >= 8
+    # the unbounded blob ran the portable path: at least a third more instructions than the same size's M4 loops
+    assert np.median(counts["unbounded"]) > 1.33 * np.median(counts["saturating"])
+
+
 def test_flash_compiles_the_models_weights_into_the_board_image(tmp_path, capsys):
     from host.cli import main
 

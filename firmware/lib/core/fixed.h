@@ -63,14 +63,18 @@ inline int16_t round_shift_sat16(int64_t v, int s) {
     return sat16_32(r);
 }
 
-// sat32(round_shift(v, s)), 1 <= s <= 31, by the same 32-bit halves as round_shift_sat16
-inline int32_t round_shift_sat32(int64_t v, int s) {
-    const int64_t t = int64_t(uint64_t(v) + (uint32_t(1) << (s - 1)));  // a 32-bit constant: ADDS + ADC
-    const uint32_t lo = uint32_t(t);
-    const int32_t hi = int32_t(t >> 32);
+// sat32(v >> s), 1 <= s <= 31, by the same 32-bit halves as round_shift_sat16
+inline int32_t shift_sat32(int64_t v, int s) {
+    const uint32_t lo = uint32_t(v);
+    const int32_t hi = int32_t(v >> 32);
     const int32_t r = int32_t((lo >> s) | (uint32_t(hi) << (32 - s)));
     if ((hi >> s) != (r >> 31)) return hi < 0 ? INT32_MIN : INT32_MAX;  // beyond 32 bits: saturate by sign
     return r;
+}
+
+// sat32(round_shift(v, s)), 1 <= s <= 31
+inline int32_t round_shift_sat32(int64_t v, int s) {
+    return shift_sat32(int64_t(uint64_t(v) + (uint32_t(1) << (s - 1))), s);  // a 32-bit constant: ADDS + ADC
 }
 
 // v * mult / 2^shift, rounded and saturated (mult / 2^shift is a real scale factor)
@@ -97,26 +101,80 @@ inline int16_t lut(const int16_t* table, int range_log2, int64_t x, int frac, bo
 inline int16_t sigmoid_q15(int64_t z, int frac = kZFrac) { return lut(kSigmoidTable, kSigmoidRangeLog2, z, frac, false); }
 inline int16_t tanh_q15(int64_t x, int frac = kZFrac) { return lut(kTanhTable, kTanhRangeLog2, x, frac, true); }
 
-// lut() for a 32-bit input whose table steps (|t[i+1] - t[i]| < 2^13, checked below for the generated tables)
-// keep the interpolation product in 32 bits: identical results in 32-bit arithmetic.
+// the largest step between neighbouring table entries
 constexpr int max_step(const int16_t* t) {
     int m = 0;
     for (int i = 0; i < (1 << kLutBits); ++i) m = t[i + 1] - t[i] > m ? t[i + 1] - t[i] : t[i] - t[i + 1] > m ? t[i] - t[i + 1] : m;
     return m;
 }
-inline int16_t lut32(const int16_t* table, int range_log2, int32_t x, int frac, bool odd) {
-    const int seg = frac + range_log2 - kLutBits;  // 1 ..  frac + range_log2 - 10 <= 18
-    const uint32_t a = x < 0 ? 0u - uint32_t(x) : uint32_t(x);
-    int32_t y;
-    if (a >= (uint32_t(1) << (frac + range_log2))) {
-        y = table[1 << kLutBits];
-    } else {
-        const uint32_t i = a >> seg;
-        const int32_t r = int32_t(a & ((uint32_t(1) << seg) - 1));
-        y = table[i] + (((table[i + 1] - table[i]) * r + (1 << (seg - 1))) >> seg);
+
+// The table lookups without the branches of the symmetry: one word per segment over negative and positive inputs,
+// the segment's left-end value in the low half and its slope in the high half. A mirrored segment interpolates
+// from its other end, so rounding half up there becomes rounding half down: floor((d r + 2^(s-1) - 1) / 2^s)
+// (-floor(u) == floor(1 - u - 2^-s) for u in units of 2^-s). Segments beyond the table hold the end value with
+// slope 0. Exactly host/fixedpoint.py's lut() for every input (tests/test_fixedpoint.py checks this through the
+// native build: every int16 gate input, and cell inputs at every cell_frac).
+template <int Half>
+struct SegmentTable {
+    uint32_t word[2 * Half];
+    const uint32_t* middle() const { return word + Half; }
+};
+
+constexpr uint32_t segment_word(int left, int slope) {
+    return uint32_t(uint16_t(int16_t(left))) | (uint32_t(uint16_t(int16_t(slope))) << 16);
+}
+
+template <int Half>
+constexpr SegmentTable<Half> make_segment_table(const int16_t* t, bool odd) {
+    constexpr int n = 1 << kLutBits;
+    static_assert(Half >= n, "the table covers at least [-2^range, 2^range)");
+    SegmentTable<Half> s{};
+    for (int j = -Half; j < Half; ++j) {
+        int left = 0, slope = 0;
+        if (j >= n) {
+            left = t[n];
+        } else if (j >= 0) {
+            left = t[j], slope = t[j + 1] - t[j];
+        } else if (j < -n) {
+            left = odd ? -t[n] : 32768 - t[n];
+        } else {  // the segment [j, j + 1) mirrors [-j - 1, -j]
+            left = odd ? -t[-j] : 32768 - t[-j], slope = t[-j] - t[-j - 1];
+        }
+        s.word[j + Half] = segment_word(left, slope);
     }
-    if (x >= 0) return int16_t(y);
-    return int16_t(odd ? -y : 32768 - y);
+    return s;
+}
+
+// sigmoid of any int16 pre-activation (Q4.11) needs segments [-1024, 1024), tanh [-2048, 2048); the cell's tanh
+// clamps its segment index into the latter
+inline constexpr int kSigmoidHalf = 1 << (15 - (kZFrac + kSigmoidRangeLog2 - kLutBits));
+inline constexpr int kTanhHalf = 1 << (15 - (kZFrac + kTanhRangeLog2 - kLutBits));
+static_assert(kSigmoidHalf >= (1 << kLutBits) && kTanhHalf == 2 * (1 << kLutBits),
+              "segment tables sized for int16 gates");
+inline constexpr SegmentTable<kSigmoidHalf> kSigmoidSegments = make_segment_table<kSigmoidHalf>(kSigmoidTable, false);
+inline constexpr SegmentTable<kTanhHalf> kTanhSegments = make_segment_table<kTanhHalf>(kTanhTable, true);
+
+// one segment word interpolated at r (0 <= r < 2^seg); x_sign = x >> 31 selects the rounding of mirrored segments
+inline int32_t segment_value(uint32_t w, int32_t r, int32_t x_sign, int seg) {
+    const int32_t t = int32_t(int16_t(w >> 16)) * r + ((1 << (seg - 1)) + x_sign);
+    return int32_t(int16_t(w)) + (t >> seg);
+}
+
+// lut(SIGMOID_TABLE / TANH_TABLE, ...) of an int16 gate pre-activation with kZFrac fractional bits
+inline int32_t sigmoid_gate(int32_t z) {
+    constexpr int seg = kZFrac + kSigmoidRangeLog2 - kLutBits;
+    return segment_value(kSigmoidSegments.middle()[z >> seg], z & ((1 << seg) - 1), z >> 31, seg);
+}
+inline int32_t tanh_gate(int32_t z) {
+    constexpr int seg = kZFrac + kTanhRangeLog2 - kLutBits;
+    return segment_value(kTanhSegments.middle()[z >> seg], z & ((1 << seg) - 1), z >> 31, seg);
+}
+// lut(TANH_TABLE, TANH_RANGE_LOG2, c, frac, odd) of any int32 c
+inline int32_t tanh_cell(int32_t c, int frac) {
+    const int seg = frac + kTanhRangeLog2 - kLutBits;
+    int32_t j = c >> seg;
+    j = j < -kTanhHalf ? -kTanhHalf : j > kTanhHalf - 1 ? kTanhHalf - 1 : j;  // beyond the table: slope 0, any r
+    return segment_value(kTanhSegments.middle()[j], c & ((1 << seg) - 1), c >> 31, seg);
 }
 
 // sum of a[k] * b[k] over n int16 pairs, into 64 bits
@@ -124,6 +182,31 @@ inline int64_t dot16(const int16_t* a, const int16_t* b, int n) {
     int64_t acc = 0;
     for (int k = 0; k < n; ++k) acc += int32_t(a[k]) * int32_t(b[k]);
     return acc;
+}
+
+// w . x over N int16 into 64 bits; on the Cortex-M4 per 4 elements two LDRD and two SMLALD (the same integers)
+template <int N>
+inline int64_t dot16_row(const int16_t* w, const int16_t* x) {
+#ifdef TC_DSP
+    static_assert(N % 4 == 0, "the DSP path takes the row in steps of 4");
+    uint32_t lo = 0, hi = 0, x0, x1, v0, v1;
+    const int16_t* pw = w;
+    const int16_t* px = x;
+    asm volatile(
+        ".rept %c[blocks]\n"
+        "ldrd %[x0], %[x1], [%[px]], #8\n"
+        "ldrd %[v0], %[v1], [%[pw]], #8\n"
+        "smlald %[lo], %[hi], %[v0], %[x0]\n"
+        "smlald %[lo], %[hi], %[v1], %[x1]\n"
+        ".endr\n"
+        : [lo] "+r"(lo), [hi] "+r"(hi), [pw] "+r"(pw), [px] "+r"(px), [x0] "=&r"(x0), [x1] "=&r"(x1),
+          [v0] "=&r"(v0), [v1] "=&r"(v1)
+        : [blocks] "i"(N / 4)
+        : "memory");
+    return int64_t((uint64_t(hi) << 32) | lo);
+#else
+    return dot16(w, x, N);
+#endif
 }
 
 // Two rows of a matrix against one vector: *a0 += w0 . x, *a1 += w1 . x over N int16. The DSP path (Cortex-M4

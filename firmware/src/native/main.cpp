@@ -5,6 +5,7 @@
 //   program replay BLOB|default IN OUT run a replay file (host/replay.py) through the core, write its outputs
 //   program sitl --serial-fd FD [--rate HZ] [--flash FILE]   software-in-the-loop (sitl.cpp)
 //   program powercut BLOB_A BLOB_B [--torn]   a power cut at every flash write of an upload (powercut.cpp)
+//   program tables IN OUT               the LSTM's table lookups: every int16 gate input, IN's cell inputs
 //
 // Errors are one line on stderr and a non-zero exit. This file may use the C library's file I/O and a heap-free
 // static buffer; the core itself (firmware/lib/core) uses neither.
@@ -150,6 +151,29 @@ int cmd_replay(const char* blob_path, const char* in_path, const char* out_path)
     return rc;
 }
 
+// OUT (int32 each): sigmoid_gate and tanh_gate of every int16 z from -32768 up, then tanh_cell of every int32 in
+// IN at each cell_frac from kCellFracMin to kCellFracMax
+int cmd_tables(const char* in_path, const char* out_path) {
+    FILE* in = fopen(in_path, "rb");
+    if (!in) return fail("cannot open table input", in_path);
+    FILE* out = fopen(out_path, "wb");
+    if (!out) {
+        fclose(in);
+        return fail("cannot create table output", out_path);
+    }
+    static int32_t cells[1 << 16];
+    const size_t n = fread(cells, sizeof(int32_t), sizeof(cells) / sizeof(int32_t), in);
+    fclose(in);
+    bool ok = true;
+    auto put = [&](int32_t v) { ok = ok && fwrite(&v, sizeof(v), 1, out) == 1; };
+    for (int32_t z = INT16_MIN; z <= INT16_MAX; ++z) put(tc::sigmoid_gate(z));
+    for (int32_t z = INT16_MIN; z <= INT16_MAX; ++z) put(tc::tanh_gate(z));
+    for (int frac = tc::kCellFracMin; frac <= tc::kCellFracMax; ++frac)
+        for (size_t k = 0; k < n; ++k) put(tc::tanh_cell(cells[k], frac));
+    if (fclose(out) != 0 || !ok) return fail("cannot write the table output", out_path);
+    return 0;
+}
+
 int cmd_check(const char* path) {
     tc::BlobInfo info;
     if (!load_blob(path, &info)) return 2;
@@ -167,6 +191,9 @@ int main(int argc, char** argv) {
     if (argc == 5 && strcmp(argv[1], "replay") == 0) return cmd_replay(argv[2], argv[3], argv[4]);
     if (argc >= 2 && strcmp(argv[1], "sitl") == 0) return run_sitl(argc, argv);
     if (argc >= 2 && strcmp(argv[1], "powercut") == 0) return run_powercut(argc, argv);
-    fprintf(stderr, "usage: %s info | check BLOB | replay BLOB|default IN OUT | sitl --serial-fd FD ...\n", argv[0]);
+    if (argc == 4 && strcmp(argv[1], "tables") == 0) return cmd_tables(argv[2], argv[3]);
+    fprintf(stderr,
+            "usage: %s info | check BLOB | replay BLOB|default IN OUT | tables IN OUT | sitl --serial-fd FD ...\n",
+            argv[0]);
     return 2;
 }

@@ -29,6 +29,17 @@ tc::App* g_app = nullptr;
 tc::CompliancePipeline<32> g_p32;
 tc::CompliancePipeline<64> g_p64;
 int g_hidden = 0;
+tc::TensionModel<32> g_m32;  // stand-alone models, stepped with given commands
+tc::TensionModel<64> g_m64;
+
+template <int H>
+void step_model(tc::TensionModel<H>& model, const int32_t* q_nm, int32_t* out) {
+    model.step(q_nm, out);
+    for (int j = 0; j < H; ++j) {
+        out[tc::kOutputs + j] = model.hidden_state()[j];
+        out[tc::kOutputs + H + j] = model.cell_state()[j];
+    }
+}
 
 }  // namespace
 
@@ -94,6 +105,21 @@ TC_BENCH_ENTRY void tc_bench_pipeline_sample(const uint16_t* raw) {
 }
 
 TC_BENCH_ENTRY uint32_t tc_bench_faults() { return g_app->faults(); }
+
+// binds the stand-alone model of the blob's size to it; returns the LSTM size, or 0 for a bad blob
+TC_BENCH_ENTRY int tc_bench_model_bind(const uint8_t* blob, uint32_t len) {
+    tc::BlobInfo info;
+    if (tc::check_blob(blob, len, &info) != tc::BlobStatus::ok) return 0;
+    if (info.hidden == 32) g_m32.bind(blob, info);
+    if (info.hidden == 64) g_m64.bind(blob, info);
+    return info.hidden;
+}
+
+// one step of the stand-alone LSTM-`hidden` with the commands q_nm[3]: out = F_int[3], h[H], c[H]
+TC_BENCH_ENTRY void tc_bench_model_step(int hidden, const int32_t* q_nm, int32_t* out) {
+    if (hidden == 32) step_model(g_m32, q_nm, out);
+    if (hidden == 64) step_model(g_m64, q_nm, out);
+}
 }
 
 #endif
