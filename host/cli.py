@@ -143,7 +143,7 @@ def _check_port(port: str) -> None:
 def _connected(port: str):
     """(Link, Sitl or None) for --port, handshaken; 'sitl' starts the software-in-the-loop firmware for this
     command. Link failures inside the block become one-line errors; both are closed on the way out."""
-    from host.link import Link, LinkError
+    from host.link import Link, LinkError, slot_report
     from host.serial_plant import open_port
     from host.weights_blob import BlobError
 
@@ -152,7 +152,9 @@ def _connected(port: str):
     link = None
     try:
         link = Link(name)
-        link.handshake()
+        report = slot_report(link.handshake())
+        if report:
+            print(f"warning: {report}", file=sys.stderr)
         yield link, sitl
     except (LinkError, BlobError) as exc:
         raise UserError(str(exc)) from None

@@ -28,6 +28,27 @@ def version_text(v: int) -> str:
     return FIRMWARE_VERSION_TEXT.format(v >> 16, (v >> 8) & 0xFF, v & 0xFF)
 
 
+SLOT_TEXT = {pm.Slot.UNACTIVATED: "written but never activated (the power failed first)",
+             pm.Slot.INTERRUPTED: "an upload cut short", pm.Slot.DAMAGED: "damaged (its data fail their CRC)",
+             pm.Slot.REJECTED: "refused by the model check (another format or shape)"}
+
+
+def slot_states(hello: pm.HelloReply) -> list:
+    """Each weight slot's state as the firmware reports it: a pm.Slot (an int from a newer firmware)."""
+    return [pm.Slot(v) if v in pm.Slot._value2member_map_ else int(v) for v in hello.weight_slots]
+
+
+def slot_report(hello: pm.HelloReply) -> str | None:
+    """One line naming the weight slots the firmware found unusable at boot, and what it runs; None when clean."""
+    states = slot_states(hello)
+    bad = [f"weight slot {k}: {SLOT_TEXT[s]}" for k, s in enumerate(states) if s in SLOT_TEXT]
+    if not bad:
+        return None
+    running = [k for k, s in enumerate(states) if s == pm.Slot.RUNNING]
+    source = f"slot {running[0]}'s model" if running else "the compiled-in model"
+    return "; ".join(bad) + f"; running {source}"
+
+
 @dataclass
 class Ack:
     type: int

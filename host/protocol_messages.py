@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-PROTOCOL_VERSION = 2
-SCHEMA_HASH = 0x1b091584
+PROTOCOL_VERSION = 3
+SCHEMA_HASH = 0x8202255b
 MAX_PAYLOAD = 245
 
 
@@ -33,6 +33,16 @@ class Fault(IntFlag):
     DEADLINE = 8
     OVERRUN = 16
     WEIGHTS = 32
+
+
+class Slot(IntEnum):
+    EMPTY = 0
+    RUNNING = 1
+    VALID = 2
+    UNACTIVATED = 3
+    INTERRUPTED = 4
+    DAMAGED = 5
+    REJECTED = 6
 
 
 class Status(IntEnum):
@@ -72,8 +82,8 @@ class HelloReply:
     ID: ClassVar[int] = 2
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
-    MAX_PAYLOAD: ClassVar[int] = 35
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB')
+    MAX_PAYLOAD: ClassVar[int] = 37
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B')
     protocol_version: int = 0
     schema_hash: int = 0
     firmware_version: int = 0
@@ -82,9 +92,10 @@ class HelloReply:
     control_rate_hz: int = 0
     sample_rate_hz: int = 0
     mode: int = 0
+    weight_slots: tuple = field(default_factory=lambda: (0, 0,))
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode)
+        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -92,7 +103,7 @@ class HelloReply:
         if len(payload) != n:
             raise MessageError(f"bad hello_reply payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22])
+        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]))
 
 
 @dataclass

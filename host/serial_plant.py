@@ -19,7 +19,7 @@ import serial
 
 from host import protocol_messages as pm
 from host.commands import params_message, set_mode
-from host.link import Link, LinkError
+from host.link import Link, LinkError, slot_states
 from host.plant import Plant, PlantSamples
 
 BATCH = 20  # setpoints per frame (the schema's maximum)
@@ -85,6 +85,7 @@ class SerialPlant(Plant):
     def describe(self) -> dict:
         out = {"plant": "serial", "port": self.link.name, "rate_hz": self.rate_hz,
                "firmware_version": self.hello.firmware_version, "model_id": bytes(self.hello.model_id).hex(),
+               "weight_slots": [s.name.lower() if isinstance(s, pm.Slot) else s for s in slot_states(self.hello)],
                "calibration": {"counts_per_N": self.counts_per_N, "zero_counts": self.zero_counts}}
         if self.sitl is not None:  # the recording's metadata names the simulated robot behind the firmware
             out["sitl"] = self.sitl.robot.describe()

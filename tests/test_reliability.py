@@ -1,5 +1,6 @@
-"""Reliability of weight uploads: damaged or disordered uploads are refused with the old model kept, and a power
-cut at any write step of an upload (clean or torn) leaves a board that boots a valid model."""
+"""Reliability of weight uploads: damaged or disordered uploads are refused with the old model kept, a power
+cut at any write step of an upload (clean or torn) leaves a board that boots a valid model, and every boot
+reports what its weight slots hold: the model it runs, and a slot it refused, found damaged or cut short."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from host import protocol_messages as pm
 from host import weights_blob as wb
 from host.commands import upload_weights
 from host.firmware import ROOT
-from host.link import Link, LinkError
+from host.link import Link, LinkError, slot_report
 from host.sitl import Sitl
 
 BLOB_A = ROOT / "models" / "lstm32-weights" / "weights.bin"
@@ -41,6 +42,34 @@ def test_a_power_cut_at_every_flash_write_of_an_upload_boots_a_valid_model(progr
     full = int(rows[-1][1])  # the writes a complete upload takes
     assert full > 200 and len(rows) >= full  # every step was cut once
     assert int(rows[switch][0]) >= full - (1 if not torn else 0)  # B only once its activation word is written
+    # the boot's slot report: A uploaded into slot 0 of a fresh board, B into slot 1
+    slots = [(pm.Slot(int(row[4])), pm.Slot(int(row[5]))) for row in rows]
+    assert all(s0 == pm.Slot.RUNNING for s0, _ in slots[:switch])
+    assert all(s == (pm.Slot.VALID, pm.Slot.RUNNING) for s in slots[switch:])
+    # before the switch B's slot goes erased -> data without a header -> written but never activated, in order
+    b_states = [s1 for _, s1 in slots[:switch]]
+    order = [pm.Slot.EMPTY, pm.Slot.INTERRUPTED, pm.Slot.UNACTIVATED]
+    assert b_states == sorted(b_states, key=order.index)
+    assert b_states.count(pm.Slot.INTERRUPTED) > 150 and pm.Slot.UNACTIVATED in b_states
+
+
+@pytest.mark.parametrize("b_blob, booted, report", [
+    ("valid", ["b", "a"], [(pm.Slot.VALID, pm.Slot.RUNNING), (pm.Slot.RUNNING, pm.Slot.DAMAGED)]),
+    ("wrong version", ["a", "a"], [(pm.Slot.RUNNING, pm.Slot.REJECTED), (pm.Slot.RUNNING, pm.Slot.DAMAGED)]),
+])
+def test_a_refused_or_damaged_slot_is_reported_and_the_older_model_runs(program, tmp_path, b_blob, booted, report):
+    blob_b = BLOB_B.read_bytes()
+    if b_blob != "valid":
+        blob_b = _damaged_cases(blob_b)[b_blob]
+    path = tmp_path / "b.bin"
+    path.write_bytes(blob_b)
+    r = subprocess.run([str(program), "slots", str(BLOB_A), str(path)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    ids = {"a": wb.check(BLOB_A.read_bytes()).model_id.hex(), "b": wb.check(BLOB_B.read_bytes()).model_id.hex()}
+    rows = [line.split() for line in r.stdout.splitlines()]
+    assert [row[0] for row in rows] == ["stored", "flipped"]
+    assert [row[1] for row in rows] == [ids[m] for m in booted]
+    assert [(pm.Slot(int(row[3])), pm.Slot(int(row[4]))) for row in rows] == report
 
 
 def _damaged_cases(blob: bytes) -> dict[str, bytes]:
@@ -75,3 +104,20 @@ def test_damaged_and_disordered_uploads_are_refused_and_the_old_model_stays(prog
         # and a good upload still goes through afterwards
         info = upload_weights(link, blob)
         assert bytes(link.handshake().model_id) == info.model_id
+
+
+def test_the_handshake_reports_the_slots_across_an_upload_cut_short(program, tmp_path):
+    blob = BLOB_A.read_bytes()
+    flash = tmp_path / "flash.bin"
+    with Sitl(program, flash=flash) as sitl, Link(sitl.port) as link:
+        assert list(link.handshake().weight_slots) == [pm.Slot.EMPTY, pm.Slot.EMPTY]  # the compiled-in model
+        upload_weights(link, blob)
+        assert list(link.handshake().weight_slots) == [pm.Slot.RUNNING, pm.Slot.EMPTY]
+        link.request(pm.UploadBegin(size=len(blob), crc32=zlib.crc32(blob)))
+        link.request(pm.UploadChunk(offset=0, data=blob[:200]))  # and then the host goes away
+    with Sitl(program, flash=flash) as sitl, Link(sitl.port) as link:
+        hello = link.handshake()
+        assert list(hello.weight_slots) == [pm.Slot.RUNNING, pm.Slot.INTERRUPTED]
+        assert bytes(hello.model_id) == wb.check(blob).model_id
+    # the line every --port command prints on stderr for such a board
+    assert slot_report(hello) == "weight slot 1: an upload cut short; running slot 0's model"

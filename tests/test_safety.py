@@ -1,16 +1,19 @@
 """Safety states of the firmware, run in SITL against the simulator (paced, so each check names its tick):
-over-tension releases within the tick and latches, a railed sensor faults within 10 ms, and a latched fault
-leaves only on clear_fault."""
+over-tension releases within the tick and latches, a railed sensor faults within 10 ms, overruns count and
+fault, a slack cable is reported (and taken up in compliant mode), and a latched fault leaves only on
+clear_fault."""
 
 from __future__ import annotations
 
 from contextlib import contextmanager
 
 import numpy as np
+import pytest
 
 from host import protocol_messages as pm
 from host.commands import params_message, set_mode
 from host.link import Link
+from host.sim import SimulatedRobot, load_config
 from host.sitl import Scenario, Sitl
 
 GAIN_MN_PER_COUNT, ZERO_COUNTS = 20, 200  # the firmware's default calibration (the simulator's nominal amplifier)
@@ -22,12 +25,13 @@ def _counts_q4(tension_N) -> np.ndarray:
 
 
 @contextmanager
-def _paced(program, rate_hz: int, seed: int, mode: str, scenario=None, **params):
-    """Paced SITL with a handshaken link, the host's parameters (plus `params`) sent and `mode` entered."""
+def _paced(program, rate_hz: int, seed: int, mode: str, scenario=None, home=None, **params):
+    """Paced SITL with a handshaken link, the host's parameters (plus `params`; home: the robot's by default) sent
+    and `mode` entered."""
     with Sitl(program, rate_hz=rate_hz, seed=seed, paced=True, scenario=scenario) as sitl, Link(sitl.port) as link:
         sitl.attach(link)
         link.handshake()
-        link.request(params_message(rate_hz, sitl.robot.home_cables(), **params))
+        link.request(params_message(rate_hz, sitl.robot.home_cables() if home is None else home, **params))
         set_mode(link, mode)
         yield sitl, link
 
@@ -129,3 +133,27 @@ def test_a_slack_cable_is_reported_within_50_ms_and_is_no_fault(program):
     assert flagged and flagged[0].tick - low[0].tick <= 50 * rate // 1000  # 50 ms of near-zero tension
     assert all(t.mode == pm.Mode.COLLECT for t in tel if t.tick > 10)  # reported, not a reason to stop or release
     assert not cleared.faults & pm.Fault.SLACK or cleared.tension_mN[0] < 500  # clear_fault clears the report
+
+
+@pytest.mark.parametrize("slack_N", [0.5, 0.0])
+def test_compliant_mode_takes_up_a_slack_cable(program, slack_N):
+    rate = 100
+    home = SimulatedRobot(load_config()).home_cables()
+    home[0] = 4.0  # cable 1 let out to 4 mm of take-up: slack (it is taut from 12 mm)
+    # a deadband wider than any F_ext here: the law holds still, so whatever moves the cable is the slack handling
+    with _paced(program, rate, 5, "compliant", home=home, slack_N=slack_N, lambda_N=(50, 50, 50)) as (sitl, link):
+        sitl.advance(200)
+        tel = link.telemetry_through(200)
+    tension = np.array([t.tension_mN[0] for t in tel]) / 1000
+    command = np.array([t.command_nm[0] for t in tel]) / 1e6
+    low = np.flatnonzero(tension < 0.5)
+    assert low.size and low[0] < 50, "the cable never went slack"
+    if slack_N:  # detected, reported, taken up at the rate limit (20 mm/s) until it carries tension again
+        flagged = next(i for i, t in enumerate(tel) if t.faults & pm.Fault.SLACK)
+        assert flagged - low[0] <= 50 * rate // 1000
+        assert np.all(np.diff(command[flagged + 1:flagged + 10]) > 0.19)
+        assert np.all(tension[-50:] > slack_N) and command[-1] > 8.0
+        assert all(t.mode == pm.Mode.COMPLIANT for t in tel[10:])
+    else:  # with the check off nothing takes it up
+        assert not any(t.faults & pm.Fault.SLACK for t in tel)
+        assert np.all(tension[-50:] < 0.5) and abs(command[-1] - 4.0) < 1.0

@@ -120,8 +120,8 @@ def test_bad_frames_are_counted_and_do_not_stop_the_loop(program):
 def test_a_firmware_of_another_protocol_is_named(program, monkeypatch):
     with Sitl(program) as sitl, Link(sitl.port) as link:
         monkeypatch.setattr(pm, "SCHEMA_HASH", 0x12345678)
-        with pytest.raises(LinkError, match="protocol mismatch: firmware 0.3.0 .* this host speaks 2 "
-                                            r"\(schema 12345678\)"):
+        with pytest.raises(LinkError, match=rf"protocol mismatch: firmware \d+\.\d+\.\d+ .* this host speaks "
+                                            rf"{pm.PROTOCOL_VERSION} \(schema 12345678\)"):
             link.handshake()
 
 

@@ -43,6 +43,22 @@ bool App::bind_weights(const uint8_t* blob, size_t len) {
     return true;
 }
 
+void App::survey_weight_slots(int running, const bool rejected[2]) {
+    for (int s = 0; s < 2; ++s) {
+        msg::Slot state = msg::Slot::empty;
+        switch (storage_.inspect_weight_slot(s)) {
+            case Storage::SlotContent::erased: state = msg::Slot::empty; break;
+            case Storage::SlotContent::activated:
+                state = s == running ? msg::Slot::running : rejected[s] ? msg::Slot::rejected : msg::Slot::valid;
+                break;
+            case Storage::SlotContent::unactivated: state = msg::Slot::unactivated; break;
+            case Storage::SlotContent::data_without_header: state = msg::Slot::interrupted; break;
+            case Storage::SlotContent::damaged: state = msg::Slot::damaged; break;
+        }
+        weight_slots_[s] = uint8_t(state);
+    }
+}
+
 void App::apply_params() {
     for (int k = 0; k < kInputs; ++k) {
         control_.lambda_mN[k] = params_.lambda_mN[k] > 0 ? params_.lambda_mN[k] : info_.lambda_mN[k];
@@ -69,9 +85,23 @@ void App::boot() {
     Params stored;
     if (storage_.load_params(reinterpret_cast<uint8_t*>(&stored), sizeof(stored)) && stored.version == kParamsVersion)
         params_ = stored;
+    // the newest complete model; if the model check refuses it, the other slot's older one; else the compiled-in
     size_t len = 0;
-    const uint8_t* blob = storage_.active_weights(&len, nullptr);
-    if (!bind_weights(blob, len)) bind_weights(config_.default_weights, config_.default_weights_len);
+    int slot = -1, running = -1;
+    bool rejected[2] = {false, false};
+    const uint8_t* blob = storage_.active_weights(&len, &slot);
+    if (bind_weights(blob, len)) {
+        running = slot;
+    } else if (blob) {
+        rejected[slot] = true;
+        const uint8_t* older = storage_.slot_weights(1 - slot, &len);
+        if (bind_weights(older, len))
+            running = 1 - slot;
+        else if (older)
+            rejected[1 - slot] = true;
+    }
+    if (running < 0) bind_weights(config_.default_weights, config_.default_weights_len);
+    survey_weight_slots(running, rejected);
     apply_params();
     reset_pipeline(params_.home_nm);
     for (int k = 0; k < kInputs; ++k) compliant_setpoint_[k] = params_.home_nm[k];
@@ -158,19 +188,21 @@ void App::tick() {
             break;
     }
     const bool compliant = mode_ == msg::Mode::compliant;
+    // slack: a cable near zero tension for kSlackMs is reported (until clear_fault); compliant mode takes it up
+    // at the rate limit until its tension is back. A collection only reports it: the host reacts (its tension
+    // band's back-off), and holding there stalled collections whose exploration touches low tension for a moment.
+    const uint32_t slack_after = uint32_t(kSlackMs) * config_.control_rate_hz / 1000;
+    bool take_up[kInputs];
+    for (int k = 0; k < kInputs; ++k) take_up[k] = slack_ticks_[k] >= (slack_after > 0 ? slack_after : 1);
     if (hidden_ != 0) {
         const bool step_model = tick_ % uint32_t(model_divider_) == 0;
-        with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_, step_model); });
+        with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_, step_model, take_up); });
     } else {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = setpoint_[k];
     }
     // safety: any cable above the safe tension releases to the home pose in this same tick, and latches
     for (int k = 0; k < kInputs; ++k)
         if (last_.tension_mN[k] > params_.max_tension_mN) latch_fault(msg::kFault_over_tension);
-    // slack: a cable near zero tension is reported (until clear_fault). Compliant mode takes it up by itself
-    // (F_ext < 0 there); in a collection the host reacts, as its tension band's back-off does. Holding there
-    // instead stalled collections whose exploration touches low tension for a moment.
-    const uint32_t slack_after = uint32_t(kSlackMs) * config_.control_rate_hz / 1000;
     for (int k = 0; k < kInputs; ++k) {
         const bool low = params_.slack_mN > 0 && last_.tension_mN[k] < params_.slack_mN;
         slack_ticks_[k] = low ? slack_ticks_[k] + 1 : 0;
@@ -222,6 +254,7 @@ void App::send_hello() {
     r.control_rate_hz = config_.control_rate_hz;
     r.sample_rate_hz = config_.sample_rate_hz;
     r.mode = uint8_t(mode_);
+    for (int s = 0; s < 2; ++s) r.weight_slots[s] = weight_slots_[s];
     send(r);
 }
 
@@ -369,7 +402,9 @@ void App::handle_frame() {
         case msg::UploadBegin::kId: {
             TC_DECODE(UploadBegin, m)
             upload_crc_ = m.crc32;
-            ack(type, seq, storage_.begin_weights(m.size) ? msg::Status::ok : msg::Status::bad_upload);
+            const bool ok = storage_.begin_weights(m.size);
+            if (ok) weight_slots_[storage_.upload_slot()] = uint8_t(msg::Slot::empty);  // erased for the upload
+            ack(type, seq, ok ? msg::Status::ok : msg::Status::bad_upload);
             return;
         }
         case msg::UploadChunk::kId: {
@@ -396,8 +431,14 @@ void App::handle_frame() {
                 ack(type, seq, msg::Status::bad_upload);
                 return;
             }
-            const uint8_t* blob = storage_.active_weights(&n, nullptr);
+            int slot = -1;
+            const uint8_t* blob = storage_.active_weights(&n, &slot);
             const bool ok = bind_weights(blob, n);
+            if (slot >= 0) {  // the slot report, without a scan: the new slot runs, the one that ran is the older
+                if (ok && weight_slots_[1 - slot] == uint8_t(msg::Slot::running))
+                    weight_slots_[1 - slot] = uint8_t(msg::Slot::valid);
+                weight_slots_[slot] = uint8_t(ok ? msg::Slot::running : msg::Slot::rejected);
+            }
             apply_params();
             reset_pipeline(last_.command_nm[0] ? last_.command_nm : params_.home_nm);
             if (ok) faults_ &= uint16_t(~msg::kFault_weights);

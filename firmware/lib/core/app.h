@@ -71,6 +71,8 @@ public:
     uint16_t faults() const { return faults_; }
     int hidden() const { return hidden_; }
     const uint8_t* model_id() const { return info_.model_id; }
+    // each weight slot's msg::Slot as found at boot (updated by an upload's begin and activation)
+    const uint8_t* weight_slots() const { return weight_slots_; }
     // collect mode with nothing queued: a lock-stepped port (SITL) waits for the host before ticking
     bool starved() const { return mode_ == msg::Mode::collect && queued_ == 0; }
     const TickOutput& last() const { return last_; }
@@ -84,6 +86,7 @@ private:
         if (hidden_ == 64) f(p64_);
     }
     bool bind_weights(const uint8_t* blob, size_t len);
+    void survey_weight_slots(int running, const bool rejected[2]);
     void apply_params();
     void reset_pipeline(const int32_t setpoint[kInputs]);
     void enter(msg::Mode mode);
@@ -102,6 +105,7 @@ private:
     Params params_;
     BlobInfo info_;
     int hidden_ = 0;
+    uint8_t weight_slots_[2] = {};
     int model_divider_ = 1;
     CompliancePipeline<32> p32_;
     CompliancePipeline<64> p64_;

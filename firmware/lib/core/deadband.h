@@ -23,14 +23,17 @@ public:
         for (int k = 0; k < kInputs; ++k) offset_nm_[k] = 0;
     }
 
+    // take_up (optional): cables found slack, which instead take up at the rate limit (a slack tendon can leave
+    // its pulley, and the law alone leaves it slack wherever the model expects little tension)
     void step(const DeadbandParams& p, const int32_t setpoint_nm[kInputs], const int32_t f_ext_mN[kInputs],
-              int32_t command_nm[kInputs]) {
+              int32_t command_nm[kInputs], const bool* take_up = nullptr) {
         for (int k = 0; k < kInputs; ++k) {
             const int64_t e = clamp64(f_ext_mN[k], -kExcessLimit_mN, kExcessLimit_mN);
             const int64_t lam = p.lambda_mN[k];
             const int64_t excess = e > lam ? e - lam : e < -lam ? e + lam : 0;
-            const int64_t move = clamp64(round_shift(-excess * p.gain_q16, kControlGainFrac), -int64_t(p.max_step_nm),
-                                         p.max_step_nm);
+            const int64_t move = take_up && take_up[k] ? int64_t(p.max_step_nm)
+                                 : clamp64(round_shift(-excess * p.gain_q16, kControlGainFrac),
+                                           -int64_t(p.max_step_nm), p.max_step_nm);
             const int64_t command = clamp64(int64_t(setpoint_nm[k]) + offset_nm_[k] + move, p.q_min_nm, p.q_max_nm);
             command_nm[k] = int32_t(command);
             offset_nm_[k] = sat32(command - setpoint_nm[k]);

@@ -50,20 +50,8 @@ inline int16_t sat16_32(int32_t v) {
 }
 inline int64_t clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : v > hi ? hi : v; }
 
-// sat16(round_shift(v, s)), s >= 1. When the shifted value fits in 32 bits (always, for the LSTM's sums)
-// it is formed from the two halves with 32-bit shifts and saturated in 32 bits: the same result, a third of the
-// instructions of the 64-bit path on a 32-bit core.
-inline int16_t round_shift_sat16(int64_t v, int s) {
-    if (s < 1 || s > 31) return sat16(round_shift(v, s));
-    const int64_t t = int64_t(uint64_t(v) + (uint32_t(1) << (s - 1)));  // a 32-bit constant: ADDS + ADC
-    const uint32_t lo = uint32_t(t);
-    const int32_t hi = int32_t(t >> 32);
-    const int32_t r = int32_t((lo >> s) | (uint32_t(hi) << (32 - s)));
-    if ((hi >> s) != (r >> 31)) return sat16(t >> s);  // does not fit in 32 bits
-    return sat16_32(r);
-}
-
-// sat32(v >> s), 1 <= s <= 31, by the same 32-bit halves as round_shift_sat16
+// sat32(v >> s), 1 <= s <= 31, from the two 32-bit halves with 32-bit shifts: the same result as the 64-bit
+// shift, a third of its instructions on a 32-bit core
 inline int32_t shift_sat32(int64_t v, int s) {
     const uint32_t lo = uint32_t(v);
     const int32_t hi = int32_t(v >> 32);
@@ -75,6 +63,12 @@ inline int32_t shift_sat32(int64_t v, int s) {
 // sat32(round_shift(v, s)), 1 <= s <= 31
 inline int32_t round_shift_sat32(int64_t v, int s) {
     return shift_sat32(int64_t(uint64_t(v) + (uint32_t(1) << (s - 1))), s);  // a 32-bit constant: ADDS + ADC
+}
+
+// sat16(round_shift(v, s)), s >= 1: beyond int32 is beyond int16 with the same sign, so saturating twice is exact
+inline int16_t round_shift_sat16(int64_t v, int s) {
+    if (s < 1 || s > 31) return sat16(round_shift(v, s));
+    return sat16_32(round_shift_sat32(v, s));
 }
 
 // v * mult / 2^shift, rounded and saturated (mult / 2^shift is a real scale factor)

@@ -42,8 +42,10 @@ public:
     }
 
     // every control tick; compliant: the deadband controller adds its offset, else the setpoint is followed.
-    // step_model: run the LSTM this tick (it runs at its training rate; F_int is held in between)
-    void tick(const int32_t setpoint_nm[kInputs], bool compliant, TickOutput* out, bool step_model = true) {
+    // step_model: run the LSTM this tick (it runs at its training rate; F_int is held in between);
+    // take_up: the controller's slack cables (DeadbandController::step)
+    void tick(const int32_t setpoint_nm[kInputs], bool compliant, TickOutput* out, bool step_model = true,
+              const bool* take_up = nullptr) {
         if (step_model) model_.step(command_nm_, f_int_mN_);
         for (int k = 0; k < kInputs; ++k) out->f_int_mN[k] = f_int_mN_[k];
         for (int k = 0; k < kInputs; ++k) {
@@ -51,7 +53,7 @@ public:
             out->f_ext_mN[k] = sat32(int64_t(out->tension_mN[k]) - out->f_int_mN[k]);
         }
         if (compliant) {
-            controller_.step(control_, setpoint_nm, out->f_ext_mN, command_nm_);
+            controller_.step(control_, setpoint_nm, out->f_ext_mN, command_nm_, take_up);
         } else {
             controller_.reset();
             for (int k = 0; k < kInputs; ++k)

@@ -64,6 +64,32 @@ const uint8_t* Storage::active_weights(size_t* len, int* slot) const {
     return p + kHeader;
 }
 
+const uint8_t* Storage::slot_weights(int slot, size_t* len) const {
+    uint32_t seq;
+    if (slot < 0 || slot > 1 || !slot_valid(weight_addr(slot), kWeightMagic, true, weight_capacity(), &seq))
+        return nullptr;
+    const uint8_t* p = flash_.read(weight_addr(slot));
+    *len = size_t(p[8] | (p[9] << 8) | (p[10] << 16) | (uint32_t(p[11]) << 24));
+    return p + kHeader;
+}
+
+Storage::SlotContent Storage::inspect_weight_slot(int slot) const {
+    const size_t addr = weight_addr(slot);
+    const uint8_t* p = flash_.read(addr);
+    bool blank_header = true;
+    for (size_t k = 0; k < kHeader; ++k) blank_header = blank_header && p[k] == 0xFF;
+    if (blank_header) {  // an erased slot, or chunks written before the power failed (the header comes last)
+        const uint32_t* data = reinterpret_cast<const uint32_t*>(p + kHeader);  // sector-aligned: word reads
+        for (size_t k = 0; k < weight_capacity() / 4; ++k)
+            if (data[k] != 0xFFFFFFFFu) return SlotContent::data_without_header;
+        return SlotContent::erased;
+    }
+    uint32_t seq;
+    if (!slot_valid(addr, kWeightMagic, false, weight_capacity(), &seq)) return SlotContent::damaged;
+    return slot_valid(addr, kWeightMagic, true, weight_capacity(), &seq) ? SlotContent::activated
+                                                                         : SlotContent::unactivated;
+}
+
 bool Storage::begin_weights(uint32_t size) {
     committed_ = false;
     upload_slot_ = -1;

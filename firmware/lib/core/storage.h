@@ -83,6 +83,12 @@ public:
 
     // the newest valid, activated weight blob (nullptr when none); slot gets its index
     const uint8_t* active_weights(size_t* len, int* slot) const;
+    // the blob of weight slot `slot` when it is valid and activated, else nullptr
+    const uint8_t* slot_weights(int slot, size_t* len) const;
+
+    // what a weight slot holds, read from its header and data (a blank header costs a scan of the slot)
+    enum class SlotContent { erased, activated, unactivated, data_without_header, damaged };
+    SlotContent inspect_weight_slot(int slot) const;
     // weight upload into the slot that is not active: begin erases it, chunks program it in order,
     // commit verifies and writes the header, activate marks it the active one
     bool begin_weights(uint32_t size);
@@ -90,6 +96,7 @@ public:
     const uint8_t* pending_weights() const;  // the data written so far
     bool commit_weights(uint32_t crc32);
     bool activate_weights();
+    int upload_slot() const { return upload_slot_; }  // the slot an upload in progress writes, else -1
     uint32_t upload_size() const { return upload_size_; }
     uint32_t upload_written() const { return upload_written_; }
 

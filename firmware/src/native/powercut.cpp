@@ -1,9 +1,14 @@
 // `program powercut BLOB_A BLOB_B [--torn]`: a power cut at every write step of a weight upload, on the
 // simulated flash. For n = 0, 1, 2, ...: a fresh board gets model A by a complete upload, then receives the
 // frames of an upload of B with the power failing after n flash writes (--torn: the n-th write itself is cut
-// halfway); then it boots again with power restored. One line per n: "n <writes done> <model id booted> <hidden>".
+// halfway); then it boots again with power restored. One line per n:
+// "n <writes done> <model id booted> <hidden> <slot 0> <slot 1>" (the boot's msg::Slot report).
 // The sequence ends at the first n the upload completes. The host (tests/test_reliability.py) checks every
-// boot ran a valid model: A before the activation word is written, B after.
+// boot ran a valid model: A before the activation word is written, B after, and named the cut-short slot.
+//
+// `program slots BLOB_A BLOB_B`: a board with A uploaded gets B written into its other slot through the storage
+// alone (no model check, as a firmware with another blob format would have left it), boots ("stored"); then one
+// byte of B's data flips and it boots again ("flipped"). One line each: "<case> <model id> <hidden> <s0> <s1>".
 #include <new>
 #include <stdio.h>
 #include <string.h>
@@ -61,6 +66,11 @@ void upload(tc::App& app, const uint8_t* blob, size_t len) {
     send(app, tc::msg::UploadActivate(), seq++);
 }
 
+void print_boot(tc::App& app) {
+    for (int k = 0; k < 16; ++k) printf("%02x", app.model_id()[k]);
+    printf(" %d %u %u\n", app.hidden(), unsigned(app.weight_slots()[0]), unsigned(app.weight_slots()[1]));
+}
+
 size_t load(const char* path, uint8_t* out) {
     FILE* f = fopen(path, "rb");
     if (!f) return 0;
@@ -92,10 +102,37 @@ int run_powercut(int argc, char** argv) {
         g_flash.restore_power();
         tc::App& app = boot();
         printf("%u %u ", unsigned(n), unsigned(done));
-        for (int k = 0; k < 16; ++k) printf("%02x", app.model_id()[k]);
-        printf(" %d\n", app.hidden());
+        print_boot(app);
         if (done < n || (torn && done <= n - 1)) break;  // the upload needed fewer writes: it completed
         if (n > 100000) return 2;
     }
+    return 0;
+}
+
+int run_slots(int argc, char** argv) {
+    if (argc < 4) {
+        fprintf(stderr, "error: slots needs BLOB_A BLOB_B\n");
+        return 2;
+    }
+    const size_t len_a = load(argv[2], g_a), len_b = load(argv[3], g_b);
+    if (!len_a || !len_b) {
+        fprintf(stderr, "error: cannot read the two weight blobs\n");
+        return 2;
+    }
+    new (&g_flash) BoardFlash();
+    upload(boot(), g_a, len_a);
+    tc::Storage storage(g_flash, kLayout);
+    if (!storage.begin_weights(uint32_t(len_b)) || !storage.write_weights(0, g_b, len_b) ||
+        !storage.commit_weights(tc::crc32(g_b, len_b)) || !storage.activate_weights()) {
+        fprintf(stderr, "error: the storage did not take blob B\n");
+        return 2;
+    }
+    printf("stored ");
+    print_boot(boot());
+    // B is in the slot the upload of A did not use: slot 1 on a fresh board
+    const size_t data = g_flash.sector_offset(kLayout.weight_slot[1]) + tc::Storage::kHeader;
+    g_flash.raw()[data + len_b / 2] ^= 0x10;
+    printf("flipped ");
+    print_boot(boot());
     return 0;
 }

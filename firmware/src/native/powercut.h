@@ -2,3 +2,4 @@
 #pragma once
 
 int run_powercut(int argc, char** argv);
+int run_slots(int argc, char** argv);  // a model stored without the model check, then damaged

@@ -9,8 +9,8 @@
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 2;
-inline constexpr uint32_t kSchemaHash = 0x1b091584u;
+inline constexpr uint16_t kProtocolVersion = 3;
+inline constexpr uint32_t kSchemaHash = 0x8202255bu;
 inline constexpr size_t kMaxPayload = 245;
 
 enum class Mode : uint8_t {
@@ -27,6 +27,16 @@ inline constexpr uint16_t kFault_sensor = 4;
 inline constexpr uint16_t kFault_deadline = 8;
 inline constexpr uint16_t kFault_overrun = 16;
 inline constexpr uint16_t kFault_weights = 32;
+
+enum class Slot : uint8_t {
+    empty = 0,
+    running = 1,
+    valid = 2,
+    unactivated = 3,
+    interrupted = 4,
+    damaged = 5,
+    rejected = 6,
+};
 
 enum class Status : uint8_t {
     ok = 0,
@@ -50,7 +60,7 @@ struct Hello {
 struct HelloReply {
     static constexpr uint8_t kId = 2;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 35;
+    static constexpr size_t kMaxPayload = 37;
     uint16_t protocol_version = {};
     uint32_t schema_hash = {};
     uint32_t firmware_version = {};
@@ -59,6 +69,7 @@ struct HelloReply {
     uint16_t control_rate_hz = {};
     uint32_t sample_rate_hz = {};
     uint8_t mode = {};
+    uint8_t weight_slots[2] = {};
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(protocol_version);
@@ -69,6 +80,7 @@ struct HelloReply {
         w.put(control_rate_hz);
         w.put(sample_rate_hz);
         w.put(mode);
+        w.put(weight_slots, 2);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -81,6 +93,7 @@ struct HelloReply {
         r.get(&control_rate_hz);
         r.get(&sample_rate_hz);
         r.get(&mode);
+        r.get(weight_slots, 2);
         return r.ok() && r.at_end();
     }
 };
