@@ -3,7 +3,7 @@
 // Written by hand because they need all 14 registers: GCC spills the 64-bit sums and reloads the loop invariants
 // (the C++ versions of these loops took 171 instructions per row pair and 92 per unit; these take 133 and ~60).
 // The portable path stays the reference: the native build, the fuzzer and every blob that fails the bounds of
-// TensionModel::gates_fit_32_bits run it, and tests compare both against host/fixedpoint.py.
+// TensionModel::rows_fit_32_bits run it, and tests compare both against host/fixedpoint.py.
 #include "lstm.h"
 
 #ifdef TC_DSP
