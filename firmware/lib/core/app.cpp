@@ -191,9 +191,10 @@ void App::tick() {
     // slack: a cable near zero tension for kSlackMs is reported (until clear_fault); compliant mode takes it up
     // at the rate limit until its tension is back. A collection only reports it: the host reacts (its tension
     // band's back-off), and holding there stalled collections whose exploration touches low tension for a moment.
-    const uint32_t slack_after = uint32_t(kSlackMs) * config_.control_rate_hz / 1000;
+    const uint32_t slack_period = uint32_t(kSlackMs) * config_.control_rate_hz / 1000;
+    const uint32_t slack_after = slack_period > 0 ? slack_period : 1;
     bool take_up[kInputs];
-    for (int k = 0; k < kInputs; ++k) take_up[k] = slack_ticks_[k] >= (slack_after > 0 ? slack_after : 1);
+    for (int k = 0; k < kInputs; ++k) take_up[k] = slack_ticks_[k] >= slack_after;
     if (hidden_ != 0) {
         const bool step_model = tick_ % uint32_t(model_divider_) == 0;
         with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_, step_model, take_up); });
@@ -206,7 +207,7 @@ void App::tick() {
     for (int k = 0; k < kInputs; ++k) {
         const bool low = params_.slack_mN > 0 && last_.tension_mN[k] < params_.slack_mN;
         slack_ticks_[k] = low ? slack_ticks_[k] + 1 : 0;
-        if (slack_ticks_[k] == (slack_after > 0 ? slack_after : 1)) faults_ |= msg::kFault_slack;
+        if (slack_ticks_[k] == slack_after) faults_ |= msg::kFault_slack;
     }
     if (mode_ == msg::Mode::fault) {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = params_.home_nm[k];

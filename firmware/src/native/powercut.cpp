@@ -79,19 +79,27 @@ size_t load(const char* path, uint8_t* out) {
     return n;
 }
 
+// BLOB_A and BLOB_B of `program <command> BLOB_A BLOB_B ...` into g_a and g_b; false (after one line) on failure
+bool load_both(int argc, char** argv, const char* usage, size_t* len_a, size_t* len_b) {
+    if (argc < 4) {
+        fprintf(stderr, "error: %s\n", usage);
+        return false;
+    }
+    *len_a = load(argv[2], g_a);
+    *len_b = load(argv[3], g_b);
+    if (!*len_a || !*len_b) {
+        fprintf(stderr, "error: cannot read the two weight blobs\n");
+        return false;
+    }
+    return true;
+}
+
 }  // namespace
 
 int run_powercut(int argc, char** argv) {
-    if (argc < 4) {
-        fprintf(stderr, "error: powercut needs BLOB_A BLOB_B [--torn]\n");
-        return 2;
-    }
+    size_t len_a, len_b;
+    if (!load_both(argc, argv, "powercut needs BLOB_A BLOB_B [--torn]", &len_a, &len_b)) return 2;
     const bool torn = argc > 4 && strcmp(argv[4], "--torn") == 0;
-    const size_t len_a = load(argv[2], g_a), len_b = load(argv[3], g_b);
-    if (!len_a || !len_b) {
-        fprintf(stderr, "error: cannot read the two weight blobs\n");
-        return 2;
-    }
     for (uint32_t n = torn ? 1 : 0;; ++n) {
         new (&g_flash) BoardFlash();
         upload(boot(), g_a, len_a);
@@ -110,15 +118,8 @@ int run_powercut(int argc, char** argv) {
 }
 
 int run_slots(int argc, char** argv) {
-    if (argc < 4) {
-        fprintf(stderr, "error: slots needs BLOB_A BLOB_B\n");
-        return 2;
-    }
-    const size_t len_a = load(argv[2], g_a), len_b = load(argv[3], g_b);
-    if (!len_a || !len_b) {
-        fprintf(stderr, "error: cannot read the two weight blobs\n");
-        return 2;
-    }
+    size_t len_a, len_b;
+    if (!load_both(argc, argv, "slots needs BLOB_A BLOB_B", &len_a, &len_b)) return 2;
     new (&g_flash) BoardFlash();
     upload(boot(), g_a, len_a);
     tc::Storage storage(g_flash, kLayout);
