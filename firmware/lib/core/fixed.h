@@ -164,8 +164,9 @@ inline int32_t tanh_gate(int32_t z) {
     return segment_value(kTanhSegments.middle()[z >> seg], z & ((1 << seg) - 1), z >> 31, seg);
 }
 // lut(TANH_TABLE, TANH_RANGE_LOG2, c, frac, odd) of any int32 c
+constexpr int tanh_cell_segment(int frac) { return frac + kTanhRangeLog2 - kLutBits; }  // log2 of its width
 inline int32_t tanh_cell(int32_t c, int frac) {
-    const int seg = frac + kTanhRangeLog2 - kLutBits;
+    const int seg = tanh_cell_segment(frac);
     int32_t j = c >> seg;
     j = j < -kTanhHalf ? -kTanhHalf : j > kTanhHalf - 1 ? kTanhHalf - 1 : j;  // beyond the table: slope 0, any r
     return segment_value(kTanhSegments.middle()[j], c & ((1 << seg) - 1), c >> 31, seg);

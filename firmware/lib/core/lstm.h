@@ -146,6 +146,10 @@ private:
     template <typename T>
     const T* at(size_t offset) const { return reinterpret_cast<const T*>(blob_ + offset); }
 
+    // the i g term's scale 2^(cell_frac - 15) and the cell's rounding 2^14 divided by it (see step_portable)
+    int32_t cell_scale() const { return int32_t(1) << (cell_frac_ - kQ15); }
+    int32_t cell_round() const { return int32_t(1) << (2 * kQ15 - 1 - cell_frac_); }
+
     // gate pre-activations from the previous h, all rows before any state changes; then the units; then FC-32
     void step_portable(const int32_t x_q15[kInputs]) {
         int16_t z[4 * H];
@@ -169,8 +173,7 @@ private:
         // PyTorch's gate order: input, forget, cell candidate, output. The cell's rounding 2^14 enters the
         // i g term before its scale 2^(cell_frac - 15) <= 2^9, which divides it: (i g + 2^(29 - cell_frac)) scale,
         // i g < 2^30, so both terms stay 32 x 32 -> 64 products and the sum is only shifted
-        const int32_t cell_scale = int32_t(1) << (cell_frac_ - kQ15);
-        const int32_t cell_round = int32_t(1) << (2 * kQ15 - 1 - cell_frac_);
+        const int32_t cell_scale = this->cell_scale(), cell_round = this->cell_round();
         for (int j = 0; j < H; ++j) {
             const int32_t i = sigmoid_gate(z[j]);
             const int32_t f = sigmoid_gate(z[H + j]);
@@ -203,10 +206,9 @@ private:
         RowPair* const head_pairs = ws.pairs + 2 * H;
         const RowPass gates = {{x_q15[0], x_q15[1], x_q15[2]}, gate_pairs, gate_pairs + 2 * H};
         M4Loops<H>::gates(&gates, at<int16_t>(Layout::w_hh), h_);
-        const CellConstants cells = {kSigmoidSegments.middle(), kTanhSegments.middle(),
-                                     int32_t(1) << (cell_frac_ - kQ15), int32_t(1) << (2 * kQ15 - 1 - cell_frac_)};
+        const CellConstants cells = {kSigmoidSegments.middle(), kTanhSegments.middle(), cell_scale(), cell_round()};
         M4Loops<H>::cells(gate_pairs, c_, c_ + H, &cells);
-        const int seg = cell_frac_ + kTanhRangeLog2 - kLutBits;
+        const int seg = tanh_cell_segment(cell_frac_);
         const HiddenConstants hidden = {kSigmoidSegments.middle(), kTanhSegments.middle(), seg, (1 << seg) - 1,
                                         1 << (seg - 1), h_ + H};
         M4Loops<H>::hidden(gate_pairs, c_, h_, &hidden);

@@ -24,11 +24,17 @@ size_t Storage::param_capacity() const {
     return (a < b ? a : b) - kHeader;
 }
 
-bool Storage::slot_valid(size_t addr, uint32_t magic, bool need_activated, size_t max_len, uint32_t* seq) const {
+Storage::Header Storage::read_header(size_t addr) const {
     Header h;
     const uint8_t* p = flash_.read(addr);
     uint8_t* hp = reinterpret_cast<uint8_t*>(&h);
     for (size_t k = 0; k < sizeof(h); ++k) hp[k] = p[k];
+    return h;
+}
+
+bool Storage::slot_valid(size_t addr, uint32_t magic, bool need_activated, size_t max_len, uint32_t* seq) const {
+    const Header h = read_header(addr);
+    const uint8_t* p = flash_.read(addr);
     if (h.magic != magic || h.length == 0 || h.length > max_len) return false;
     if (need_activated && h.activated != kActivated) return false;
     if (crc32(p + kHeader, h.length) != h.crc32) return false;
@@ -56,21 +62,16 @@ const uint8_t* Storage::active_weights(size_t* len, int* slot) const {
     const int s = newest(true);
     if (slot) *slot = s;
     if (s < 0) return nullptr;
-    Header h;
-    const uint8_t* p = flash_.read(weight_addr(s));
-    uint8_t* hp = reinterpret_cast<uint8_t*>(&h);
-    for (size_t k = 0; k < sizeof(h); ++k) hp[k] = p[k];
-    *len = h.length;
-    return p + kHeader;
+    *len = read_header(weight_addr(s)).length;
+    return flash_.read(weight_addr(s)) + kHeader;
 }
 
 const uint8_t* Storage::slot_weights(int slot, size_t* len) const {
     uint32_t seq;
     if (slot < 0 || slot > 1 || !slot_valid(weight_addr(slot), kWeightMagic, true, weight_capacity(), &seq))
         return nullptr;
-    const uint8_t* p = flash_.read(weight_addr(slot));
-    *len = size_t(p[8] | (p[9] << 8) | (p[10] << 16) | (uint32_t(p[11]) << 24));
-    return p + kHeader;
+    *len = read_header(weight_addr(slot)).length;
+    return flash_.read(weight_addr(slot)) + kHeader;
 }
 
 Storage::SlotContent Storage::inspect_weight_slot(int slot) const {
@@ -86,8 +87,7 @@ Storage::SlotContent Storage::inspect_weight_slot(int slot) const {
     }
     uint32_t seq;
     if (!slot_valid(addr, kWeightMagic, false, weight_capacity(), &seq)) return SlotContent::damaged;
-    return slot_valid(addr, kWeightMagic, true, weight_capacity(), &seq) ? SlotContent::activated
-                                                                         : SlotContent::unactivated;
+    return read_header(addr).activated == kActivated ? SlotContent::activated : SlotContent::unactivated;
 }
 
 bool Storage::begin_weights(uint32_t size) {
@@ -123,13 +123,7 @@ bool Storage::commit_weights(uint32_t expected_crc) {
     size_t len;
     const uint8_t* current = active_weights(&len, &active);
     uint32_t seq = 1;
-    if (current) {
-        Header h;
-        const uint8_t* p = flash_.read(weight_addr(active));
-        uint8_t* hp = reinterpret_cast<uint8_t*>(&h);
-        for (size_t k = 0; k < sizeof(h); ++k) hp[k] = p[k];
-        seq = h.sequence + 1;
-    }
+    if (current) seq = read_header(weight_addr(active)).sequence + 1;
     Header h = {kWeightMagic, seq, upload_size_, expected_crc, 0xFFFFFFFFu, {}};
     for (uint32_t& r : h.reserved) r = 0xFFFFFFFFu;
     if (!flash_.program(weight_addr(upload_slot_), reinterpret_cast<const uint8_t*>(&h), sizeof(h))) return false;
@@ -154,8 +148,8 @@ bool Storage::activate_weights() {
 bool Storage::load_params(uint8_t* out, size_t len) const {
     const int s = newest(false);
     if (s < 0) return false;
+    if (read_header(param_addr(s)).length != len) return false;
     const uint8_t* p = flash_.read(param_addr(s));
-    if (p[8] != uint8_t(len) || p[9] != uint8_t(len >> 8) || p[10] != 0 || p[11] != 0) return false;
     for (size_t k = 0; k < len; ++k) out[k] = p[kHeader + k];
     return true;
 }
@@ -164,10 +158,7 @@ bool Storage::save_params(const uint8_t* data, size_t len) {
     if (len == 0 || len > param_capacity()) return false;
     const int s = newest(false);
     uint32_t seq = 1;
-    if (s >= 0) {
-        const uint8_t* p = flash_.read(param_addr(s));
-        seq = uint32_t(p[4] | (p[5] << 8) | (p[6] << 16) | (uint32_t(p[7]) << 24)) + 1;
-    }
+    if (s >= 0) seq = read_header(param_addr(s)).sequence + 1;
     const int target = s == 0 ? 1 : 0;
     if (!flash_.erase(layout_.param_slot[target])) return false;
     if (!flash_.program(param_addr(target) + kHeader, data, len)) return false;

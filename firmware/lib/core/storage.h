@@ -109,6 +109,7 @@ private:
         uint32_t magic, sequence, length, crc32, activated, reserved[11];
     };
     static_assert(sizeof(Header) == kHeader, "slot header size");
+    Header read_header(size_t addr) const;  // copied out: flash bytes carry no alignment promise for the struct
     size_t weight_addr(int slot) const { return flash_.sector_offset(layout_.weight_slot[slot]); }
     size_t param_addr(int slot) const { return flash_.sector_offset(layout_.param_slot[slot]); }
     size_t weight_capacity() const;  // data bytes a weight slot holds (its sectors are contiguous)
