@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(VENV)/bin/host export-weights $(OUT)/models/lstm64.pt --out $(OUT)/weights --data $(OUT)/recording
 	$(VENV)/bin/pio run -e native -s
 	.pio/build/native/program check $(OUT)/weights/weights.bin
-	$(VENV)/bin/host experiment all --weights $(OUT)/weights/weights.bin --out $(OUT)/experiments
+	$(VENV)/bin/host experiment all --weights $(OUT)/weights/weights.bin --out $(OUT)/experiments --seeds 2
 	$(VENV)/bin/host bench sim --hours 0.5 --json $(OUT)/bench/sim.json
 
 test: $(STAMP)

@@ -134,6 +134,10 @@ def plant_factory_for(args):
     return simulator_factory(_robot_config(args))
 
 
+def _warn(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr)
+
+
 def _check_port(port: str) -> None:
     if port != "sitl" and not port.startswith(("socket://", "rfc2217://")) and not os.path.exists(port):
         raise UserError(f"serial port '{port}' does not exist")
@@ -248,7 +252,7 @@ def cmd_flash(args) -> int:
         raise UserError(f"no model file '{args.model}'")
     weights = ROOT / ".pio" / "flash" / args.env / "weights"
     weights.mkdir(parents=True, exist_ok=True)
-    summary = export(args.model, weights, args.data, evaluate=False)
+    summary = export(args.model, weights, args.data, evaluate=False, warn=_warn)
     header = weights / "default_weights.h"
     print(f"LSTM-{summary['hidden']} weights (sha256 {summary['blob_sha256']}) compiled into the {args.env} image")
     try:  # the offline image first, so there is one to flash by other means whatever PlatformIO does
@@ -338,7 +342,7 @@ def cmd_upload_weights(args) -> int:
         from host.export_weights import export
 
         with tempfile.TemporaryDirectory() as tmp:
-            export(path, tmp, evaluate=False)
+            export(path, tmp, evaluate=False, warn=_warn)
             blob = (Path(tmp) / "weights.bin").read_bytes()
     else:
         blob = path.read_bytes()
@@ -351,14 +355,20 @@ def cmd_upload_weights(args) -> int:
 def cmd_run(args) -> int:
     import numpy as np
 
-    from host.commands import params_message, set_mode
+    from host.commands import params_message, region_warning, set_mode
 
     with _connected(args.port) as (link, sitl):
         rate = link.hello.control_rate_hz
+        home = None
         if args.beta is not None or args.save or args.boot:
             home = sitl.robot.home_cables() if sitl else np.full(3, args.home)
             link.request(params_message(rate, home, beta_mm_s_N=args.beta if args.beta is not None else 5.0,
                                         boot_mode=args.mode if args.boot else "idle", save=args.save))
+        # before the controller runs: a setpoint outside the model's training region is held by the firmware's guard
+        outside = region_warning(link, home, compliant=args.mode == "compliant") if home is not None or \
+            args.mode == "compliant" else None
+        if outside:
+            _warn(outside)
         set_mode(link, args.mode)
         if args.seconds:
             tel = link.wait_telemetry(max(1, int(args.seconds * rate)), timeout=args.seconds * 10 + 10)[-1]
@@ -371,6 +381,7 @@ def cmd_monitor(args) -> int:
     import time
 
     from host import protocol_messages as pm
+    from host.commands import board_region, fault_names
     from host.link import version_text
 
     def row(values, scale, fmt):
@@ -379,16 +390,17 @@ def cmd_monitor(args) -> int:
     with _connected(args.port) as (link, _):
         hello = link.hello
         print(f"firmware {version_text(hello.firmware_version)}, LSTM-{hello.hidden}, {hello.control_rate_hz} Hz, "
-              f"model {bytes(hello.model_id).hex()[:12]}")
+              f"model {bytes(hello.model_id).hex()[:12]}, "
+              + ("training region bounded" if board_region(hello) else "no training region (unbounded)"))
         print(f"{'tick':>9} {'mode':>9} {'faults':>6} | {'tension [N]':^20} | {'F_int [N]':^20} | {'F_ext [N]':^20} | "
-              f"{'command [mm]':^23}")
+              f"{'command [mm]':^23} | flags (region: a move out of the training region held)")
         started = time.monotonic()
         try:
             while args.seconds is None or time.monotonic() - started < args.seconds:
                 t = link.wait_telemetry(1, timeout=5)[-1]
                 line = (f"{t.tick:>9} {pm.Mode(t.mode).name.lower():>9} {t.faults:>6x} | "
                         f"{row(t.tension_mN, 1e3, '6.2f')} | {row(t.f_int_mN, 1e3, '6.2f')} | "
-                        f"{row(t.f_ext_mN, 1e3, '6.2f')} | {row(t.command_nm, 1e6, '7.3f')}")
+                        f"{row(t.f_ext_mN, 1e3, '6.2f')} | {row(t.command_nm, 1e6, '7.3f')} | {fault_names(t.faults)}")
                 print(line, end="\r" if sys.stdout.isatty() else "\n", flush=True)
                 time.sleep(args.interval)
         except KeyboardInterrupt:
@@ -406,7 +418,8 @@ def cmd_collect(args) -> int:
     factory = plant_factory_for(args)
     try:
         result = collect(Path(args.out), factory, seconds, args.band, seed=args.seed, resume=args.resume,
-                         overwrite=args.overwrite, progress=not args.quiet, part_seconds=args.part_seconds)
+                         overwrite=args.overwrite, progress=not args.quiet, part_seconds=args.part_seconds,
+                         recipe=args.recipe)
     except (RecordingError, BandError) as exc:
         raise UserError(str(exc)) from None
     except CollectionError as exc:
@@ -454,7 +467,8 @@ def cmd_train(args) -> int:
     from host.train import DataError, TrainConfig, load_dataset, train
 
     cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
-                      optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema)
+                      optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema,
+                      deadband=args.deadband, state_noise=args.state_noise)
     if args.ema is not None and not 0.0 <= args.ema < 1.0:
         raise UserError(f"--ema must be in [0, 1), got {args.ema}")
     out = Path(args.out)
@@ -463,13 +477,18 @@ def cmd_train(args) -> int:
         data = load_dataset(args.data)
         for w in data.warnings:
             print(f"host: warning: {w}", file=sys.stderr)
-        file = train(cfg, data, out, resume=args.resume, progress=not args.quiet)
+        independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
+        file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent)
     except DataError as exc:
         raise UserError(str(exc)) from None
     v = file["validation"]
     print(f"{cfg.arch}-{cfg.hidden} seq {cfg.seq}: validation MAE streaming {v['streaming']['mae_N']:.3f} N "
           f"({v['streaming']['mae_kg']:.4f} kg), windowed {v['windowed']['mae_N']:.3f} N; "
-          f"deadband {', '.join(f'{x:.2f}' for x in file['deadband_N'])} N; {file['train_seconds']:.0f} s")
+          f"deadband {', '.join(f'{x:.2f}' for x in file['deadband_N'])} N ({file['deadband']['method']}); "
+          f"{file['train_seconds']:.0f} s")
+    for other in file["independent_validation"]:
+        print(f"independent recording {other['recording']['path']}: streaming MAE {other['mae_N']:.3f} N "
+              f"({other['mae_N'] / v['streaming']['mae_N']:.2f}x the validation block)")
     print(f"wrote {out.with_suffix('.pt')}")
     return 0
 
@@ -541,7 +560,9 @@ def cmd_export_weights(args) -> int:
     from host.export_weights import export
 
     _writable_dir(Path(args.out))
-    summary = export(args.model, args.out, args.data, evaluate=not args.no_eval)
+    summary = export(args.model, args.out, args.data, evaluate=not args.no_eval, region_from=args.region_from,
+                     deadband=args.deadband,
+                     warn=_warn)
     print(f"LSTM-{summary['hidden']} -> {args.out}: weights.bin ({summary['blob_bytes']} bytes, sha256 "
           f"{summary['blob_sha256']}), default_weights.h, weights.json; cell Q{31 - summary['cell_frac']}."
           f"{summary['cell_frac']}, deadband {summary['deadband_mN']} mN")
@@ -554,38 +575,113 @@ def cmd_export_weights(args) -> int:
     return 0
 
 
-def cmd_experiment(args) -> int:
-    from host import experiments as E
+def _read_blob(weights: str) -> bytes:
+    """A weight blob from weights.bin, or exported from a .pt model file; checked, one line if it is bad."""
+    import tempfile
 
     from host.weights_blob import BlobError, check
 
+    path = Path(weights)
+    if not path.is_file():
+        raise UserError(f"cannot read weights '{weights}': no such file")
+    try:
+        if path.suffix == ".pt":  # a model file: export it first (formats from its stored calibration)
+            from host.export_weights import export
+
+            with tempfile.TemporaryDirectory() as tmp:
+                export(path, tmp, evaluate=False)
+                blob = (Path(tmp) / "weights.bin").read_bytes()
+        else:
+            blob = path.read_bytes()
+        check(blob)
+    except OSError as exc:
+        raise UserError(f"cannot read weights '{weights}': {exc.strerror}") from None
+    except (BlobError, ValueError, KeyError, RuntimeError) as exc:
+        raise UserError(f"'{weights}': {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    return blob
+
+
+def cmd_experiment(args) -> int:
+    from host import experiments as E
+
     out = Path(args.out)
     _writable_dir(out)
-    blob = None
-    if args.weights:
-        try:
-            blob = Path(args.weights).read_bytes()
-            check(blob)
-        except OSError as exc:
-            raise UserError(f"cannot read weights '{args.weights}': {exc.strerror}") from None
-        except BlobError as exc:
-            raise UserError(f"'{args.weights}': {exc}") from None
-    runners = {"impulse": E.impulse, "insertion": E.insertion, "tip-calibration": E.tip_calibration}
-    names = list(runners) if args.name == "all" else [args.name]
-    rows = []
+    _robot_config(args)  # a bad robot config is one line before anything runs
+    blob = _read_blob(args.weights) if args.weights else None
+    names = list(E.EXPERIMENTS) if args.name == "all" else [args.name]
+    seeds = range(args.seed, args.seed + args.seeds)
+    results = []
     for name in names:
         for rate in args.rate:
             path = out / f"{name}-{rate}hz"
             try:
-                m = runners[name](path, rate_hz=rate, seed=args.seed, blob=blob)
+                r = E.run(name, path, seeds, rate_hz=rate, blob=blob, robot_config=args.robot_config,
+                          weights=args.weights)
             except RuntimeError as exc:
-                raise UserError(str(exc)) from None
-            rows.append(m)
-            print(f"wrote {path}.png and {path}.json", flush=True)
-    print("\nsummary (ours; the paper's after the semicolon):")
-    for m in rows:
-        print("  " + E.summary_line(m))
+                raise UserError(str(exc).splitlines()[0]) from None
+            results.append(r)
+            print(E.table(r))
+            print(f"wrote {path}.png and {path}.json\n", flush=True)
+    print("summary (ours; the paper's after the semicolon):")
+    for r in results:
+        print("  " + E.summary_line(r))
     return 0
+
+
+def _rest_cases(args) -> list:
+    """The (robot, weights) pairs of `host bench rest`: --case NAME:ROBOT_TOML:WEIGHTS repeated, or one case from
+    --robot-config with --weights or --model (both default: the default robot, the compiled-in model)."""
+    from host.rest import RestCase
+    from host.sim.config import load_config
+
+    specs = []
+    if args.case:
+        if args.weights or args.model or args.robot_config:
+            raise UserError("give either --case (repeatable) or --weights/--model/--robot-config, not both")
+        for text in args.case:
+            parts = text.split(":")
+            if len(parts) != 3 or not parts[0]:
+                raise UserError(f"--case must be NAME:ROBOT_TOML:WEIGHTS (either path may be empty), not '{text}'")
+            specs.append(tuple(p or None for p in parts))
+        names = [s[0] for s in specs]
+        if len(set(names)) != len(names):
+            raise UserError("--case names must differ")
+    else:
+        if args.weights and args.model:
+            raise UserError("give --weights or --model, not both")
+        specs.append(("default" if not args.robot_config else Path(args.robot_config).stem, args.robot_config,
+                      args.weights or args.model))
+    cases = []
+    for name, robot, weights in specs:
+        load_config(robot)  # ConfigError: one line naming the key
+        cases.append(RestCase(name, robot, _read_blob(weights) if weights else None, weights))
+    return cases
+
+
+def cmd_bench_rest(args) -> int:
+    from host.bench import write_json
+    from host.rest import HEADER, RestError, bench_rest, format_row, format_summary
+
+    if args.json:
+        _writable_file(Path(args.json))
+    if args.rate < 1 or 20000 % args.rate:
+        raise UserError(f"--rate must divide 20000 Hz, not {args.rate}")
+    cases = _rest_cases(args)
+    print(HEADER, flush=True)
+    try:
+        result = bench_rest(cases, range(args.seeds), minutes=args.minutes, rate_hz=args.rate, jobs=args.jobs,
+                            progress=lambda case, row: print(format_row(case.name, row), flush=True))
+    except RestError as exc:
+        raise UserError(str(exc)) from None
+    print()
+    for c in result["cases"]:
+        print(format_summary(c))
+    print(f"{result['robot_seconds'] / 60:.1f} min of robot time in {result['wall_seconds']:.0f} s; SITL "
+          f"{result['sitl_realtime_factor']:.0f}x real time (median of the runs)")
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0 if result["passed"] else 1
 
 
 def cmd_bench_train(args) -> int:
@@ -603,6 +699,54 @@ def cmd_bench_train(args) -> int:
     if args.json:
         write_json(result, args.json)
         print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    import time
+
+    import torch
+
+    from host import evaluate as E
+
+    if args.suite and args.recordings:
+        raise UserError("give recordings or --suite, not both")
+    if not args.suite and not args.recordings:
+        raise UserError("give one or more recordings to score the model on, or --suite")
+    if args.robot_config and not args.suite:
+        raise UserError("--robot-config applies to --suite only; a recording carries its own robot configuration")
+    for out in (args.json, args.png):
+        if out:
+            _writable_file(Path(out))
+    torch.set_num_threads(1)  # a batch-1 LSTM gains nothing from more threads, and the machine is shared
+    started = time.perf_counter()
+    if args.suite:
+        override = _robot_config(args) if args.robot_config else None
+        result = E.run_suite(args.model, seeds=args.seeds, robot_config=override)
+        numbers = result.numbers
+        if not numbers["robot"]["matches_model"]:
+            print("note: the simulated robot differs from the model's training robot (sections: "
+                  f"{', '.join(numbers['robot']['sections_differing'])})", file=sys.stderr)
+        print(E.suite_table(numbers))
+    else:
+        numbers = E.evaluate_recordings(args.model, args.recordings)
+        print(E.recordings_table(numbers))
+        for r in numbers["recordings"]:
+            what = ("an independent recording, scored whole" if r["independent"]
+                    else "the model's training recording: only its validation block is scored")
+            print(f"{r['recording']}: {what}")
+            for line in r["warnings"]:
+                print(f"host: warning: {line}", file=sys.stderr)
+    numbers["wall_seconds"] = time.perf_counter() - started
+    if args.json:
+        E.write_json(numbers, args.json)
+        print(f"wrote {args.json}")
+    if args.png:
+        if args.suite:
+            E.plot_suite(result, args.png)
+        else:
+            E.plot_recordings(numbers, args.png)
+        print(f"wrote {args.png}")
     return 0
 
 
@@ -634,6 +778,9 @@ def build_parser() -> argparse.ArgumentParser:
     length.add_argument("--minutes", type=_positive(float), help="total robot time to record")
     col.add_argument("--band", type=_band, default="5,40", help="tension band LOW,HIGH in N (default 5,40)")
     col.add_argument("--seed", type=int, default=0)
+    col.add_argument("--recipe", choices=("coverage", "paper"), default="coverage",
+                     help="coverage (default): the paper's motion plus moves off its surface, rests and power cycles; "
+                          "paper: the paper's Sec. V-C surface only (a resume keeps the recording's own)")
     col.add_argument("--resume", action="store_true", help="continue an existing recording")
     col.add_argument("--overwrite", action="store_true", help="replace an existing recording")
     col.add_argument("--port", help="the firmware's serial port (a board, a SITL pty, socket://...), or 'sitl' to run "
@@ -657,6 +804,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     tr.add_argument("--ema", type=float, default=None, help="keep an exponential moving average of the weights with "
                     "this decay per update and save it; 0: off (default 0.999 with adam, off with sgd)")
+    tr.add_argument("--deadband", choices=("rest", "paper"), default="rest",
+                    help="lambda per cable: rest (default: the 99.9 %% quantile of the error while standing still, "
+                         "power-on included) or paper (1.25 x the validation MAE, Sec. IV)")
+    tr.add_argument("--state-noise", type=float, default=0.05, metavar="S",
+                    help="relative noise on the carried LSTM state at each chunk boundary, so the model forgets a "
+                         "perturbation rather than carrying it (default %(default)s)")
+    tr.add_argument("--independent", action="append", default=[], metavar="REC",
+                    help="another recording of the same robot (e.g. another seed), scored whole beside the "
+                         "validation block; repeatable")
     tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt")
     tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added)")
     tr.add_argument("--quiet", action="store_true")
@@ -746,10 +902,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     exp = sub.add_parser("experiment", help="the paper's experiments through the firmware in SITL (PNG + JSON)")
     exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration", "all"))
-    exp.add_argument("--weights", help="weights.bin to upload into the firmware first (default: its compiled-in model)")
+    exp.add_argument("--weights", help="weights.bin (or a .pt model) to upload into the firmware first (default: its "
+                     "compiled-in model)")
     exp.add_argument("--out", default="out/experiments", help="directory for NAME-RATEhz.png/.json")
     exp.add_argument("--rate", type=int, nargs="+", default=[100], help="control rate(s) in Hz, e.g. 100 1000")
-    exp.add_argument("--seed", type=int, default=0)
+    exp.add_argument("--seed", type=int, default=0, help="first seed")
+    exp.add_argument("--seeds", type=_positive(int), default=5, help="seeds to run, from --seed on (default 5): "
+                     "mean, standard deviation, min and max of every figure")
+    robot_config_arg(exp)
     exp.set_defaults(func=cmd_experiment)
 
     ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
@@ -758,8 +918,25 @@ def build_parser() -> argparse.ArgumentParser:
                     help="directory for weights.bin, default_weights.h, weights.json (default: the compiled-in "
                          "firmware/weights)")
     ew.add_argument("--data", help="recording to calibrate on and to measure the quantization cost with")
+    ew.add_argument("--region-from", metavar="REC", help="recording whose commands bound the region the firmware's "
+                    "controller stays in (default: the model file's own region; without one, unbounded)")
     ew.add_argument("--no-eval", action="store_true", help="skip measuring the quantization cost")
+    ew.add_argument("--deadband", choices=("model", "paper"), default="model",
+                    help="lambda in the blob: the model file's own (default; host train --deadband chose it) or the "
+                         "paper's 1.25 x validation MAE per cable")
     ew.set_defaults(func=cmd_export_weights)
+
+    ev = sub.add_parser("evaluate", help="score a model on recordings (independent ones whole), or on a built-in "
+                        "suite of open-loop scenarios on the simulator")
+    ev.add_argument("model")
+    ev.add_argument("recordings", nargs="*", metavar="REC", help="recordings to score on (not with --suite)")
+    ev.add_argument("--suite", action="store_true", help="Fig. 2 ramps, steps, chirps, common-mode and two-cable "
+                    "moves, rests, inside the model's training region, on the simulated robot")
+    ev.add_argument("--seeds", type=_positive(int), default=3, help="robot seeds for --suite (default 3)")
+    ev.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
+    ev.add_argument("--png", metavar="PATH", help="also draw the ratios to the validation MAE and the worst case")
+    robot_config_arg(ev)
+    ev.set_defaults(func=cmd_evaluate)
 
     data = sub.add_parser("data", help="inspect recordings").add_subparsers(dest="data_command", required=True)
     info = data.add_parser("info", help="summarise a recording: duration, ranges, band violations, parts, damage")
@@ -792,6 +969,20 @@ def build_parser() -> argparse.ArgumentParser:
     bsk.add_argument("--seed", type=int, default=0)
     bsk.add_argument("--json", metavar="PATH")
     bsk.set_defaults(func=cmd_bench_soak)
+    brs = bench.add_parser("rest", help="compliant from power-on with nothing touching: how far each cable walks "
+                           "(criterion: 0.5 mm, no travel limit)")
+    brs.add_argument("--weights", help="weights.bin to store in the firmware (default: its compiled-in model)")
+    brs.add_argument("--model", help="a .pt model file, exported and stored in the firmware")
+    brs.add_argument("--case", action="append", metavar="NAME:ROBOT_TOML:WEIGHTS",
+                     help="a robot and its weights (.bin or .pt); either path may be empty for the default; repeatable")
+    brs.add_argument("--minutes", type=_positive(float), default=10.0, help="robot time per seed (default 10)")
+    brs.add_argument("--seeds", type=_positive(int), default=6, help="seeds 0..N-1 per case (default 6)")
+    brs.add_argument("--rate", type=int, default=100, help="control rate in Hz (default 100)")
+    brs.add_argument("--jobs", type=_positive(int), default=1, help="SITL runs at a time, one process and about "
+                     "one core each (default 1)")
+    brs.add_argument("--json", metavar="PATH")
+    robot_config_arg(brs)
+    brs.set_defaults(func=cmd_bench_rest)
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
     btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")

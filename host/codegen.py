@@ -40,6 +40,10 @@ def formats_header() -> str:
     lines += [f"inline constexpr int32_t {name} = {value};" for name, value in consts]
     hidden = ", ".join(str(h) for h in fx.SUPPORTED_HIDDEN)
     lines += ["", f"inline constexpr int kSupportedHidden[{len(fx.SUPPORTED_HIDDEN)}] = {{{hidden}}};", ""]
+    # the region guard's faces (host.region): a pose q is inside when lo_f <= sum_k d[f][k] q[k] <= hi_f
+    rows = ", ".join("{" + ", ".join(str(int(v)) for v in row) + "}" for row in fx.REGION_DIRECTIONS)
+    lines += [f"inline constexpr int kRegionFaces = {fx.REGION_FACES};",
+              f"inline constexpr int8_t kRegionDirections[{fx.REGION_FACES}][{fx.INPUTS}] = {{{rows}}};", ""]
     lines += ["// sigmoid over [0, 2^kSigmoidRangeLog2] and tanh over [0, 2^kTanhRangeLog2], Q0.15"]
     lines += _array("kSigmoidTable", fx.SIGMOID_TABLE) + [""] + _array("kTanhTable", fx.TANH_TABLE)
     lines += ["", "}  // namespace tc", ""]

@@ -15,8 +15,9 @@ import numpy as np
 import host
 from host import motion as M
 from host.plant import Plant, PlantSamples
+from host.region import from_commands as region_from_commands
 from host.recording import CABLE_FIELDS, FORMAT, RecordingError, RecordingWriter, open_recording, prepare_directory, seal_journal
-from host.surface import BandError, TensionBand, TensionSurface, xyc_to_cables
+from host.surface import BandError, TensionBand, TensionSurface, cables_to_xyc, xyc_to_cables
 
 SEGMENT_SECONDS = 20.0  # paper: new motion parameters every 20 s
 CHUNK_SECONDS = 0.25  # commands are sent and tensions checked in blocks of this much robot time
@@ -24,6 +25,30 @@ EXPLORE_SPEED = 5.0  # mm/s in (x, y, c) while exploring
 EXPLORE_SETTLE = 0.5  # s to hold before reading tensions
 STOP_IF_OUTSIDE = 0.5  # stop (loudly) if more than this fraction of the last 10 s was outside the band
 SLOPE_GUESS = 1.2  # N of least-loaded tension per mm of c: first guess, refined by the explorer's secant steps
+RECIPES = ("coverage", "paper")
+
+
+@dataclass(frozen=True)
+class CoverageMix:
+    """How the coverage recipe fills cable space around the paper's surface c = f(x, y), and how often it rests
+    and restarts. Probabilities are per 20 s segment; amplitudes scale with the explored region, so a stiffer or
+    smaller robot gets proportionally smaller excursions, and the tension band's back-off trims what is too far."""
+
+    surface: float = 0.45  # the paper's motion styles in (x, y), with the cable-space offset moving as well
+    excursion: float = 0.25  # (x, y) held; one, two or all cables move on their own: what the deadband law does
+    rest: float = 0.15  # everything held for rest_seconds
+    power_on: float = 0.15  # back home, the robot switched off and on (a new run: the LSTM starts from zero)
+    rest_seconds: tuple[float, float] = (10.0, 60.0)
+    power_on_rest_seconds: tuple[float, float] = (5.0, 60.0)
+    offset_fraction: float = 0.5  # largest cable-space offset, as a fraction of the explored (x, y) radius
+    offset_speed: tuple[float, float] = (0.2, 10.0)  # mm/s, log-uniform per segment
+    offset_hold: tuple[float, float] = (0.0, 6.0)  # s held at each offset target
+    home_speed: float = EXPLORE_SPEED  # mm/s back to home before a power cycle
+
+    def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
+        names = ("surface", "excursion", "rest", "power_on")
+        p = np.array([self.surface, self.excursion, self.rest, self.power_on], float)
+        return names, p / p.sum()
 
 
 class CollectionError(Exception):
@@ -124,15 +149,30 @@ class CollectStats:
 
 
 class Collector:
-    """Drives random targets and motion styles over the surface, with back-off, and writes a recording."""
+    """Drives random targets and motion styles over the surface, with back-off, and writes a recording.
+
+    recipe "paper": the paper's Sec. V-C, every command on the surface c = f(x, y) (a 2-D sheet of cable space).
+    recipe "coverage" (default): the same styles plus a cable-space offset that leaves the sheet (common take-up,
+    one cable, two cables), long rests, and power cycles that start a new run from home with the robot at rest,
+    as the firmware's LSTM does at every boot.
+    """
 
     def __init__(self, plant: Plant, surface: TensionSurface, band: TensionBand, writer: RecordingWriter,
-                 rng: np.random.Generator, run: int, t0: float, segment0: int):
+                 rng: np.random.Generator, run: int, t0: float, segment0: int, recipe: str = "coverage",
+                 mix: CoverageMix = CoverageMix(), on_new_run: Callable[[int, float, object], None] | None = None):
+        if recipe not in RECIPES:
+            raise ValueError(f"unknown collection recipe '{recipe}'; choose one of {', '.join(RECIPES)}")
         self.plant, self.surface, self.band, self.writer = plant, surface, band, writer
         self.rng, self.run_index, self.t0, self.segment = rng, run, t0, segment0
+        self.recipe, self.mix, self.on_new_run = recipe, mix, on_new_run
         self.home = np.asarray(plant.home_cables(), float)
         self.state = M.initial_state()
         self.dc = 0.0  # back-off correction of c, mm
+        self.offset = np.zeros(3)  # coverage: cable-space offset from the surface, mm
+        self.offset_target = np.zeros(3)
+        self.offset_speed = 1.0
+        self.offset_hold = 0.0
+        self.last_command = self.home.copy()
         self.stats = CollectStats()
         self.recent_outside: list[float] = []
         self.travel = None
@@ -142,6 +182,7 @@ class Collector:
         self.chunk = max(1, int(round(CHUNK_SECONDS * plant.rate_hz)))
         self._last_event_t = -math.inf
 
+    # ----------------------------------------------------------------- tension checks
     def _back_off(self, tension: np.ndarray, t_end: float) -> None:
         over = tension.max() - (self.band.high - self.band.margin)
         under = (self.band.low + self.band.margin) - tension.min()
@@ -152,6 +193,9 @@ class Collector:
             correction += under
         self.dc = 0.98 * self.dc + 0.3 * correction / SLOPE_GUESS  # decays over ~10 s of chunks
         self.dc = float(np.clip(self.dc, -6.0, 6.0))
+        if (over > 0 or under > 0) and self.recipe == "coverage":
+            self.offset_target = 0.5 * self.offset  # the offset went too far: back toward the surface
+            self.offset_hold = 0.0
         outside = (tension > self.band.high) | (tension < self.band.low)
         if outside.any():
             worst_hi = float(tension.max() - self.band.high)
@@ -166,11 +210,135 @@ class Collector:
                 self._last_event_t = t_end
                 self.stats.events += 1
 
-    def _segment(self, ticks: int, progress: Callable[[float], None] | None) -> None:
+    # ----------------------------------------------------------------- the cable-space offset (coverage)
+    def _new_offset_target(self) -> None:
+        """Common take-up, one cable, two cables, or all three at random: the directions the controller moves in."""
+        amplitude = self.mix.offset_fraction * self.surface.region_radius
+        kind = self.rng.integers(4)
+        target = np.zeros(3)
+        if kind == 0:
+            target[:] = self.rng.uniform(-amplitude, amplitude)
+        elif kind == 1:
+            target[self.rng.integers(3)] = self.rng.uniform(-amplitude, amplitude)
+        elif kind == 2:
+            pair = self.rng.choice(3, 2, replace=False)
+            target[pair] = self.rng.uniform(-amplitude, amplitude, 2)
+        else:
+            target = self.rng.uniform(-amplitude, amplitude, 3)
+        self.offset_target = target
+        self.offset_hold = float(self.rng.uniform(*self.mix.offset_hold))
+
+    def _advance_offset(self, n: int, dt: float) -> np.ndarray:
+        """(n, 3) offsets for the next n ticks: straight toward the target at offset_speed, then a hold."""
+        out = np.empty((n, 3))
+        k = 0
+        while k < n:
+            gap = self.offset_target - self.offset
+            dist = float(np.linalg.norm(gap))
+            if dist < 1e-9:
+                if self.offset_hold > 0:
+                    m = min(n - k, max(1, int(math.ceil(self.offset_hold / dt))))
+                    out[k:k + m] = self.offset
+                    self.offset_hold -= m * dt
+                    k += m
+                    continue
+                self._new_offset_target()
+                continue
+            m = min(n - k, max(1, int(math.ceil(dist / (self.offset_speed * dt)))))
+            travelled = np.minimum(np.arange(1, m + 1) * self.offset_speed * dt, dist)
+            out[k:k + m] = self.offset + gap[None, :] / dist * travelled[:, None]
+            self.offset = out[k + m - 1].copy()
+            if travelled[-1] >= dist:
+                self.offset = self.offset_target.copy()
+            k += m
+        return out
+
+    # ----------------------------------------------------------------- segments
+    def _send(self, cmd: np.ndarray, sleeping: np.ndarray) -> PlantSamples:
+        if self.travel is not None:
+            cmd = np.clip(cmd, 0.0, self.travel)
+        s = self.plant.step(cmd)
+        for event in getattr(self.plant, "take_events", list)():  # a plant that lost and regained its link
+            self.writer.log_event({"run": self.run_index, **event, "t_lost": self.t0 + event["t_lost"],
+                                   "t_resumed": self.t0 + event["t_resumed"], "t": self.t0 + event["t_resumed"]})
+            self.stats.events += 1
+        outside = np.any((s.tension > self.band.high) | (s.tension < self.band.low), axis=1)
+        self._record(s, cables_to_xyc(cmd - self.home), sleeping, outside)
+        self._back_off(s.tension, self.t0 + s.time[-1])
+        self._watchdog(outside)
+        self.last_command = np.asarray(cmd[-1], float).copy()
+        return s
+
+    def _hold(self, ticks: int, cmd: np.ndarray, progress) -> int:
+        """Stand still; a rest that drifts out of the band ends early (returns the ticks it took), as motion backs off."""
+        done = 0
+        while done < ticks:
+            n = min(self.chunk, ticks - done)
+            s = self._send(np.tile(cmd, (n, 1)), np.ones(n, np.bool_))
+            done += n
+            if progress:
+                progress(n / self.plant.rate_hz)
+            if np.any((s.tension > self.band.high) | (s.tension < self.band.low)):
+                break
+        return done
+
+    def _cycle_plant(self) -> None:
+        """Switch the robot off and on where the plant can; the recording's clock runs on while the plant's restarts."""
+        before = self.plant.time
+        if self.plant.power_cycle(int(self.rng.integers(2 ** 31 - 1))):
+            self.t0 += before - self.plant.time
+
+    def _power_on(self, ticks: int, progress) -> int:
+        """Home at a moderate speed, switch the robot off and on (a new run), then rest at home."""
+        rate = self.plant.rate_hz
+        distance = float(np.max(np.abs(self.home - self.last_command)))
+        ramp = min(ticks // 2, max(1, int(math.ceil(distance / self.mix.home_speed * rate))))
+        path = self.last_command + (self.home - self.last_command) * (np.arange(1, ramp + 1) / ramp)[:, None]
+        for k in range(0, ramp, self.chunk):
+            part = path[k:k + self.chunk]
+            self._send(part, np.zeros(len(part), np.bool_))
+            if progress:
+                progress(len(part) / rate)
+        self._cycle_plant()
+        self.run_index += 1
+        if self.on_new_run:
+            self.on_new_run(self.run_index, self.t0 + self.plant.time, self.plant)
+        # start the motion again from home: (x, y) at the centre, the offset cancelling the surface's c
+        self.state = M.initial_state()
+        self.state[M.S_HEADING] = self.rng.uniform(0, 2 * np.pi)
+        self.offset = -xyc_to_cables(np.array([[0.0, 0.0, float(self.surface.c_at([[0.0, 0.0]])[0]) + self.dc]]))[0]
+        self.offset_target = np.zeros(3)
+        self.offset_hold = 0.0
+        self.last_command = self.home.copy()
+        return ramp + self._hold(ticks - ramp, self.home, progress)
+
+    def _segment(self, ticks: int, progress: Callable[[float], None] | None, limit: int) -> int:
+        """One segment of `ticks`; returns the ticks it took (a rest or a power cycle draws its own length, at most
+        `limit`, what is left of the recording)."""
+        kind = "surface"
+        rate = self.plant.rate_hz
+        if self.recipe == "coverage":
+            names, p = self.mix.kinds()
+            kind = names[int(self.rng.choice(len(names), p=p))]
+            if kind == "rest":
+                ticks = min(limit, int(round(self.rng.uniform(*self.mix.rest_seconds) * rate)))
+            elif kind == "power_on":
+                ticks = min(limit, int(round(self.rng.uniform(*self.mix.power_on_rest_seconds) * rate)) + int(3 * rate))
+            self.offset_speed = math.exp(self.rng.uniform(*np.log(self.mix.offset_speed)))
         style = M.draw_style(self.rng, self.surface.region_radius)
         t_start = self.t0 + self.plant.time
-        self.writer.log_segment({"segment": self.segment, "run": self.run_index, "t_start": t_start,
+        self.writer.log_segment({"segment": self.segment, "run": self.run_index, "t_start": t_start, "kind": kind,
                                  **style.as_dict()})
+        if kind == "rest":
+            ticks = self._hold(ticks, self.last_command, progress)
+        elif kind == "power_on":
+            ticks = self._power_on(ticks, progress)
+        else:
+            self._move(ticks, style, xy_moves=kind == "surface", progress=progress)
+        self.segment += 1
+        return ticks
+
+    def _move(self, ticks: int, style: M.MotionStyle, xy_moves: bool, progress) -> None:
         dt = 1.0 / self.plant.rate_hz
         done = 0
         xy = np.empty((self.chunk, 2))
@@ -178,26 +346,20 @@ class Collector:
         while done < ticks:
             n = min(self.chunk, ticks - done)
             uniforms = self.rng.random((n, 4))
-            M.advance(self.state, style.velocity, style.jerkiness, style.sleepiness, dt, uniforms,
-                      self.surface.radius_bins, xy[:n], sleeping[:n])
+            if xy_moves:
+                M.advance(self.state, style.velocity, style.jerkiness, style.sleepiness, dt, uniforms,
+                          self.surface.radius_bins, xy[:n], sleeping[:n])
+            else:
+                xy[:n] = self.state[[M.S_X, M.S_Y]]
+                sleeping[:n] = False
             c = self.surface.c_at(xy[:n]) + self.dc
-            xyc = np.column_stack([xy[:n], c])
-            cmd = self.home + xyc_to_cables(xyc)
-            if self.travel is not None:
-                cmd = np.clip(cmd, 0.0, self.travel)
-            s = self.plant.step(cmd)
-            for event in getattr(self.plant, "take_events", list)():  # a plant that lost and regained its link
-                self.writer.log_event({"run": self.run_index, **event, "t_lost": self.t0 + event["t_lost"],
-                                       "t_resumed": self.t0 + event["t_resumed"], "t": self.t0 + event["t_resumed"]})
-                self.stats.events += 1
-            outside = np.any((s.tension > self.band.high) | (s.tension < self.band.low), axis=1)
-            self._record(s, xyc, sleeping[:n], outside)
-            self._back_off(s.tension, self.t0 + s.time[-1])
-            self._watchdog(outside)
+            cmd = self.home + xyc_to_cables(np.column_stack([xy[:n], c]))
+            if self.recipe == "coverage":
+                cmd = cmd + self._advance_offset(n, dt)
+            self._send(cmd, sleeping[:n])
             done += n
             if progress:
                 progress(n / self.plant.rate_hz)
-        self.segment += 1
 
     def _record(self, s: PlantSamples, xyc: np.ndarray, sleeping: np.ndarray, outside: np.ndarray) -> None:
         n = len(s)
@@ -227,11 +389,22 @@ class Collector:
         per_segment = int(round(SEGMENT_SECONDS * self.plant.rate_hz))
         total = int(round(seconds * self.plant.rate_hz))
         done = 0
+        if self.recipe == "coverage" and total > 0:  # a recording starts as the robot is switched on
+            done += self._first_power_on(min(total, int(round(self.rng.uniform(*self.mix.power_on_rest_seconds)
+                                                               * self.plant.rate_hz))), progress)
         while done < total:
-            n = min(per_segment, total - done)
-            self._segment(n, progress)
-            done += n
+            done += self._segment(min(per_segment, total - done), progress, limit=total - done)
         return self.stats
+
+    def _first_power_on(self, ticks: int, progress) -> int:
+        """The recording's first run starts from a switched-on robot at home, not from the end of exploration."""
+        self._cycle_plant()
+        self.writer.log_segment({"segment": self.segment, "run": self.run_index, "t_start": self.t0 + self.plant.time,
+                                 "kind": "power_on"})
+        self.offset = -xyc_to_cables(np.array([[0.0, 0.0, float(self.surface.c_at([[0.0, 0.0]])[0])]]))[0]
+        ticks = self._hold(ticks, self.home, progress)
+        self.segment += 1
+        return ticks
 
 
 # --------------------------------------------------------------------------- the whole job
@@ -247,10 +420,12 @@ class CollectResult:
 
 def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: float, band: TensionBand, seed: int = 0,
             resume: bool = False, overwrite: bool = False, progress: bool = True,
-            part_seconds: float = 600.0, explore_step: float = 1.5) -> CollectResult:
+            part_seconds: float = 600.0, explore_step: float = 1.5, recipe: str = "coverage") -> CollectResult:
     """Record `seconds` of robot data in total into `out` (continuing it with resume).
 
-    plant_factory(seed, run) gives the robot for one run; runs are the continuous stretches of a recording.
+    plant_factory(seed, run) gives the robot for one run; runs are the continuous stretches of a recording (a resume,
+    or with the coverage recipe a power cycle). At the end the recording's metadata gets the region of cable space
+    its commands covered (host.region), which training carries into the model and the weight blob.
     """
     from tqdm import tqdm
 
@@ -266,6 +441,7 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
             raise RecordingError(f"the recording was made with band [{stored_band.low:g}, {stored_band.high:g}] N; "
                                  "resume it with the same band")
         seed = int(meta["seed"])
+        recipe = meta.get("recipe", "paper")
         t = rec.columns("t")["t"]
         already = float(t[-1]) if len(t) else 0.0
         run = len(meta["runs"])
@@ -290,7 +466,7 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
             meta = {"format": FORMAT, "software_version": software_version(),
                     "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                     "seed": seed, "rate_hz": plant.rate_hz, "band": [band.low, band.high],
-                    "segment_seconds": SEGMENT_SECONDS, "plant": info, "surface": surface.to_dict(),
+                    "segment_seconds": SEGMENT_SECONDS, "recipe": recipe, "plant": info, "surface": surface.to_dict(),
                     "explore_seconds": plant.time, "columns": "see host.recording.SCHEMA", "runs": []}
             # the recording's clock starts after exploration
             t0 = -plant.time
@@ -301,7 +477,14 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
         writer.write_meta(meta)
         if resume:
             writer.log_event({"t": already, "run": run, "kind": "resume"})
-        collector = Collector(plant, surface, band, writer, rng, run, t0, segment0)
+        def new_run(index: int, t_start: float, cycled: Plant) -> None:
+            meta["runs"].append({"run": index, "t_start": t_start, "started": _dt.datetime.now(_dt.timezone.utc)
+                                 .isoformat(timespec="seconds"), "power_cycle": True,
+                                 "plant_seed": cycled.describe().get("seed")})
+            writer.write_meta(meta)
+
+        collector = Collector(plant, surface, band, writer, rng, run, t0, segment0, recipe=recipe,
+                              on_new_run=new_run)
         stats = collector.run(remaining, progress=bar.update)
     finally:
         writer.close()
@@ -309,4 +492,8 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
         plant.close()
     rec = open_recording(out)
     rows = rec.table().num_rows
+    if rows:
+        meta = dict(rec.meta)
+        meta["region"] = region_from_commands(rec.cable_array("command"))
+        RecordingWriter.write_meta_to(out, meta)
     return CollectResult(out, rows / plant.rate_hz, rows, stats, time.perf_counter() - start_wall, explored)

@@ -59,3 +59,42 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = 5.0, max_speed_
         max_tension_mN=int(round(max_tension_N * 1000)), deadline_ticks=max(1, int(round(deadline_s * rate_hz))),
         telemetry_divider=telemetry_divider, boot_mode=int(MODES[boot_mode]), save=int(save),
         overrun_limit=overrun_limit, slack_mN=int(round(slack_N * 1000)))
+
+
+def board_region(hello: pm.HelloReply) -> dict | None:
+    """The running model's training region as the board reports it (hello_reply); None when it is unbounded or the
+    board runs no model."""
+    if hello.hidden == 0:
+        return None
+    return wb.region_from_bounds(hello.region_lo_nm, hello.region_hi_nm)
+
+
+def fault_names(faults: int) -> str:
+    """The set fault and report bits by name ("slack,region"), "-" when none."""
+    names = [f.name.lower() for f in pm.Fault if faults & f]
+    return ",".join(names) or "-"
+
+
+def outside_region(hello: pm.HelloReply, pose_mm, what: str) -> str | None:
+    """One line when a pose (mm) lies outside the running model's training region (from hello_reply), else None."""
+    from host.region import describe_outside
+
+    return describe_outside(board_region(hello), np.asarray(pose_mm, float), what)
+
+
+def region_warning(link: Link, home_mm=None, compliant: bool = True) -> str | None:
+    """One line when the pose compliant mode would start from lies outside the running model's training region.
+
+    compliant: the pose is the board's current command (where compliant mode takes its setpoint), from the next
+    telemetry; without telemetry, or when not entering compliant mode, the home pose just set (home_mm). The
+    firmware's guard would hold the controller there; the warning says so before it runs.
+    """
+    if board_region(link.hello) is None:
+        return None
+    if compliant:
+        try:
+            pose = np.asarray(link.wait_telemetry(2, timeout=1.0)[-1].command_nm, float) / 1e6
+            return outside_region(link.hello, pose, "the compliant setpoint")
+        except LinkError:  # the board sends no telemetry (telemetry_divider 0)
+            pass
+    return None if home_mm is None else outside_region(link.hello, home_mm, "the home pose")

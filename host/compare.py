@@ -53,7 +53,8 @@ def run_compare(data: Dataset, workdir: Path, epochs_scale: float = 1.0, only: l
         if only and not any(o.lower() in label.lower() for o in only):
             continue
         cfg = TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=max(1, round(row.epochs * epochs_scale)),
-                          batch=COMPARE_BATCH, seed=seed, threads=threads, ema=0.0)  # Table I was measured without EMA
+                          batch=COMPARE_BATCH, seed=seed, threads=threads, ema=0.0,
+                          state_noise=0.0)  # Table I was measured without EMA or state noise
         started = time.perf_counter()
         file = train(cfg, data, workdir / f"{row.arch}-{row.hidden}-{row.seq}", progress=progress)
         v = file["validation"]

@@ -1,8 +1,11 @@
-"""The paper's compliance experiments, run through the firmware (SITL) against the simulator: impulse, insertion.
+"""The paper's compliance experiments, run through the firmware (SITL) against the simulator: impulse, insertion,
+tip calibration.
 
-Each experiment starts the native firmware in software-in-the-loop, sets its parameters over the serial protocol,
-runs the same scripted disturbance with the compliant controller and with the controller off (hold) as the
-baseline, and writes a PNG and a JSON of metrics beside the paper's numbers.
+Each run starts the native firmware in software-in-the-loop (power-on), sets its parameters over the serial
+protocol, switches the mode and starts the scripted disturbance at once: no settling time, so whatever the model
+does at start-up is part of the result, as on a robot. Impulse and insertion run with the compliant controller and
+with the controller off (hold) as the baseline. `run` repeats an experiment over seeds and reports the mean and
+spread of every headline figure, writing a PNG and a JSON beside the paper's numbers.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ PAPER = {
                   "insertions": 10, "seconds": 90, "stage_speed_mm_s": 29.0},
 }
 RUNS = (("compliant", "compliant"), ("controller off", "hold"))  # (label, firmware mode) of each experiment's runs
-SETTLE_S = 3.0  # compliant mode settles its offsets (model bias at rest) before the first disturbance
+TOUCH_N = 0.05  # contact force above which the tip counts as touching the block
 
 
 @dataclass
@@ -118,13 +121,15 @@ class Insertions(Scripted):
 
 
 def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = 5.0,
-         obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0)) -> dict:
-    """Run one scripted disturbance through paced SITL; returns per-tick arrays of ground truth and telemetry.
+         obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0), config=None) -> dict:
+    """Run one scripted disturbance through paced SITL from power-on; returns per-tick arrays of ground truth and
+    telemetry.
 
-    mode: "compliant"; "hold", the baseline (settled in compliant mode like the compliant run, then the cables
-    frozen); or "idle" at the home pose plus home_offset_mm (controller off, F_ext still computed).
-    blob: weights to upload over the protocol first (default: the firmware's compiled-in ones)."""
-    with Sitl(program, rate_hz=rate_hz, seed=seed, scenario=scenario, paced=True) as sitl:
+    mode: "compliant"; "hold", the baseline (the cables frozen at the power-on pose); or "idle" at the home pose
+    plus home_offset_mm (controller off, F_ext still computed). The scenario starts in the tick after the mode is
+    set. blob: weights to upload over the protocol first (default: the firmware's compiled-in ones).
+    config: the robot (default: the default robot)."""
+    with Sitl(program, rate_hz=rate_hz, seed=seed, config=config, scenario=scenario, paced=True) as sitl:
         scenario.robot = sitl.robot
         if obstacles:
             sitl.robot.set_obstacles(list(obstacles))
@@ -135,10 +140,7 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
                 upload_weights(link, blob)
             home = sitl.robot.home_cables() + np.asarray(home_offset_mm)
             link.request(params_message(rate_hz, home, beta_mm_s_N=beta))
-            set_mode(link, "idle" if mode == "idle" else "compliant")
-            sitl.advance(int(SETTLE_S * rate_hz))
-            if mode == "hold":
-                set_mode(link, "hold")
+            set_mode(link, mode)
             scenario.start = sitl.tick
             sitl.advance(int(scenario.duration * rate_hz) + 1)
             telemetry = link.telemetry_through(sitl.tick)
@@ -164,148 +166,98 @@ def _default_blob() -> bytes:
     return (Path(__file__).resolve().parent.parent / "firmware" / "weights" / "weights.bin").read_bytes()
 
 
-def _impulse_curves(run: dict, scenario: BlockPushes, window_s: float = 2.0) -> np.ndarray:
-    """Contact force after each impulse's onset: the first tick a cable's F_ext leaves the deadband (the paper's
-    alignment), or first contact if F_ext never does."""
+def _touched_pushes(run: dict, scenario: BlockPushes) -> list[int]:
+    """Onset tick of each push that touched the block: the first tick a cable's F_ext leaves the deadband while in
+    contact (the paper's alignment), or first contact if F_ext never does. Pushes that never touch are left out."""
     rate = scenario.rate_hz
-    n = int(window_s * rate)
-    curves = []
+    onsets = []
     for k in range(len(scenario.depths)):
         a = int(round(k * scenario.period * rate))
         b = int(round((k * scenario.period + scenario.push_s + scenario.hold_s) * rate))
         seg = slice(a, b)
-        over = np.where(np.any(np.abs(run["f_ext_N"][seg]) > run["lambda_N"], axis=1)
-                        & (run["contact_N"][seg] > 0.05))[0]
-        touch = np.where(run["contact_N"][seg] > 0.05)[0]
-        onset = a + (over[0] if len(over) else (touch[0] if len(touch) else 0))
+        touching = run["contact_N"][seg] > TOUCH_N
+        over = np.flatnonzero(np.any(np.abs(run["f_ext_N"][seg]) > run["lambda_N"], axis=1) & touching)
+        touch = np.flatnonzero(touching)
+        if len(touch):
+            onsets.append(a + int(over[0] if len(over) else touch[0]))
+    return onsets
+
+
+def _impulse_figures(run: dict, scenario: BlockPushes, window_s: float = 2.0) -> dict:
+    """Mean contact force after the onsets of the pushes that touched, and its figures (None without contact)."""
+    rate = scenario.rate_hz
+    n = int(window_s * rate)
+    t = np.arange(n) / rate
+    curves = []
+    for onset in _touched_pushes(run, scenario):
         c = run["contact_N"][onset:onset + n]
         curves.append(np.pad(c, (0, n - len(c))))
-    return np.array(curves)
+    figures = {"pushes": len(scenario.depths), "pushes_touched": len(curves), "touched": bool(curves)}
+    names = ("peak_N", "peak_at_s", "force_at_0.2s_N", "force_at_1s_N", "force_at_2s_N", "fraction_left_at_0.2s",
+             "seconds_to_half")
+    if not curves:
+        return {**figures, **dict.fromkeys(names), "t_s": t.tolist(), "mean_tip_force_N": None, "curves": []}
+    mean = np.mean(curves, axis=0)
+    peak_i = int(np.argmax(mean))
+    peak = float(mean[peak_i])
+
+    def at(s: float) -> float:
+        return float(np.interp(s, t, mean))
+
+    half = np.flatnonzero(mean[peak_i:] <= 0.5 * peak)
+    return {**figures, "peak_N": peak, "peak_at_s": float(t[peak_i]), "force_at_0.2s_N": at(0.2),
+            "force_at_1s_N": at(1.0), "force_at_2s_N": at(t[-1]),
+            "fraction_left_at_0.2s": at(0.2) / peak if peak > 0 else None,
+            "seconds_to_half": float(t[peak_i + half[0]] - t[peak_i]) if len(half) else None,
+            "t_s": t.tolist(), "mean_tip_force_N": mean.tolist(), "curves": np.array(curves).tolist()}
 
 
-def impulse(out: Path, rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20,
-            blob: bytes | None = None) -> dict:
-    cfg = load_config()
+def impulse(rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20, blob: bytes | None = None,
+            config=None, depth_range_mm=(2.0, 10.0)) -> dict:
+    """One seed: `impulses` block pushes of depth_range_mm past first contact (a negative depth stops short of the
+    tip), with the controller and with it off."""
+    cfg = config or load_config()
     from host.sim import SimulatedRobot
 
     probe = SimulatedRobot(cfg, seed=seed, control_rate_hz=rate_hz)
     tip = probe.step(np.tile(probe.home_cables(), (int(rate_hz), 1))).tip[-1]
-    depths = np.random.default_rng(seed).permutation(np.linspace(2.0, 10.0, impulses))  # varying intensity
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    results = {}
+    depths = np.random.default_rng(seed).permutation(np.linspace(*depth_range_mm, impulses))  # varying intensity
+    runs = {}
     for name, mode in RUNS:
         sc = BlockPushes(depths, tip, rate_hz)
-        run = _run(sc, rate_hz, mode, program, seed, blob=blob)
-        curves = _impulse_curves(run, sc)
-        mean = curves.mean(0)
-        t = np.arange(len(mean)) / rate_hz
-        peak_i = int(np.argmax(mean))
-        at = lambda s: float(np.interp(s, t, mean))  # noqa: E731
-        half = np.where(mean[peak_i:] <= 0.5 * mean[peak_i])[0]
-        results[name] = {"t_s": t.tolist(), "mean_tip_force_N": mean.tolist(), "peak_N": float(mean[peak_i]),
-                         "peak_at_s": float(t[peak_i]), "force_at_0.2s_N": at(0.2), "force_at_1s_N": at(1.0),
-                         "force_at_2s_N": at(t[-1]), "fraction_left_at_0.2s": at(0.2) / float(mean[peak_i]),
-                         "seconds_to_half": float(t[peak_i + half[0]] - t[peak_i]) if len(half) else None,
-                         "curves": curves.tolist()}
-    metrics = {"experiment": "impulse", "rate_hz": rate_hz, "impulses": impulses,
-               "depths_mm": [float(d) for d in depths], "paper": PAPER["impulse"],
-               **{f"compliant_{m}": results["compliant"][m] for m in ("peak_N", "force_at_0.2s_N", "force_at_1s_N",
-                                                                      "fraction_left_at_0.2s", "seconds_to_half")},
-               "controller_off_force_at_1s_N": results["controller off"]["force_at_1s_N"],
-               "controller_off_fraction_left_at_0.2s": results["controller off"]["fraction_left_at_0.2s"],
-               "runs": {k: {m: v for m, v in r.items() if m != "curves"} for k, r in results.items()}}
-    _plot_impulse(results, out, rate_hz)
-    _write(out, metrics)
-    return metrics
+        runs[name] = _impulse_figures(_run(sc, rate_hz, mode, program, seed, blob=blob, config=cfg), sc)
+    return {"experiment": "impulse", "seed": seed, "rate_hz": rate_hz, "impulses": impulses,
+            "depths_mm": [float(d) for d in depths], "runs": runs}
 
 
-def insertion(out: Path, rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10,
-              blob: bytes | None = None) -> dict:
-    cfg = load_config()
+INSERTION_THRESHOLDS_N = (4, 5, 6, 7, 8, 10, 15)
+TOUCHING_TUBE_N = 0.5  # contact force above which the robot counts as touching the tube
+
+
+def insertion(rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10, blob: bytes | None = None,
+              config=None) -> dict:
+    """One seed: `cycles` insertions into the curved tube, with the controller and with it off."""
+    cfg = config or load_config()
     tube = Tube.from_config(cfg)
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    results = {}
+    runs = {}
     for name, mode in RUNS:
         sc = Insertions(rate_hz, cycles=cycles)
-        run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob)
+        run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob, config=cfg)
         f = run["contact_N"]
         t = run["t"]
         dt = 1.0 / rate_hz
         per = []
         for k in range(sc.cycles):
             window = (t >= k * sc.cycle_s) & (t < k * sc.cycle_s + 2 * sc.move_s + sc.hold_s)
-            per.append({str(th): float((f[window] > th).sum() * dt) for th in (4, 5, 6, 7, 8, 10, 15)})
-        above = {th: float(np.mean([p[th] for p in per])) for th in per[0]}
-        touching = f > 0.5
-        results[name] = {"seconds_above_N": above, "max_contact_N": float(f.max()),
-                         "mean_contact_while_touching_N": float(f[touching].mean()) if touching.any() else 0.0,
-                         "p90_contact_while_touching_N": float(np.percentile(f[touching], 90)) if touching.any() else 0.0,
-                         "t_s": t.tolist(), "contact_N": f.tolist()}
-    c = results["compliant"]
-    metrics = {"experiment": "insertion", "rate_hz": rate_hz, "paper": PAPER["insertion"],
-               "seconds_above_N": c["seconds_above_N"], "max_contact_N": c["max_contact_N"],
-               "mean_contact_while_touching_N": c["mean_contact_while_touching_N"],
-               "p90_contact_while_touching_N": c["p90_contact_while_touching_N"],
-               "controller_off": {k: v for k, v in results["controller off"].items() if k not in ("t_s", "contact_N")}}
-    _plot_insertion(results, out)
-    _write(out, metrics)
-    return metrics
-
-
-def _write(out: Path, metrics: dict) -> None:
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(metrics, indent=1) + "\n")
-
-
-def _plot_impulse(results: dict, out: Path, rate_hz: int) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
-    for name, color in (("compliant", "tab:blue"), ("controller off", "tab:gray")):
-        r = results[name]
-        t = np.asarray(r["t_s"])
-        for c in r["curves"]:
-            ax.plot(t, c, color=color, lw=0.4, alpha=0.25)
-        ax.plot(t, r["mean_tip_force_N"], color=color, lw=2, label=f"{name}: mean of {len(r['curves'])}")
-    ax.axvline(0.2, color="k", ls=":", lw=1)
-    ax.text(0.21, ax.get_ylim()[1] * 0.92, "0.2 s", fontsize=8)
-    ax.set_xlabel("time after onset [s]")
-    ax.set_ylabel("tip force on the block [N]")
-    ax.set_title(f"Impulse response through the firmware (SITL, {rate_hz} Hz control), cf. paper Fig. 9", fontsize=9)
-    ax.legend(fontsize=8)
-    fig.savefig(Path(out).with_suffix(".png"), dpi=110)
-    plt.close(fig)
-
-
-def _plot_insertion(results: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax, bx) = plt.subplots(2, 1, figsize=(8, 6), constrained_layout=True)
-    for name, color in (("compliant", "tab:blue"), ("controller off", "tab:gray")):
-        r = results[name]
-        ax.plot(r["t_s"], r["contact_N"], color=color, lw=0.7, label=name)
-        th = sorted(r["seconds_above_N"], key=float)
-        bx.plot([float(x) for x in th], [r["seconds_above_N"][x] for x in th], "o-", color=color, label=name)
-    paper = PAPER["insertion"]["seconds_above_N"]
-    bx.plot([float(x) for x in paper], list(paper.values()), "s--", color="tab:red", label="paper")
-    ax.axhspan(5, 7, color="tab:red", alpha=0.1, label="paper: 5-7 N")
-    ax.set_ylabel("contact force [N]")
-    ax.set_xlabel("time [s]")
-    ax.legend(fontsize=8)
-    bx.set_xlabel("threshold [N]")
-    bx.set_ylabel("time above, per insertion [s]")
-    bx.set_yscale("symlog", linthresh=0.01)
-    bx.legend(fontsize=8)
-    ax.set_title("10 insertions into the curved tube through the firmware (SITL), cf. paper Fig. 11-12", fontsize=9)
-    fig.savefig(Path(out).with_suffix(".png"), dpi=110)
-    plt.close(fig)
+            per.append({str(th): float((f[window] > th).sum() * dt) for th in INSERTION_THRESHOLDS_N})
+        touching = f > TOUCHING_TUBE_N
+        runs[name] = {"touched": bool(touching.any()), "seconds_touching": float(touching.sum() * dt),
+                      "seconds_above_N": {th: float(np.mean([p[th] for p in per])) for th in per[0]},
+                      "max_contact_N": float(f.max()),
+                      "mean_contact_while_touching_N": float(f[touching].mean()) if touching.any() else None,
+                      "p90_contact_while_touching_N": float(np.percentile(f[touching], 90)) if touching.any() else None,
+                      "t_s": t.tolist(), "contact_N": f.tolist()}
+    return {"experiment": "insertion", "seed": seed, "rate_hz": rate_hz, "cycles": cycles, "runs": runs}
 
 
 COIN_N = 0.009 * 9.81  # a 9 g dollar coin
@@ -337,20 +289,23 @@ class CoinLoads(Scripted):
         return None, (None if t is None else self.force(t))
 
 
-def tip_calibration(out: Path, rate_hz: int = 100, program=None, seed: int = 0, poses: int = 4,
-                    directions: int = 6, blob: bytes | None = None) -> dict:
-    """Paper Sec. IV-C: known tip loads at several poses; fit alpha in F_tip = alpha/2 M T_ext (eq. 10).
 
-    The controller is off (idle at each pose); T_ext is the firmware's F_ext averaged over the last second of each
-    load, minus its average over the unloaded second before (the model's slow bias at rest is not the load's).
+
+def tip_calibration(rate_hz: int = 100, program=None, seed: int = 0, poses: int = 4, directions: int = 6,
+                    blob: bytes | None = None, config=None) -> dict:
+    """One seed of paper Sec. IV-C: known tip loads at several poses; fit alpha in F_tip = alpha/2 M T_ext (eq. 10).
+
+    The controller is off (idle at each pose, reached from power-on); T_ext is the firmware's F_ext averaged over
+    the last second of each load, minus its average over the unloaded second before (the model's slow bias at rest
+    is not the load's). The first unloaded second of each pose is the script's own lead-in.
     """
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    cfg = config or load_config()
     poses = dict(list({"straight": (0.0, 0.0, 0.0), "toward cable 1": (2.0, -1.0, -1.0),
                        "toward cable 2": (-1.0, 2.0, -1.0), "toward cable 3": (-1.0, -1.0, 2.0)}.items())[:poses])
     true_f, est_f, labels = [], [], []
     for pose_name, delta in poses.items():
         sc = CoinLoads(rate_hz, directions=directions)
-        run = _run(sc, rate_hz, "idle", program, seed, blob=blob, home_offset_mm=delta)
+        run = _run(sc, rate_hz, "idle", program, seed, blob=blob, home_offset_mm=delta, config=cfg)
         for k, (f, angle) in enumerate(sc.loads):
             t0 = k * sc.period
             on = (run["t"] >= t0 + sc.period - 1.0) & (run["t"] < t0 + sc.period)  # the last second of the load
@@ -361,50 +316,279 @@ def tip_calibration(out: Path, rate_hz: int = 100, program=None, seed: int = 0, 
             labels.append(pose_name)
     true_f, est_f = np.array(true_f), np.array(est_f)
     mag_true, mag_est = np.linalg.norm(true_f, axis=1), np.linalg.norm(est_f, axis=1)
-    alpha = float((mag_true * mag_est).sum() / (mag_est ** 2).sum())  # least squares through the origin
-    resid = mag_true - alpha * mag_est
-    r2 = float(1 - (resid ** 2).sum() / ((mag_true - mag_true.mean()) ** 2).sum())
+    fit = {"alpha": None, "one_over_alpha": None, "r2": None, "rms_error_N": None}
+    if (mag_est ** 2).sum() > 0:  # a model whose F_ext never moves gives nothing to fit
+        alpha = float((mag_true * mag_est).sum() / (mag_est ** 2).sum())  # least squares through the origin
+        resid = mag_true - alpha * mag_est
+        fit = {"alpha": alpha, "one_over_alpha": 1 / alpha if alpha else None,
+               "r2": float(1 - (resid ** 2).sum() / ((mag_true - mag_true.mean()) ** 2).sum()),
+               "rms_error_N": float(np.sqrt(np.mean(resid ** 2)))}
     # direction: the external tension points away from the load (a push toward a cable slackens it)
     cos = np.sum(true_f * -est_f, axis=1) / np.maximum(mag_true * mag_est, 1e-12)
-    metrics = {"experiment": "tip-calibration", "rate_hz": rate_hz, "paper_alpha": 1 / 3.04, "alpha": alpha,
-               "one_over_alpha": 1 / alpha, "r2": r2, "loads": len(true_f), "coin_N": COIN_N,
-               "median_direction_error_deg": float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1))))),
-               "poses": list(poses)}
-    _plot_calibration(mag_true, alpha * mag_est, labels, alpha, out)
-    _write(out, metrics)
-    return metrics
+    run = {**fit, "loads": len(true_f),
+           "median_direction_error_deg": float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1))))),
+           "applied_N": mag_true.tolist(), "estimated_N": mag_est.tolist(), "labels": labels}
+    return {"experiment": "tip-calibration", "seed": seed, "rate_hz": rate_hz, "coin_N": COIN_N,
+            "poses": list(poses), "directions": directions, "paper_alpha": 1 / 3.04, "runs": {"idle": run}}
 
 
-def _plot_calibration(true_n, est_n, labels, alpha, out):
+# ------------------------------------------------------------------ over seeds
+EXPERIMENTS = {"impulse": impulse, "insertion": insertion, "tip-calibration": tip_calibration}
+SERIES = ("t_s", "mean_tip_force_N", "curves", "contact_N", "applied_N", "estimated_N", "labels")  # per-tick/-load
+# the headline figures of each experiment: (path in a run's figures, table label, format)
+HEADLINES = {
+    "impulse": [("peak_N", "mean peak tip force [N]", ".2f"), ("peak_at_s", "peak at [s]", ".3f"),
+                ("fraction_left_at_0.2s", "fraction left at 0.2 s", ".3f"),
+                ("seconds_to_half", "time from peak to half [s]", ".3f"),
+                ("force_at_0.2s_N", "force at 0.2 s [N]", ".2f"), ("force_at_1s_N", "force at 1 s [N]", ".2f"),
+                ("pushes_touched", "pushes that touched", ".1f")],
+    "insertion": [("seconds_above_N/6", "time above 6 N per insertion [s]", ".2f"),
+                  ("seconds_above_N/7", "time above 7 N per insertion [s]", ".2f"),
+                  ("seconds_above_N/8", "time above 8 N per insertion [s]", ".2f"),
+                  ("max_contact_N", "max contact force [N]", ".1f"),
+                  ("p90_contact_while_touching_N", "90th percentile in contact [N]", ".1f"),
+                  ("seconds_touching", "time touching the tube [s]", ".1f")],
+    "tip-calibration": [("one_over_alpha", "1/alpha", ".2f"), ("r2", "R^2 of the fit", ".3f"),
+                        ("rms_error_N", "fit error, rms [N]", ".3f"),
+                        ("median_direction_error_deg", "median direction error [deg]", ".1f")],
+}
+
+
+def spread(values) -> dict:
+    """Mean, sample standard deviation, min and max of the values that exist (None: a seed without the figure)."""
+    present = [float(v) for v in values if v is not None]
+    stats = {"n": len(present), "values": [None if v is None else float(v) for v in values]}
+    if not present:
+        return {**stats, "mean": None, "std": None, "min": None, "max": None}
+    return {**stats, "mean": float(np.mean(present)), "std": float(np.std(present, ddof=1)) if len(present) > 1 else 0.0,
+            "min": min(present), "max": max(present)}
+
+
+def _figures_over_seeds(runs: list[dict]) -> dict:
+    """spread() of every numeric figure (nested dicts too) of one run label over seeds; series are left out."""
+    out = {}
+    for key, value in runs[0].items():
+        if key in SERIES or isinstance(value, (list, str)):
+            continue
+        if isinstance(value, dict):
+            out[key] = _figures_over_seeds([r[key] for r in runs])
+        elif isinstance(value, bool):
+            out[key] = sum(bool(r[key]) for r in runs)  # how many seeds
+        else:
+            out[key] = spread([r[key] for r in runs])
+    return out
+
+
+def _without_series(d):
+    if isinstance(d, dict):
+        return {k: _without_series(v) for k, v in d.items() if k not in SERIES}
+    return d
+
+
+def figure(stats: dict, path: str):
+    """The entry at a path ("seconds_above_N/6") of a figures dict."""
+    for part in path.split("/"):
+        stats = stats[part]
+    return stats
+
+
+def run(name: str, out: Path | None, seeds=range(5), rate_hz: int = 100, program=None, blob: bytes | None = None,
+        robot_config: str | None = None, weights: str | None = None, progress=None, **options) -> dict:
+    """Experiment `name` for every seed; per seed and over seeds, every run (compliant, controller off, or idle)
+    with the mean and spread of each figure. Writes out.json and out.png when out is given.
+
+    options go to the experiment (impulses, cycles, poses, directions, depth_range_mm)."""
+    cfg = load_config(robot_config)
+    if program is None:
+        from host.firmware import build
+
+        program = build("native")
+    per_seed = []
+    for seed in seeds:
+        per_seed.append(EXPERIMENTS[name](rate_hz=rate_hz, program=program, seed=seed, blob=blob, config=cfg,
+                                          **options))
+        if progress:
+            progress(per_seed[-1])
+    labels = list(per_seed[0]["runs"])
+    result = {"experiment": name, "rate_hz": rate_hz, "seeds": [m["seed"] for m in per_seed],
+              "robot_config": robot_config or "default", "weights": weights or "compiled-in",
+              "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()},
+              "paper": PAPER.get(name, {"alpha": 1 / 3.04}),
+              "figures": {label: _figures_over_seeds([m["runs"][label] for m in per_seed]) for label in labels},
+              "never_touched": {label: [m["seed"] for m in per_seed if m["runs"][label].get("touched") is False]
+                                for label in labels}}
+    if name == "impulse":  # the mean response over seeds (seeds without contact left out)
+        result["mean_over_seeds"] = {}
+        for label in labels:
+            curves = [m["runs"][label]["mean_tip_force_N"] for m in per_seed if m["runs"][label]["touched"]]
+            result["mean_over_seeds"][label] = {"t_s": per_seed[0]["runs"][label]["t_s"],
+                                                "mean_tip_force_N": np.mean(curves, 0).tolist() if curves else None}
+    result["per_seed"] = [_without_series(m) for m in per_seed]
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        PLOTS[name](per_seed, result, out)
+        out.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
-    for name in dict.fromkeys(labels):
-        sel = np.array(labels) == name
-        ax.plot(true_n[sel], est_n[sel], "o", ms=4, alpha=0.7, label=name)
-    top = max(true_n.max(), est_n.max()) * 1.1
-    ax.plot([0, top], [0, top], "k--", lw=1)
-    ax.set_xlabel("applied tip force [N] (9 g coins)")
-    ax.set_ylabel("tip force from external tensions, alpha/2 |M T| [N]")
-    ax.set_title(f"alpha = 1/{1 / alpha:.2f} (paper 1/3.04)", fontsize=9)
-    ax.legend(fontsize=8)
-    fig.savefig(Path(out).with_suffix(".png"), dpi=110)
+    return plt
+
+
+def _seeds_text(result: dict) -> str:
+    s = result["seeds"]
+    return f"seed {s[0]}" if len(s) == 1 else f"{len(s)} seeds"
+
+
+def _plot_impulse(per_seed: list[dict], result: dict, out: Path) -> None:
+    """Each seed's mean response thin, the mean over seeds thick."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    for name, color in (("compliant", "tab:blue"), ("controller off", "tab:gray")):
+        t = np.asarray(per_seed[0]["runs"][name]["t_s"])
+        for m in per_seed:
+            r = m["runs"][name]
+            if r["touched"]:
+                ax.plot(t, r["mean_tip_force_N"], color=color, lw=0.6, alpha=0.4)
+        mean = result["mean_over_seeds"][name]["mean_tip_force_N"]
+        if mean is not None:
+            ax.plot(t, mean, color=color, lw=2, label=f"{name}: mean over {_seeds_text(result)} "
+                                                      f"(thin: each seed's mean of its pushes)")
+    ax.axvline(0.2, color="k", ls=":", lw=1)
+    ax.text(0.21, ax.get_ylim()[1] * 0.92, "0.2 s", fontsize=8)
+    ax.set_xlabel("time after onset [s]")
+    ax.set_ylabel("tip force on the block [N]")
+    ax.set_title(f"Impulse response through the firmware from power-on (SITL, {result['rate_hz']} Hz control), "
+                 f"cf. paper Fig. 9", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    fig.savefig(out.with_suffix(".png"), dpi=110)
     plt.close(fig)
 
 
-def summary_line(m: dict) -> str:
-    """One line per experiment, ours beside the paper's."""
-    if m["experiment"] == "impulse":
-        return (f"impulse @ {m['rate_hz']} Hz: mean peak {m['compliant_peak_N']:.2f} N, {100 * m['compliant_fraction_left_at_0.2s']:.0f} % "
-                f"left at 0.2 s (controller off: {100 * m['controller_off_fraction_left_at_0.2s']:.0f} %); paper: reduced "
-                f"within 0.2 s")
-    if m["experiment"] == "insertion":
-        a = m["seconds_above_N"]
-        return (f"insertion @ {m['rate_hz']} Hz: time above 6/7/8 N {a['6']:.2f}/{a['7']:.2f}/{a['8']:.2f} s, max "
-                f"{m['max_contact_N']:.1f} N (controller off: max {m['controller_off']['max_contact_N']:.1f} N); paper: "
-                f"0.54/0.23/0.07 s, 5-7 N")
-    return (f"tip calibration @ {m['rate_hz']} Hz: alpha = 1/{m['one_over_alpha']:.2f} (R^2 {m['r2']:.2f}, direction error "
-            f"{m['median_direction_error_deg']:.0f} deg); paper: 1/3.04")
+def _plot_insertion(per_seed: list[dict], result: dict, out: Path) -> None:
+    """The first seed's contact force over time; every seed's time above each threshold."""
+    plt = _pyplot()
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(8, 6), constrained_layout=True)
+    for name, color in (("compliant", "tab:blue"), ("controller off", "tab:gray")):
+        first = per_seed[0]["runs"][name]
+        ax.plot(first["t_s"], first["contact_N"], color=color, lw=0.7, label=f"{name} (seed {per_seed[0]['seed']})")
+        th = sorted(first["seconds_above_N"], key=float)
+        x = [float(v) for v in th]
+        for m in per_seed:
+            bx.plot(x, [m["runs"][name]["seconds_above_N"][v] for v in th], "-", color=color, lw=0.6, alpha=0.4)
+        mean = [result["figures"][name]["seconds_above_N"][v]["mean"] for v in th]
+        bx.plot(x, mean, "o-", color=color, label=f"{name}: mean over {_seeds_text(result)}")
+    paper = PAPER["insertion"]["seconds_above_N"]
+    bx.plot([float(x) for x in paper], list(paper.values()), "s--", color="tab:red", label="paper")
+    ax.axhspan(5, 7, color="tab:red", alpha=0.1, label="paper: 5-7 N")
+    ax.set_ylabel("contact force [N]")
+    ax.set_xlabel("time [s]")
+    ax.legend(fontsize=8)
+    bx.set_xlabel("threshold [N]")
+    bx.set_ylabel("time above, per insertion [s]")
+    bx.set_yscale("symlog", linthresh=0.01)
+    bx.legend(fontsize=8)
+    ax.set_title(f"{per_seed[0]['cycles']} insertions into the curved tube through the firmware from power-on "
+                 f"(SITL), cf. paper Fig. 11-12", fontsize=9)
+    fig.savefig(out.with_suffix(".png"), dpi=110)
+    plt.close(fig)
+
+
+def _plot_calibration(per_seed: list[dict], result: dict, out: Path) -> None:
+    """Every seed's loads, applied against estimated with that seed's alpha, coloured by pose."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5), constrained_layout=True)
+    colors = {}
+    top = 0.0
+    for m in per_seed:
+        r = m["runs"]["idle"]
+        if r["alpha"] is None:
+            continue
+        true_n, est_n, labels = np.array(r["applied_N"]), r["alpha"] * np.array(r["estimated_N"]), np.array(r["labels"])
+        top = max(top, true_n.max(), est_n.max())
+        for pose in dict.fromkeys(labels):
+            sel = labels == pose
+            line, = ax.plot(true_n[sel], est_n[sel], "o", ms=3, alpha=0.5, color=colors.get(pose),
+                            label=None if pose in colors else pose)
+            colors.setdefault(pose, line.get_color())
+    ax.plot([0, top * 1.1], [0, top * 1.1], "k--", lw=1)
+    ax.set_xlabel("applied tip force [N] (9 g coins)")
+    ax.set_ylabel("tip force from external tensions, alpha/2 |M T| [N]")
+    a = result["figures"]["idle"]["one_over_alpha"]
+    text = "no fit" if a["mean"] is None else f"alpha = 1/{a['mean']:.2f} (sd {a['std']:.2f})"
+    ax.set_title(f"{text} over {_seeds_text(result)} (paper 1/3.04)", fontsize=9)
+    if colors:
+        ax.legend(fontsize=8)
+    fig.savefig(out.with_suffix(".png"), dpi=110)
+    plt.close(fig)
+
+
+PLOTS = {"impulse": _plot_impulse, "insertion": _plot_insertion, "tip-calibration": _plot_calibration}
+
+
+# ------------------------------------------------------------------ reporting
+def _stat_text(stats, fmt: str) -> str:
+    if isinstance(stats, int):  # a count of seeds
+        return str(stats)
+    if stats["mean"] is None:
+        return "-"
+    if stats["n"] == 1:
+        return format(stats["mean"], fmt)
+    return (f"{format(stats['mean'], fmt)} ± {format(stats['std'], fmt)} "
+            f"[{format(stats['min'], fmt)}, {format(stats['max'], fmt)}]")
+
+
+def table(result: dict) -> str:
+    """The headline figures, mean ± standard deviation [min, max] over seeds, one column per run."""
+    labels = list(result["figures"])
+    seeds = result["seeds"]
+    head = (f"{result['experiment']} @ {result['rate_hz']} Hz, {len(seeds)} seed{'s' if len(seeds) > 1 else ''} "
+            f"({', '.join(map(str, seeds))}), robot {result['robot_config']}, weights {result['weights']}")
+    width = max(len(label) for _, label, _ in HEADLINES[result["experiment"]])
+    lines = [head, f"  {'':<{width}}  " + "".join(f"{label:<34}" for label in labels)]
+    for path, label, fmt in HEADLINES[result["experiment"]]:
+        cells = [_stat_text(figure(result["figures"][run_label], path), fmt) for run_label in labels]
+        lines.append(f"  {label:<{width}}  " + "".join(f"{c:<34}" for c in cells))
+    for run_label, seeds_without in result["never_touched"].items():
+        if seeds_without:
+            what = "the block" if result["experiment"] == "impulse" else "the tube"
+            lines.append(f"  {run_label}: never touched {what} with seed{'s' if len(seeds_without) > 1 else ''} "
+                         f"{', '.join(map(str, seeds_without))}: no figures from {'them' if len(seeds_without) > 1 else 'it'}")
+    return "\n".join(lines)
+
+
+def _mean(result: dict, run_label: str, path: str):
+    return figure(result["figures"][run_label], path)["mean"]
+
+
+def summary_line(result: dict) -> str:
+    """One line per experiment: the means over seeds, ours beside the paper's."""
+    name, rate, n = result["experiment"], result["rate_hz"], len(result["seeds"])
+    over = f"mean over {n} seeds" if n > 1 else f"seed {result['seeds'][0]}"
+    if name in ("impulse", "insertion"):
+        what = "the block" if name == "impulse" else "the tube"
+        if len(result["never_touched"]["compliant"]) == n:
+            return f"{name} @ {rate} Hz: the robot never touched {what} ({over}): nothing to measure"
+    if name == "impulse":
+        left = _mean(result, "compliant", "fraction_left_at_0.2s")
+        off = _mean(result, "controller off", "fraction_left_at_0.2s")
+        pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+        return (f"impulse @ {rate} Hz ({over}): peak {_mean(result, 'compliant', 'peak_N'):.2f} N, {pct(left)} left at "
+                f"0.2 s (controller off: {pct(off)}); paper: reduced within 0.2 s")
+    if name == "insertion":
+        a = [_mean(result, "compliant", f"seconds_above_N/{th}") for th in (6, 7, 8)]
+        return (f"insertion @ {rate} Hz ({over}): time above 6/7/8 N {a[0]:.2f}/{a[1]:.2f}/{a[2]:.2f} s, max "
+                f"{_mean(result, 'compliant', 'max_contact_N'):.1f} N (controller off: max "
+                f"{_mean(result, 'controller off', 'max_contact_N'):.1f} N); paper: 0.54/0.23/0.07 s, 5-7 N")
+    inv = _mean(result, "idle", "one_over_alpha")
+    if inv is None:
+        return f"tip calibration @ {rate} Hz ({over}): F_ext did not respond to the loads: no alpha; paper: 1/3.04"
+    return (f"tip calibration @ {rate} Hz ({over}): alpha = 1/{inv:.2f} (R^2 {_mean(result, 'idle', 'r2'):.2f}, "
+            f"direction error {_mean(result, 'idle', 'median_direction_error_deg'):.0f} deg); paper: 1/3.04")

@@ -15,6 +15,9 @@ Number formats (Qm.n: n fractional bits):
 - weights: int16 with a power-of-two scale per output row; biases int64 at the accumulator's scale;
 - accumulators: int64 (on the Cortex-M4, SMLAL/SMLALD accumulate into 64 bits at no extra cost).
 Rounding is always round-half-up of an arithmetic right shift: round_shift(v, s) = (v + 2^(s-1)) >> s.
+
+The region guard (region_violation, region_guard) keeps the controller inside the cable-space polytope of
+host.region that the model's training data covered: int64 sums of int32 nm, no rounding at all.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from host import region as _region
 
 INPUTS = 3
 OUTPUTS = 3
@@ -49,6 +54,8 @@ Y_FRAC = 16  # FC output (normalised tension) before it is scaled to mN
 
 INT16 = (-(1 << 15), (1 << 15) - 1)
 INT32 = (-(1 << 31), (1 << 31) - 1)
+REGION_DIRECTIONS = _region.DIRECTIONS  # (faces, 3) small integers: each face's projection of a pose
+REGION_FACES = _region.FACES
 
 
 # --------------------------------------------------------------------------- primitives
@@ -182,7 +189,7 @@ class QuantizedLSTM:
               "fc1_bias", "fc2_w", "fc2_frac", "fc2_bias", "out_offset_mN", "out_mult", "out_shift")
 
     def __init__(self, hidden: int, cell_frac: int, head_frac: int, lambda_mN, model_id: bytes,
-                 model_rate_hz: int = 100, **arrays):
+                 model_rate_hz: int = 100, region_lo_nm=None, region_hi_nm=None, **arrays):
         if hidden not in SUPPORTED_HIDDEN:
             raise ValueError(f"LSTM with {hidden} units is not supported by the firmware (supported: "
                              f"{', '.join(map(str, SUPPORTED_HIDDEN))})")
@@ -190,6 +197,14 @@ class QuantizedLSTM:
         self.model_rate_hz = int(model_rate_hz)  # the rate of the training data: the LSTM steps at this rate
         self.lambda_mN = np.asarray(lambda_mN, np.int64)
         self.model_id = bytes(model_id)
+        # the training data's region (host.region faces, int32 nm): the controller stays inside it; unbounded if absent
+        unbounded = _region.bounds_nm(None)
+        self.region_lo_nm = np.asarray(unbounded[0] if region_lo_nm is None else region_lo_nm, np.int64)
+        self.region_hi_nm = np.asarray(unbounded[1] if region_hi_nm is None else region_hi_nm, np.int64)
+        if (self.region_lo_nm.shape != (REGION_FACES,) or self.region_hi_nm.shape != (REGION_FACES,)
+                or np.any(self.region_lo_nm > self.region_hi_nm) or self.region_lo_nm.min() < INT32[0]
+                or self.region_hi_nm.max() > INT32[1]):
+            raise ValueError(f"the region needs {REGION_FACES} int32 bounds per side with lo <= hi")
         missing = set(self.FIELDS) - set(arrays)
         if missing:
             raise ValueError(f"missing quantized arrays: {', '.join(sorted(missing))}")
@@ -246,19 +261,51 @@ def control_gain_q16(beta_mm_per_s_per_N: float, rate_hz: float) -> int:
     return int(round(beta_mm_per_s_per_N * 1000.0 / rate_hz * (1 << CONTROL_GAIN_FRAC)))
 
 
-def deadband_step(offset_nm, setpoint_nm, f_ext_mN, lambda_mN, gain, max_step_nm, q_min_nm, q_max_nm):
+def deadband_step(offset_nm, setpoint_nm, f_ext_mN, lambda_mN, gain, max_step_nm, q_min_nm, q_max_nm, take_up=None):
     """Paper eq. 8 for one tick: the compliance offset moves by -beta (F_ext - lambda sign F_ext) outside +-lambda.
 
-    The step is limited to +-max_step_nm and the command setpoint + offset to [q_min, q_max]; returns
-    (new offset, command), int32 nm each.
+    The step is limited to +-max_step_nm and the command setpoint + offset to [q_min, q_max]; take_up (bool per
+    cable, optional): slack cables, which step +max_step_nm instead. Returns (new offset, command), int32 nm each:
+    the candidate command, before the region guard (region_guard) of a compliant tick.
     """
     e = np.clip(np.asarray(f_ext_mN, np.int64), -EXCESS_LIMIT_mN, EXCESS_LIMIT_mN)  # keeps e * gain in int64
     lam = np.asarray(lambda_mN, np.int64)
     excess = np.where(e > lam, e - lam, np.where(e < -lam, e + lam, 0))
     step = np.clip(round_shift(-excess * gain, CONTROL_GAIN_FRAC), -max_step_nm, max_step_nm)
+    if take_up is not None:
+        step = np.where(np.asarray(take_up, bool), np.int64(max_step_nm), step)
     setpoint = np.asarray(setpoint_nm, np.int64)
     command = np.clip(setpoint + np.asarray(offset_nm, np.int64) + step, q_min_nm, q_max_nm)
     return sat32(command - setpoint), command
+
+
+def region_violation(q_nm, lo_nm, hi_nm):
+    """How far a pose (..., 3) nm lies outside the region: the sum over faces of max(0, lo - d.q, d.q - hi), int64."""
+    proj = np.asarray(q_nm, np.int64) @ REGION_DIRECTIONS.T
+    return np.sum(np.maximum(0, np.maximum(np.asarray(lo_nm, np.int64) - proj, proj - np.asarray(hi_nm, np.int64))),
+                  axis=-1)
+
+
+def region_guard(previous_nm, candidate_nm, lo_nm, hi_nm):
+    """Moves from the previous command toward the candidate, cable by cable (0, 1, 2), each kept only if it does not
+    increase region_violation; a refused cable holds its previous command. Returns (command (3,) int64, refused).
+
+    Inside, any move that stays inside is allowed; at a face, moves outward stop; from outside, only moves that
+    bring the pose no further out (so it can only come back). A move of zero is always kept.
+    """
+    command = np.array(previous_nm, np.int64)
+    candidate = np.asarray(candidate_nm, np.int64)
+    violation = region_violation(command, lo_nm, hi_nm)
+    refused = False
+    for k in range(3):
+        trial = command.copy()
+        trial[k] = candidate[k]
+        v = region_violation(trial, lo_nm, hi_nm)
+        if v <= violation:
+            command, violation = trial, v
+        else:
+            refused = True
+    return command, refused
 
 
 # --------------------------------------------------------------------------- one control tick
@@ -271,7 +318,9 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
     100 Hz serves a 1 kHz loop), tension = calibrated filter state, F_ext = tension - F_int,
     and the next command comes from the deadband controller (compliant tick) or the clamped setpoint, which also
     clears the controller's offset.
-    `control` holds lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm. Returns (T, 3) int64 arrays.
+    `control` holds lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm. A compliant tick's candidate command goes
+    through region_guard from the previous tick's command, with the model's region; `region_flag` (T,) is 1 on the
+    ticks it refused a move. Returns (T, 3) int64 arrays and region_flag.
     """
     setpoints = np.asarray(setpoints_nm, np.int64)
     compliant = np.broadcast_to(np.asarray(compliant, bool), setpoints.shape[:1])
@@ -284,6 +333,7 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
     command = np.clip(setpoints[0], lo, hi)
     offset = np.zeros(3, np.int64)
     out = {k: np.empty((ticks, 3), np.int64) for k in ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm")}
+    out["region_flag"] = np.zeros(ticks, np.int64)
     out["tension_mN"][:] = tension
     lstm_state = model.zero_state(1)
     f_int = np.zeros((1, 3), np.int64)
@@ -292,8 +342,10 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
             lstm_state, f_int = model.step(lstm_state, command[None])
         f_ext = sat32(tension[t] - f_int[0])
         if compliant[t]:
-            offset, command = deadband_step(offset, setpoints[t], f_ext, control["lambda_mN"], control["gain_q16"],
-                                            control["max_step_nm"], lo, hi)
+            _, candidate = deadband_step(offset, setpoints[t], f_ext, control["lambda_mN"], control["gain_q16"],
+                                         control["max_step_nm"], lo, hi)
+            command, out["region_flag"][t] = region_guard(command, candidate, model.region_lo_nm, model.region_hi_nm)
+            offset = sat32(command - setpoints[t])
         else:
             offset, command = np.zeros(3, np.int64), np.clip(setpoints[t], lo, hi)
         out["f_int_mN"][t], out["f_ext_mN"][t], out["command_nm"][t] = f_int[0], f_ext, command

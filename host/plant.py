@@ -106,5 +106,12 @@ class Plant(abc.ABC):
     def describe(self) -> dict:
         """Identity, configuration and calibration, for recording metadata."""
 
+    def power_cycle(self, seed: int) -> bool:
+        """Restart the robot as at power-on (straight, at rest, at home), if this plant can; returns whether it did.
+
+        A collection calls it so that training sees the starts the firmware sees: a robot just switched on and an
+        LSTM at zero state. `time` starts again from zero. A real robot cannot be switched off from here."""
+        return False
+
     def close(self) -> None:
         """Release the connection, if any."""

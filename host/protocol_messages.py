@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-PROTOCOL_VERSION = 3
-SCHEMA_HASH = 0x8202255b
+PROTOCOL_VERSION = 4
+SCHEMA_HASH = 0x278f65e4
 MAX_PAYLOAD = 245
 
 
@@ -33,6 +33,7 @@ class Fault(IntFlag):
     DEADLINE = 8
     OVERRUN = 16
     WEIGHTS = 32
+    REGION = 64
 
 
 class Slot(IntEnum):
@@ -82,8 +83,8 @@ class HelloReply:
     ID: ClassVar[int] = 2
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
-    MAX_PAYLOAD: ClassVar[int] = 37
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B')
+    MAX_PAYLOAD: ClassVar[int] = 93
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B7i7i')
     protocol_version: int = 0
     schema_hash: int = 0
     firmware_version: int = 0
@@ -93,9 +94,11 @@ class HelloReply:
     sample_rate_hz: int = 0
     mode: int = 0
     weight_slots: tuple = field(default_factory=lambda: (0, 0,))
+    region_lo_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))
+    region_hi_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots)
+        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots, *self.region_lo_nm, *self.region_hi_nm)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -103,7 +106,7 @@ class HelloReply:
         if len(payload) != n:
             raise MessageError(f"bad hello_reply payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]))
+        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]), tuple(v[25:32]), tuple(v[32:39]))
 
 
 @dataclass

@@ -83,8 +83,15 @@ def float_ranges(parts: dict, x: np.ndarray) -> dict:
     return {"cell_max": c_max, "head_max": a_max}
 
 
-def quantize(file: dict, model, ranges: dict) -> fx.QuantizedLSTM:
-    """The firmware's integer model for a trained model file and its calibrated activation ranges."""
+def quantize(file: dict, model, ranges: dict, region: dict | None = None) -> fx.QuantizedLSTM:
+    """The firmware's integer model for a trained model file and its calibrated activation ranges; `region` (a
+    host.region dict, None for unbounded) is the training data's region the controller must stay in."""
+    from host import region as R
+
+    try:
+        region_lo, region_hi = R.bounds_nm(region)
+    except R.RegionError as exc:
+        raise DataError(str(exc)) from None
     parts = float_parts(model)
     hidden = parts["w_hh"].shape[1]
     norm = file["norm"]
@@ -106,6 +113,8 @@ def quantize(file: dict, model, ranges: dict) -> fx.QuantizedLSTM:
     lam = np.round(np.asarray(file["deadband_N"]) * 1e3).astype(np.int64)
     return fx.QuantizedLSTM(
         hidden, cell_frac, head_frac, lam, model_id(file), int(round(file["data"].get("rate_hz", 100.0))),
+        # the blob holds int32 nm (+-2147 mm, far past any cable); unbounded faces are exactly the int32 limits
+        np.clip(region_lo, *fx.INT32), np.clip(region_hi, *fx.INT32),
         in_offset_nm=np.round(cmd_mean_nm), in_mult=[m for m, _ in inputs], in_shift=[s for _, s in inputs],
         w_ih=_q(parts["w_ih"], lstm_frac), w_hh=_q(parts["w_hh"], lstm_frac), lstm_frac=lstm_frac,
         lstm_bias=np.round(parts["b"] * np.exp2(lstm_frac + fx.Q15)),

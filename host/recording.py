@@ -172,7 +172,12 @@ class RecordingWriter:
 
     # ---------------------------------------------------------------- metadata
     def write_meta(self, meta: dict) -> None:
-        _atomic_write_text(self.root / META, json.dumps(meta, indent=1) + "\n")
+        self.write_meta_to(self.root, meta)
+
+    @staticmethod
+    def write_meta_to(root: Path, meta: dict) -> None:
+        """Replace a recording's meta.json atomically (a crash leaves the old or the new one, whole)."""
+        _atomic_write_text(Path(root) / META, json.dumps(meta, indent=1) + "\n")
 
     def log_segment(self, record: dict) -> None:
         _append_line(self.root / SEGMENTS, record)

@@ -2,8 +2,9 @@
 
 A replay input holds a header of int32 words (REPLAY_FIELDS, generated into the C++ by host.codegen), optional tare
 samples, then per tick 3 int32 setpoints (nm), an int32 mode
-(1 compliant, 0 follow the setpoint) and S x 3 uint16 raw ADC samples. The output holds per tick 12 int32:
-tension, F_int, F_ext (mN) and the next command (nm). `raw_from_recording` rebuilds 20 kHz samples from a recording.
+(1 compliant, 0 follow the setpoint) and S x 3 uint16 raw ADC samples. The output holds per tick 13 int32:
+tension, F_int, F_ext (mN), the next command (nm) and the region flag (1: the guard held a cable that tick).
+`raw_from_recording` rebuilds 20 kHz samples from a recording.
 """
 
 from __future__ import annotations
@@ -67,8 +68,10 @@ class Replay:
 
 
 def read_output(path: str | Path) -> dict:
-    data = np.fromfile(path, "<i4").astype(np.int64).reshape(-1, 4, 3)
-    return {name: data[:, k] for k, name in enumerate(OUTPUT_COLUMNS)}
+    data = np.fromfile(path, "<i4").astype(np.int64).reshape(-1, 3 * len(OUTPUT_COLUMNS) + 1)
+    out = {name: data[:, 3 * k:3 * k + 3] for k, name in enumerate(OUTPUT_COLUMNS)}
+    out["region_flag"] = data[:, -1]
+    return out
 
 
 def run_native(program: str | Path, blob: str | Path, replay_in: str | Path, replay_out: str | Path) -> None:

@@ -9,6 +9,7 @@ inputs of their receptive field before each chunk as context.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -21,11 +22,15 @@ import torch
 from host import models as Mdl
 from host.data import split_blocks
 from host.recording import RecordingError, open_recording
+from host.region import from_commands as region_from_commands
 
 KG = 9.80665  # N per kg-force: the paper reports errors in kg
 MODEL_FORMAT = "tendon-compliance-model/1"
 WARMUP = 200  # steps after a stream starts whose predictions are not scored
 DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
+DEADBAND_METHODS = ("rest", "paper")
+DEADBAND_QUANTILE = 0.999  # "rest": lambda covers this fraction of the error while the robot stands still
+REST_AFTER_S = 0.1  # a tick counts as rest once the command has not moved for this long
 
 
 class DataError(ValueError):
@@ -45,6 +50,8 @@ class TrainConfig:
     train_fraction: float = 0.8
     threads: int = 0  # 0: torch's default
     ema: float | None = None  # decay per update of a moving average of the weights; None: 0.999 for adam, off for sgd
+    deadband: str = "rest"  # how lambda is chosen: "rest" (error quantile at rest) or "paper" (1.25 x MAE)
+    state_noise: float = 0.05  # relative noise on the carried LSTM state at every chunk boundary (see _perturb_state)
 
     def ema_decay(self) -> float:
         if self.ema is not None:
@@ -71,11 +78,41 @@ class Dataset:
     internal: np.ndarray | None = None  # ground truth, when the recording comes from the simulator
     norm: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)  # what was skipped, for the user
+    region: dict | None = None  # the cable-space region the commands covered (host.region)
 
     def normalise(self):
-        x = (self.commands - np.array(self.norm["command_mean"])) / np.array(self.norm["command_std"])
-        y = (self.tension - np.array(self.norm["tension_mean"])) / np.array(self.norm["tension_std"])
+        return self.normalise_with(self.norm)
+
+    def normalise_with(self, norm: dict):
+        """Inputs and targets in a model's normalisation (its own training statistics, not this recording's)."""
+        x = (self.commands - np.array(norm["command_mean"])) / np.array(norm["command_std"])
+        y = (self.tension - np.array(norm["tension_mean"])) / np.array(norm["tension_std"])
         return x.astype(np.float32), y.astype(np.float32)
+
+
+def _stable_meta(meta: dict) -> dict:
+    """What identifies a recording's content: everything in meta.json but when and by which build it was made, so the
+    documented collection command reproduces the fingerprint a committed model was trained on."""
+    volatile = {"created", "software_version", "runs"}
+    stable = {k: v for k, v in meta.items() if k not in volatile}
+    stable["run_starts"] = [r.get("t_start") for r in meta.get("runs", [])]
+    return stable
+
+
+PREFIX_SECONDS = 600.0  # the fingerprint of a recording's first minutes: what a short collection must reproduce
+
+
+def prefix_fingerprint(commands: np.ndarray, tension: np.ndarray, rate_hz: float) -> str:
+    """A digest of the first PREFIX_SECONDS of commands and tensions (rounded to 1 nm and 1 uN). The collector draws
+    nothing from the recording's length until its very end, so a 10-minute collection with the same seed and
+    robot reproduces it: a quick check that the documented long collection still makes the data a reference model
+    was trained on."""
+    rows = int(round(PREFIX_SECONDS * rate_hz))
+    if len(commands) < rows:
+        return ""
+    digest = hashlib.sha256(np.round(commands[:rows], 6).tobytes())
+    digest.update(np.round(tension[:rows], 6).tobytes())
+    return digest.hexdigest()[:16]
 
 
 def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: float = 30.0) -> Dataset:
@@ -113,14 +150,16 @@ def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: flo
     if not np.all(np.isfinite(internal)):
         internal = None
     split = split_blocks(n, train_fraction, blocks=1, gap=WARMUP, run_ids=runs)
-    digest = hashlib.sha256((rec.root / "meta.json").read_bytes())
+    digest = hashlib.sha256(json.dumps(_stable_meta(rec.meta), sort_keys=True).encode())
     digest.update(np.ascontiguousarray(commands[:: max(1, n // 10000)]).tobytes())
     digest.update(str(n).encode())
     identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": digest.hexdigest()[:16],
+                "prefix_sha256": prefix_fingerprint(commands, tension, rate),
                 "t_range": [float(table.column("t")[0].as_py()), float(table.column("t")[-1].as_py())]}
     data = Dataset(commands, tension, runs, split.train, split.validation, identity,
                    rec.meta.get("plant", {}).get("robot_config"), rec.meta, internal,
                    warnings=[f"skipped: {d}" for d in skipped])
+    data.region = rec.meta.get("region") or region_from_commands(commands)
     train_rows = np.concatenate([np.arange(a, b) for a, b in split.train])
     data.norm = {"command_mean": commands[train_rows].mean(0).tolist(),
                  "command_std": np.maximum(commands[train_rows].std(0), 1e-6).tolist(),
@@ -196,29 +235,156 @@ def evaluate(model, data: Dataset, window: int, stride: int = 10) -> dict:
             "window": window, "subsample_stride": stride}
 
 
+def run_ranges(data: Dataset) -> list[tuple[int, int]]:
+    """The whole recording as its runs: the stretches a model is run over from zero state."""
+    cuts = np.flatnonzero(np.diff(data.runs)) + 1
+    edges = np.concatenate([[0], cuts, [len(data.runs)]])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def score_recording(model, data: Dataset) -> dict:
+    """Streaming error over every run of a recording (zero state at each run start, WARMUP ticks unscored): the
+    honest figure for a recording the model never saw, e.g. another seed of the same robot."""
+    x, _ = data.normalise_with(data.norm)
+    preds, trues = [], []
+    for a, b in run_ranges(data):
+        if b - a <= WARMUP:
+            continue
+        preds.append(denormalise(predict_streaming(model, x[a:b]), data.norm)[WARMUP:])
+        trues.append(data.tension[a + WARMUP:b])
+    if not preds:
+        raise DataError(f"recording '{data.identity['path']}' has no run longer than {WARMUP} ticks to score")
+    return {"recording": data.identity, **errors(np.concatenate(preds), np.concatenate(trues))}
+
+
+# --------------------------------------------------------------------------- the deadband
+def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarray:
+    """(n, 3) prediction errors (N, signed) at the ticks where the robot stands still, over the given ranges.
+
+    Each range is predicted from zero state. One that starts where its run starts is a power-on and is scored from
+    its first tick: that is when a robot switched on in compliant mode is most at risk of walking. Other ranges
+    start mid-run and skip WARMUP ticks, as validation does."""
+    x, _ = data.normalise()
+    run_starts = set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+    still_ticks = max(1, int(round(REST_AFTER_S * data.identity["rate_hz"])))
+    out = []
+    for a, b in ranges:
+        skip = 0 if a in run_starts else WARMUP
+        if b - a <= skip + still_ticks:
+            continue
+        pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
+        moved = np.concatenate([[False], np.any(np.abs(np.diff(data.commands[a:b], axis=0)) > 1e-6, axis=1)])
+        ticks = np.arange(b - a)
+        since = ticks - np.maximum.accumulate(np.where(moved, ticks, 0))
+        rest = since >= still_ticks
+        if skip == 0:  # a power-on counts as rest from its first tick until the first move
+            rest |= ~np.logical_or.accumulate(moved)
+        rest[:skip] = False
+        out.append((pred - data.tension[a:b])[rest])
+    if not out:
+        raise DataError("the validation block holds no rest long enough to size the deadband")
+    return np.concatenate(out)
+
+
+def choose_deadband(method: str, validation: dict, rest: np.ndarray | None, quantile: float = DEADBAND_QUANTILE) -> dict:
+    """lambda per cable (N). "paper": 1.25 x each cable's validation MAE (Sec. IV). "rest": the `quantile` of each
+    cable's absolute error at rest (including power-on), so a robot left alone does not take its own prediction error
+    for a push; that includes the gauges' slow drift, which is in the recorded tension."""
+    if method == "paper":
+        lam = [DEADBAND_FACTOR * e for e in validation["streaming"]["mae_N_per_cable"]]
+        return {"method": "paper", "lambda_N": lam, "factor": DEADBAND_FACTOR}
+    if method != "rest":
+        raise ValueError(f"unknown deadband method '{method}'; choose one of {', '.join(DEADBAND_METHODS)}")
+    magnitude = np.abs(rest)
+    lam = np.quantile(magnitude, quantile, axis=0)
+    return {"method": "rest", "lambda_N": lam.tolist(), "quantile": quantile, "rest_points": int(len(rest)),
+            "rest_error_quantiles_N": {f"p{100 * q:g}": np.quantile(magnitude, q, axis=0).tolist()
+                                       for q in (0.5, 0.95, 0.99, 0.999)},
+            "rest_error_max_N": magnitude.max(axis=0).tolist(), "rest_bias_N": rest.mean(axis=0).tolist()}
+
+
 # --------------------------------------------------------------------------- training
-def _streams(data: Dataset, x: np.ndarray, y: np.ndarray, batch: int, seq: int, offset: int):
-    """(batch, L, 3) parallel streams cut from the training ranges, starting `offset` steps in."""
-    pieces_x, pieces_y = [], []
+@dataclass
+class Streams:
+    """Parallel training streams for one epoch: (batch, L, 3) inputs and targets, where each stream's LSTM state
+    starts from zero (reset, at chunk boundaries) and which steps count in the loss."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    reset: np.ndarray  # (batch, L // seq) bool: zero the state of that stream before that chunk
+    weight: torch.Tensor  # (batch, L, 1) 1 where scored, 0 for padding and the warm-up of a mid-run start
+
+
+def _streams(data: Dataset, x: np.ndarray, y: np.ndarray, batch: int, seq: int, rng: np.random.Generator,
+             warmup: int, score_power_on: bool = True) -> Streams:
+    """Cut the training ranges into pieces and pack them end to end into `batch` streams of equal length.
+
+    A piece that begins where its run begins is a power-on: zero state on a robot just switched on, exactly what
+    the firmware sees at boot, so it is scored from its first step. A range longer than a stream's share is cut
+    into several pieces; those later pieces start mid-run from zero state, so their first `warmup` steps are not
+    scored. Every piece is a whole number of chunks, so state resets fall on chunk boundaries. A finite-memory
+    model (score_power_on False) reads its context across piece boundaries, so no piece is scored before it."""
+    run_starts = set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
     total = sum(b - a for a, b in data.train)
-    length = (total - offset) // batch // seq * seq
-    if length < seq:
-        raise DataError(f"the training block ({total} rows) is too short for {batch} streams of {seq} steps")
+    share = max(seq, (total // batch) // seq * seq)
+    pieces = []  # (start, length, power_on)
     for a, b in data.train:
-        start = a + offset
-        while start + length <= b and len(pieces_x) < batch:
-            pieces_x.append(x[start:start + length])
-            pieces_y.append(y[start:start + length])
+        power_on = a in run_starts and score_power_on
+        start = a if power_on else a + int(rng.integers(0, seq))
+        while b - start >= seq:
+            length = min(share, (b - start) // seq * seq)
+            pieces.append((start, length, power_on))
             start += length
-    while len(pieces_x) < batch:  # several short ranges: reuse with a shift rather than fail
-        k = len(pieces_x) % max(1, len(data.train))
-        a, b = data.train[k]
-        if b - a < length:
-            break
-        s = a + (len(pieces_x) * seq) % (b - a - length + 1)
-        pieces_x.append(x[s:s + length])
-        pieces_y.append(y[s:s + length])
-    return torch.from_numpy(np.stack(pieces_x)), torch.from_numpy(np.stack(pieces_y))
+            power_on = False
+    if not pieces:
+        raise DataError(f"the training block ({total} rows) is too short for streams of {seq} steps")
+    order = rng.permutation(len(pieces))
+    lengths = np.zeros(batch, np.int64)
+    assigned: list[list[tuple[int, int, bool]]] = [[] for _ in range(batch)]
+    for k in sorted(order, key=lambda i: -pieces[i][1]):  # longest first into the shortest stream: even lengths
+        j = int(np.argmin(lengths))
+        assigned[j].append(pieces[k])
+        lengths[j] += pieces[k][1]
+    length = int(lengths.max())
+    xs = np.zeros((batch, length, x.shape[1]), np.float32)
+    ys = np.zeros((batch, length, y.shape[1]), np.float32)
+    weight = np.zeros((batch, length, 1), np.float32)
+    reset = np.zeros((batch, length // seq), bool)
+    for j, stream in enumerate(assigned):
+        order_j = rng.permutation(len(stream))
+        at = 0
+        for k in order_j:
+            start, n, power_on = stream[k]
+            xs[j, at:at + n] = x[start:start + n]
+            ys[j, at:at + n] = y[start:start + n]
+            weight[j, at + (0 if power_on else min(warmup, n)):at + n] = 1.0
+            reset[j, at // seq] = True
+            at += n
+    return Streams(torch.from_numpy(xs), torch.from_numpy(ys), reset, torch.from_numpy(weight))
+
+
+def _perturb_state(state, scale: float, generator: torch.Generator):
+    """The carried state with noise of `scale` relative to each value (plus `scale` absolute) added.
+
+    A model whose prediction depends on a state direction it never forgets (a cell that only integrates) turns
+    any small difference there into an error that lasts: the fixed-point firmware's rounding, or a history the
+    data never showed. Noise on the carried state makes such dependence cost loss, so the model learns dynamics
+    that forget a perturbation instead of carrying it for minutes."""
+    if state is None or scale <= 0:
+        return state
+    def noisy(s):
+        return s + scale * (1.0 + s.abs()) * torch.randn(s.shape, generator=generator)
+    return tuple(noisy(s) for s in state) if isinstance(state, tuple) else noisy(state)
+
+
+def _zero_state_where(state, mask: np.ndarray):
+    """The recurrent state with the rows of the streams in `mask` set to zero (a power-on or a new piece)."""
+    if state is None or not mask.any():
+        return state
+    keep = torch.from_numpy((~mask).astype(np.float32))[None, :, None]
+    if isinstance(state, tuple):
+        return tuple(s * keep for s in state)
+    return state * keep
 
 
 def _optimizer(cfg: TrainConfig, model):
@@ -245,8 +411,12 @@ def _quick_val_error(model, data: Dataset, limit: int = 60000) -> float:
 
 
 def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, progress: bool = True,
-          on_epoch: Callable[[int, float, float], None] | None = None, max_seconds: float | None = None) -> dict:
-    """Train, checkpoint every epoch to OUT.ckpt, write the model file OUT (.pt); returns its contents."""
+          on_epoch: Callable[[int, float, float], None] | None = None, max_seconds: float | None = None,
+          independent: list[Dataset] = ()) -> dict:
+    """Train, checkpoint every epoch to OUT.ckpt, write the model file OUT (.pt); returns its contents.
+
+    `independent`: recordings of the same robot the model never sees (other seeds), scored whole beside the
+    in-recording validation block."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -276,31 +446,32 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         start_epoch, history, elapsed = ck["epoch"], ck["history"], ck["elapsed"]
         torch.set_rng_state(ck["torch_rng"])
     x, y = data.normalise()
-    rng = np.random.default_rng([cfg.seed, 1])
-    for _ in range(start_epoch):
-        rng.integers(0, cfg.seq)  # replay the offsets already used, for determinism across resumes
     context = 0 if model.recurrent else model.receptive - 1
     bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=f"{cfg.arch}-{cfg.hidden}", disable=not progress,
                dynamic_ncols=True)
     began = time.perf_counter() - elapsed
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
-        offset = int(rng.integers(0, cfg.seq)) + context
-        xs, ys = _streams(data, x, y, cfg.batch, cfg.seq, offset)
+        rng = np.random.default_rng([cfg.seed, 1, epoch])  # per epoch, so a resumed run draws the same streams
+        noise_rng = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
+        streams = _streams(data, x, y, cfg.batch, cfg.seq, rng, WARMUP // 4 if model.recurrent else context,
+                           score_power_on=model.recurrent)
+        xs, ys, w = streams.x, streams.y, streams.weight
         state = None
         losses = []
         for k in range(0, xs.shape[1], cfg.seq):
+            chunk_weight = w[:, k:k + cfg.seq]
+            if not float(chunk_weight.sum()):
+                continue
             if model.recurrent:
+                state = _zero_state_where(_perturb_state(state, cfg.state_noise, noise_rng), streams.reset[:, k // cfg.seq])
                 pred, state = model(xs[:, k:k + cfg.seq], state)
                 state = tuple(s.detach() for s in state) if isinstance(state, tuple) else state.detach()
-                target = ys[:, k:k + cfg.seq]
-                if k == 0:  # the first steps from zero state are start-up, not what is learned
-                    pred, target = pred[:, WARMUP // 4:], target[:, WARMUP // 4:]
             else:
                 lo = max(0, k - context)
                 pred = model(xs[:, lo:k + cfg.seq])[0][:, k - lo:]
-                target = ys[:, k:k + cfg.seq]
-            loss = torch.mean((pred - target) ** 2)
+            target = ys[:, k:k + cfg.seq]
+            loss = torch.sum(chunk_weight * (pred - target) ** 2) / (chunk_weight.sum() * target.shape[-1])
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -327,11 +498,19 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         model = averaged.module
     window = cfg.seq if cfg.arch != "mlp" else 1
     result = evaluate(model, data, window)
-    lam = [DEADBAND_FACTOR * e for e in result["streaming"]["mae_N_per_cable"]]
+    others = []
+    for other in independent:
+        check_same_robot({"robot_config": data.robot_config}, other)
+        other.norm = data.norm
+        others.append(score_recording(model, other))
+    rest = rest_errors(model, data, data.validation) if cfg.deadband == "rest" else None
+    deadband = choose_deadband(cfg.deadband, result, rest)
+    lam = deadband["lambda_N"]
     file = {
         "format": MODEL_FORMAT, "arch": cfg.arch, "hidden": cfg.hidden, "seq": cfg.seq,
         "state_dict": model.state_dict(), "norm": data.norm, "config": asdict(cfg), "data": data.identity,
-        "robot_config": data.robot_config, "validation": result, "deadband_N": lam,
+        "robot_config": data.robot_config, "validation": result, "deadband_N": lam, "deadband": deadband,
+        "region": data.region, "independent_validation": others,
         "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history,
     }
     if cfg.arch == "lstm":  # what `host export-weights` calibrates its fixed-point formats with

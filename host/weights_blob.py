@@ -1,7 +1,8 @@
 """The versioned weight blob the firmware loads (upload or compiled in): its layout, packing, checking and C++ header.
 
-The layout is defined here once; tools/gen_firmware.py turns it into firmware/lib/core/generated/blob_layout.h,
+The layout is defined here once; host/codegen.py turns it into firmware/lib/core/generated/blob_layout.h,
 so the C++ parser reads the same offsets. All fields are little-endian; every array section starts 8-byte aligned.
+Version 3 (a 128-byte header) carries the model's training region, which versions 1 and 2 lack: they are refused.
 """
 
 from __future__ import annotations
@@ -16,15 +17,17 @@ import numpy as np
 from host import fixedpoint as fx
 
 MAGIC = b"TCLW"
-FORMAT_VERSION = 2  # 2: model_rate_hz in the header
-HEADER_BYTES = 64
+FORMAT_VERSION = 3  # 2: model_rate_hz in the header; 3: the training region's bounds, a 128-byte header
+HEADER_BYTES = 128
 ALIGN = 8
 # the header's fields in order, with their struct codes
 HEADER_FIELDS = (("magic", "4s"), ("format_version", "H"), ("header_bytes", "H"), ("hidden", "H"), ("inputs", "H"),
                  ("head", "H"), ("outputs", "H"), ("cell_frac", "B"), ("head_frac", "B"), ("lut_bits", "B"),
                  ("sigmoid_range_log2", "B"), ("tanh_range_log2", "B"), ("z_frac", "B"), ("x_frac", "B"),
                  ("reserved0", "B"), ("payload_bytes", "I"), ("model_rate_hz", "I"), ("model_id", "16s"),
-                 ("lambda_mN", "3i"), ("reserved2", "I"))
+                 ("lambda_mN", "3i"), ("reserved2", "I"),
+                 # the region the training data covered (host.region faces): the controller never leaves it
+                 ("region_lo_nm", f"{fx.REGION_FACES}i"), ("region_hi_nm", f"{fx.REGION_FACES}i"), ("reserved3", "8s"))
 HEADER = struct.Struct("<" + "".join(code for _, code in HEADER_FIELDS))
 assert HEADER.size == HEADER_BYTES
 
@@ -98,7 +101,8 @@ def pack(q: fx.QuantizedLSTM) -> bytes:
     h = q.hidden
     header = HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_BYTES, h, fx.INPUTS, fx.HEAD, fx.OUTPUTS, q.cell_frac,
                          q.head_frac, fx.LUT_BITS, fx.SIGMOID_RANGE_LOG2, fx.TANH_RANGE_LOG2, fx.Z_FRAC, fx.X_FRAC, 0,
-                         payload_bytes(h), int(q.model_rate_hz), q.model_id, *[int(v) for v in q.lambda_mN], 0)
+                         payload_bytes(h), int(q.model_rate_hz), q.model_id, *[int(v) for v in q.lambda_mN], 0,
+                         *[int(v) for v in q.region_lo_nm], *[int(v) for v in q.region_hi_nm], bytes(8))
     buf = bytearray(header) + bytearray(payload_bytes(h))
     arrays = q.arrays()
     for name, ctype, n, offset in layout(h):
@@ -123,18 +127,39 @@ class BlobInfo:
     model_rate_hz: int
     cell_frac: int
     head_frac: int
+    region_lo_nm: list[int] = None
+    region_hi_nm: list[int] = None
+
+    def region(self) -> dict | None:
+        """The host.region dict of the blob's bounds; None when unbounded (a model that carried none)."""
+        return region_from_bounds(self.region_lo_nm, self.region_hi_nm)
+
+
+def region_from_bounds(lo_nm, hi_nm) -> dict | None:
+    """A host.region dict from int32 bounds (a blob's or a board's hello_reply); None when every face is unbounded."""
+    from host import region as R
+
+    lo, hi = [int(v) for v in lo_nm], [int(v) for v in hi_nm]
+    if lo == [R.UNBOUNDED[0]] * R.FACES and hi == [R.UNBOUNDED[1]] * R.FACES:
+        return None
+    return {"directions": R.DIRECTIONS.tolist(), "lo_nm": lo, "hi_nm": hi}
 
 
 def check(blob: bytes) -> BlobInfo:
     """Validate a blob as the firmware does (same checks, same order); raises BlobError."""
     if len(blob) < HEADER_BYTES + 4:
         raise BlobError(f"weight blob too short: {len(blob)} bytes")
-    (magic, version, header_bytes, hidden, inputs, head, outputs, cell_frac, head_frac, lut_bits, sig_range,
-     tanh_range, z_frac, x_frac, _, payload, model_rate, mid, l0, l1, l2, _) = HEADER.unpack_from(blob)
+    magic, version = struct.unpack_from("<4sH", blob)
     if magic != MAGIC:
         raise BlobError("not a weight blob (bad magic)")
-    if version != FORMAT_VERSION:
-        raise BlobError(f"weight blob format version {version}, this build reads version {FORMAT_VERSION}")
+    if version != FORMAT_VERSION:  # before the rest of the header: an older one is laid out differently
+        raise BlobError(f"weight blob format version {version}, this build reads version {FORMAT_VERSION}; "
+                        "re-export it with `host export-weights`")
+    fields = HEADER.unpack_from(blob)
+    (_, _, header_bytes, hidden, inputs, head, outputs, cell_frac, head_frac, lut_bits, sig_range,
+     tanh_range, z_frac, x_frac, _, payload, model_rate, mid, l0, l1, l2, _) = fields[:22]
+    faces = fx.REGION_FACES
+    region_lo, region_hi = list(fields[22:22 + faces]), list(fields[22 + faces:22 + 2 * faces])
     if header_bytes != HEADER_BYTES:
         raise BlobError(f"weight blob header of {header_bytes} bytes, expected {HEADER_BYTES}")
     if (hidden not in fx.SUPPORTED_HIDDEN or (inputs, head, outputs) != (fx.INPUTS, fx.HEAD, fx.OUTPUTS)):
@@ -147,13 +172,16 @@ def check(blob: bytes) -> BlobInfo:
         raise BlobError(f"weight blob has invalid formats (cell {cell_frac}, head {head_frac} fractional bits)")
     if not 1 <= model_rate <= 20000:
         raise BlobError(f"weight blob has an invalid model rate of {model_rate} Hz")
+    if any(a > b for a, b in zip(region_lo, region_hi)):
+        raise BlobError("weight blob has a malformed region (a face's lower bound above its upper bound)")
     if payload != payload_bytes(hidden) or len(blob) != blob_bytes(hidden):
         raise BlobError(f"weight blob of {len(blob)} bytes, LSTM-{hidden} needs {blob_bytes(hidden)}")
     stored = struct.unpack_from("<I", blob, len(blob) - 4)[0]
     actual = zlib.crc32(blob[:-4])
     if stored != actual:
         raise BlobError(f"weight blob CRC mismatch (stored {stored:08x}, computed {actual:08x})")
-    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate, cell_frac, head_frac)
+    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate, cell_frac, head_frac, region_lo,
+                    region_hi)
 
 
 def unpack(blob: bytes) -> fx.QuantizedLSTM:
@@ -167,7 +195,7 @@ def unpack(blob: bytes) -> fx.QuantizedLSTM:
     arrays["fc1_w"] = arrays["fc1_w"].reshape(fx.HEAD, h)
     arrays["fc2_w"] = arrays["fc2_w"].reshape(fx.OUTPUTS, fx.HEAD)
     return fx.QuantizedLSTM(h, info.cell_frac, info.head_frac, info.lambda_mN, info.model_id, info.model_rate_hz,
-                            **arrays)
+                            info.region_lo_nm, info.region_hi_nm, **arrays)
 
 
 def header_text(blob: bytes, summary: dict) -> str:

@@ -1,4 +1,5 @@
-"""`host collect` on the simulator: the band holds, segments show their drawn styles, and recordings survive SIGKILL."""
+"""`host collect` on the simulator: the band holds, segments show their drawn styles, coverage leaves the paper's
+surface with rests and power cycles, and recordings survive SIGKILL."""
 
 import json
 import signal
@@ -13,8 +14,9 @@ from host.cli import main, simulator_factory
 from host.collect import collect
 from host.data import summarize
 from host.recording import open_recording
-from host.sim import load_config
-from host.surface import TensionBand
+from host.sim import SimulatedRobot, load_config
+from host.region import violations_mm
+from host.surface import TensionBand, TensionSurface, cables_to_xyc
 
 BAND = TensionBand(5.0, 40.0)
 
@@ -23,8 +25,64 @@ BAND = TensionBand(5.0, 40.0)
 def recording(tmp_path_factory):
     root = tmp_path_factory.mktemp("collect") / "rec"
     result = collect(root, simulator_factory(load_config()), 15 * 60.0, BAND, seed=4, progress=False,
-                     part_seconds=300.0)
+                     part_seconds=300.0, recipe="paper")
     return root, result
+
+
+@pytest.fixture(scope="module")
+def coverage(tmp_path_factory):
+    root = tmp_path_factory.mktemp("coverage") / "rec"
+    result = collect(root, simulator_factory(load_config()), 30 * 60.0, BAND, seed=5, progress=False)
+    return root, result
+
+
+def _off_surface_mm(rec) -> np.ndarray:
+    """How far each commanded pose's common take-up lies from the explored surface c = f(x, y), mm."""
+    surface = TensionSurface.from_dict(rec.meta["surface"])
+    home = SimulatedRobot(load_config()).home_cables()
+    xyc = cables_to_xyc(rec.cable_array("command") - home)
+    return xyc[:, 2] - surface.c_at(xyc[:, :2])
+
+
+def test_the_paper_recipe_stays_on_its_surface_and_coverage_leaves_it(recording, coverage):
+    paper = np.abs(_off_surface_mm(open_recording(recording[0])))
+    cov = np.abs(_off_surface_mm(open_recording(coverage[0])))
+    assert np.quantile(paper, 0.99) < 0.6  # only the band's back-off moves the paper's commands off the sheet
+    assert np.quantile(cov, 0.5) > 0.5 and np.quantile(cov, 0.95) > 2.0
+    assert summarize(coverage[0])["inside_band_fraction"] >= 0.99
+
+
+def test_coverage_rests_power_cycles_and_single_cable_moves(coverage):
+    root, _ = coverage
+    rec = open_recording(root)
+    cols = rec.columns("t", "run")
+    command = rec.cable_array("command")
+    kinds = [s["kind"] for s in rec.segments]
+    assert kinds[0] == "power_on" and {"surface", "excursion", "rest", "power_on"} <= set(kinds)
+    assert np.all(np.diff(cols["t"]) > 0) and np.allclose(np.diff(cols["t"]), 0.01)
+    runs = np.unique(cols["run"])
+    assert len(runs) >= 4 and len(rec.meta["runs"]) == len(runs)
+    home = command[0]
+    for r in runs:  # every run is a power-on: it starts at home, standing still, with the robot just switched on
+        first = np.flatnonzero(cols["run"] == r)[:300]
+        np.testing.assert_allclose(command[first], np.tile(home, (len(first), 1)), atol=1e-9)
+    assert all(r.get("power_cycle") for r in rec.meta["runs"][1:])
+    step = np.abs(np.diff(command, axis=0))
+    moving = step > 1e-4
+    single = moving.sum(axis=1) == 1  # one cable moving alone, as the deadband law moves them
+    assert single.mean() > 0.005
+    still = ~moving.any(axis=1)
+    run_lengths = np.diff(np.flatnonzero(np.concatenate([[True], still[1:] != still[:-1], [True]])))
+    assert run_lengths.max() >= 10 * 100  # at least one rest of 10 s
+
+
+def test_the_recording_carries_its_region(coverage):
+    rec = open_recording(coverage[0])
+    region = rec.meta["region"]
+    command = rec.cable_array("command")
+    outside = np.any(violations_mm(region, command) > 0, axis=1)
+    assert 0 < outside.mean() < 0.01  # the bounds leave out only stray samples on each face
+    assert not np.any(violations_mm(region, command[:1]) > 0)  # home, where every run starts, is inside
 
 
 def test_the_learned_surface_keeps_the_band(recording):
@@ -84,8 +142,8 @@ def test_metadata_and_ground_truth(recording):
 def test_resume_continues_as_a_new_run(tmp_path):
     root = tmp_path / "rec"
     factory = simulator_factory(load_config())
-    collect(root, factory, 120.0, BAND, seed=1, progress=False)
-    collect(root, factory, 240.0, BAND, seed=1, resume=True, progress=False)
+    collect(root, factory, 120.0, BAND, seed=1, progress=False, recipe="paper")
+    collect(root, factory, 240.0, BAND, seed=1, resume=True, progress=False, recipe="coverage")  # keeps "paper"
     rec = open_recording(root)
     t = rec.columns("t", "run")
     assert len(t["t"]) == 24_000
@@ -117,7 +175,9 @@ def test_sigkill_mid_recording_then_resume(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     after = summarize(root)
     assert after["rows"] == pytest.approx(240_000, abs=2)
-    assert after["runs"] == 2 and after["damage"] == []
+    runs = open_recording(root).columns("run")["run"]
+    assert after["runs"] == len(np.unique(runs)) >= 2 and after["damage"] == []
+    assert any(e["kind"] == "resume" for e in open_recording(root).events)
     assert after["inside_band_fraction"] >= 0.99
 
 

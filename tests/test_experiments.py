@@ -1,45 +1,91 @@
-"""The paper's experiments through the firmware in SITL, shortened: the numbers must show compliance working."""
+"""The paper's experiments through the firmware in SITL from power-on, shortened, over 2 seeds: the numbers must
+show compliance working, each figure with its spread over seeds, and a run without contact said in one line."""
 
 import json
 
 import pytest
 
 from host import experiments as E
-from host.firmware import build
+
+SEEDS = range(2)
 
 
-@pytest.fixture(scope="module")
-def program():
-    return build("native")
+def _mean(result, run, path):
+    return E.figure(result["figures"][run], path)["mean"]
 
 
 def test_impulses_are_relieved_within_a_fraction_of_a_second(program, tmp_path):
-    m = E.impulse(tmp_path / "impulse", program=program, impulses=4)
-    assert m["compliant_fraction_left_at_0.2s"] < 0.5
-    assert m["controller_off_fraction_left_at_0.2s"] > 0.8  # without the controller the block keeps pressing
-    assert m["compliant_force_at_1s_N"] < 0.25 * m["controller_off_force_at_1s_N"]
+    r = E.run("impulse", tmp_path / "impulse", SEEDS, program=program, impulses=4)
+    assert _mean(r, "compliant", "fraction_left_at_0.2s") < 0.5
+    assert _mean(r, "controller off", "fraction_left_at_0.2s") > 0.8  # without the controller the block keeps pressing
+    assert _mean(r, "compliant", "force_at_1s_N") < 0.25 * _mean(r, "controller off", "force_at_1s_N")
+    for run in ("compliant", "controller off"):  # every headline figure has its spread over the seeds
+        for path, _, _ in E.HEADLINES["impulse"]:
+            stats = E.figure(r["figures"][run], path)
+            assert set(stats) >= {"mean", "std", "min", "max", "n", "values"} and len(stats["values"]) == 2
+        assert all(m["runs"][run]["pushes_touched"] > 0 for m in r["per_seed"])  # per seed, both runs
     assert (tmp_path / "impulse.png").stat().st_size > 10_000
-    assert json.loads((tmp_path / "impulse.json").read_text())["impulses"] == 4
+    written = json.loads((tmp_path / "impulse.json").read_text())
+    assert written["seeds"] == [0, 1] and [m["impulses"] for m in written["per_seed"]] == [4, 4]
+    assert " ± " in E.table(r)
 
 
 def test_insertion_keeps_contact_forces_low(program, tmp_path):
-    m = E.insertion(tmp_path / "insertion", program=program, cycles=2)
-    off = m["controller_off"]
-    assert m["max_contact_N"] < 0.5 * off["max_contact_N"]
-    assert m["seconds_above_N"]["8"] < 0.25 * off["seconds_above_N"]["8"]
+    r = E.run("insertion", tmp_path / "insertion", SEEDS, program=program, cycles=2)
+    assert _mean(r, "compliant", "max_contact_N") < 0.5 * _mean(r, "controller off", "max_contact_N")
+    assert _mean(r, "compliant", "seconds_above_N/8") < 0.25 * _mean(r, "controller off", "seconds_above_N/8")
+    for m in r["per_seed"]:  # the comparison holds seed by seed, not only on average
+        assert m["runs"]["compliant"]["max_contact_N"] < 0.5 * m["runs"]["controller off"]["max_contact_N"]
     assert (tmp_path / "insertion.png").exists()
 
 
 def test_tip_calibration_recovers_a_consistent_alpha(program, tmp_path):
-    m = E.tip_calibration(tmp_path / "tip", program=program, poses=1, directions=3)
-    assert 0.3 < m["alpha"] < 1.0 and m["r2"] > 0.8
-    assert m["median_direction_error_deg"] < 15
+    r = E.run("tip-calibration", tmp_path / "tip", SEEDS, program=program, poses=1, directions=3)
+    alpha = r["figures"]["idle"]["alpha"]
+    assert 0.3 < alpha["min"] and alpha["max"] < 1.0 and r["figures"]["idle"]["r2"]["min"] > 0.8
+    assert _mean(r, "idle", "median_direction_error_deg") < 15
+    assert r["figures"]["idle"]["rms_error_N"]["n"] == 2
+
+
+def test_a_run_that_never_touches_the_block_is_one_line_and_recorded(program, tmp_path):
+    """Pushes that stop 3-4 mm short of the tip: no figures, no division by zero."""
+    r = E.run("impulse", tmp_path / "miss", range(1), program=program, impulses=2, depth_range_mm=(-4.0, -3.0))
+    assert r["never_touched"] == {"compliant": [0], "controller off": [0]}
+    assert r["figures"]["compliant"]["peak_N"]["mean"] is None
+    assert E.summary_line(r) == "impulse @ 100 Hz: the robot never touched the block (seed 0): nothing to measure"
+    assert json.loads((tmp_path / "miss.json").read_text())["per_seed"][0]["runs"]["compliant"]["touched"] is False
+
+
+def test_the_robot_config_reaches_the_simulator_and_a_missed_tube_is_one_line(program, tmp_path):
+    """A tube mouth 1 m away (host/sim/robot.toml [tube]): the robot never reaches it."""
+    far = tmp_path / "far.toml"
+    far.write_text('[tube]\nentry_z = { value = 1000.0, unit = "mm" }\n')
+    r = E.run("insertion", tmp_path / "far", range(1), program=program, cycles=1, robot_config=str(far))
+    assert r["robot_config"] == str(far)
+    assert r["never_touched"] == {"compliant": [0], "controller off": [0]}
+    assert _mean(r, "controller off", "max_contact_N") == 0.0
+    assert "never touched the tube" in E.summary_line(r) and "never touched the tube" in E.table(r)
+
+
+def test_the_experiment_command_refuses_bad_input_in_one_line(tmp_path, capsys):
+    from host.cli import main
+
+    bad_toml = tmp_path / "bad.toml"
+    bad_toml.write_text('[servo]\nframe_period = { value = 3.0, unit = "kg" }\n')
+    for argv in (["--robot-config", str(bad_toml)], ["--robot-config", str(tmp_path / "none.toml")],
+                 ["--weights", str(tmp_path / "none.bin")], ["--rate", "300"]):
+        assert main(["experiment", "impulse", "--out", str(tmp_path / "x"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("host: error: ") and err.count("\n") == 1, err
+    with pytest.raises(SystemExit):  # argparse's own usage line and error
+        main(["experiment", "impulse", "--seeds", "0"])
+    assert "must be positive" in capsys.readouterr().err
 
 
 def test_paced_sitl_runs_are_deterministic(program, tmp_path):
     """Same seed, same script: the same run to the last bit, however busy the machine is."""
-    a = E.impulse(tmp_path / "a", program=program, impulses=2)
-    b = E.impulse(tmp_path / "b", program=program, impulses=2)
+    a = E.impulse(program=program, impulses=2)
+    b = E.impulse(program=program, impulses=2)
     assert a["runs"] == b["runs"]
-    c = E.impulse(tmp_path / "c", program=program, impulses=2, seed=1)
+    c = E.impulse(program=program, impulses=2, seed=1)
     assert c["runs"]["compliant"]["mean_tip_force_N"] != a["runs"]["compliant"]["mean_tip_force_N"]

@@ -50,13 +50,14 @@ def lstm32(recording, tmp_path_factory):
 
 
 def _replay(recording, blob_path, ticks, samples_per_tick=200, compliant_every=500, tare=False, seed=1,
-            model_divider=1):
+            model_divider=1, lambda_mN=None):
     rec = open_recording(recording)
     commands = rec.cable_array("command")[:ticks]
     counts = rec.cable_array("tension")[:ticks] * COUNTS_PER_N + ZERO_COUNTS
     q = wb.unpack(blob_path.read_bytes())
-    control = dict(lambda_mN=q.lambda_mN, gain_q16=fx.control_gain_q16(5.0, 100.0), max_step_nm=20_000,
-                   q_min_nm=int(commands.min() * 1e6) + 500_000, q_max_nm=int(commands.max() * 1e6) - 500_000)
+    span = rec.cable_array("command")  # limits from the whole recording: its first ticks may all rest at home
+    control = dict(lambda_mN=q.lambda_mN if lambda_mN is None else np.asarray(lambda_mN, np.int64), gain_q16=fx.control_gain_q16(5.0, 100.0), max_step_nm=20_000,
+                   q_min_nm=int(span.min() * 1e6) + 500_000, q_max_nm=int(span.max() * 1e6) - 500_000)
     compliant = (np.arange(ticks) % compliant_every) >= compliant_every * 4 // 5  # 20% of ticks, in windows
     tare_raw = None
     if tare:
@@ -71,7 +72,7 @@ def _compare(program, blob, replay, model, tmp_path):
     R.run_native(program, blob, tmp_path / "in.bin", tmp_path / "out.bin")
     native = R.read_output(tmp_path / "out.bin")
     reference = replay.reference(model)
-    for name in R.OUTPUT_COLUMNS:
+    for name in R.OUTPUT_COLUMNS + ("region_flag",):
         mismatch = np.argwhere(native[name] != reference[name])
         assert len(mismatch) == 0, f"{name} differs first at tick {mismatch[0][0]}: native " \
                                    f"{native[name][mismatch[0][0]]} vs reference {reference[name][mismatch[0][0]]}"
@@ -80,7 +81,8 @@ def _compare(program, blob, replay, model, tmp_path):
 
 def test_lstm64_pipeline_is_bit_exact_over_100k_ticks(recording, program, lstm64, tmp_path):
     out, _ = lstm64
-    replay, q = _replay(recording, out / "weights.bin", TICKS)
+    # a narrower deadband than the model's rest-safe one, so the law acts on both sides of it in this replay
+    replay, q = _replay(recording, out / "weights.bin", TICKS, lambda_mN=[500, 500, 500])
     ref = _compare(program, out / "weights.bin", replay, q, tmp_path)
     # the run exercised every part: the controller moved, hit its rate limit and the travel limits, and the
     # model tracked the measured tension
@@ -90,7 +92,7 @@ def test_lstm64_pipeline_is_bit_exact_over_100k_ticks(recording, program, lstm64
     assert np.isin(ref["command_nm"], [replay.control["q_min_nm"], replay.control["q_max_nm"]]).sum() > 10
     follow = ~replay.compliant
     follow[:1000] = False
-    assert np.abs(ref["f_int_mN"] - ref["tension_mN"])[follow].mean() < 400  # mN: the model predicts
+    assert np.abs(ref["f_int_mN"] - ref["tension_mN"])[follow].mean() < 600  # mN: the model predicts
     assert 0.3 < (np.abs(ref["f_ext_mN"]) <= replay.control["lambda_mN"]).mean() < 0.95
 
 

@@ -35,11 +35,40 @@ def data(rec):
 def test_split_and_normalisation(data):
     n = data.identity["rows"]
     assert n == 24_000
-    (a, b), = data.train
-    (c, d), = data.validation
-    assert a == 0 and d == n and c - b == 200 and c == pytest.approx(0.8 * n, abs=1)
+    assert len(np.unique(data.runs)) >= 2  # the coverage recipe power-cycles the robot: several runs
+    assert data.train[0][0] == 0 and data.validation[-1][1] == n
+    cut = data.validation[0][0]
+    assert cut == pytest.approx(0.8 * n, abs=1) and cut - data.train[-1][1] in (0, 200)
+    for a, b in data.train + data.validation:  # no range crosses a power cycle
+        assert len(np.unique(data.runs[a:b])) == 1
+    rows = np.concatenate([np.arange(a, b) for a, b in data.train])
     x, y = data.normalise()
-    assert np.allclose(x[a:b].mean(0), 0, atol=1e-4) and np.allclose(y[a:b].std(0), 1, atol=1e-3)
+    assert np.allclose(x[rows].mean(0), 0, atol=1e-4) and np.allclose(y[rows].std(0), 1, atol=1e-3)
+
+
+def test_power_on_pieces_start_from_zero_state_and_are_scored_at_once(data):
+    from host.train import _streams
+
+    x, y = data.normalise()
+    rng = np.random.default_rng(0)
+    s = _streams(data, x, y, batch=4, seq=50, rng=rng, warmup=50)
+    run_starts = set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+    train_starts = [a for a, _ in data.train]
+    power_ons = [a for a in train_starts if a in run_starts]
+    assert len(power_ons) >= 2
+    resets = np.argwhere(s.reset)
+    assert len(resets) >= len(power_ons)
+    scored_at_once = 0
+    for j, chunk in resets:
+        first = s.x[j, chunk * 50].numpy()
+        at = np.flatnonzero(np.all(np.isclose(x[power_ons], first), axis=1))
+        if len(at) and float(s.weight[j, chunk * 50, 0]) == 1.0:
+            scored_at_once += 1
+        elif not len(at):  # a mid-run piece: its warm-up is not scored
+            assert float(s.weight[j, chunk * 50:chunk * 50 + 50].sum()) == 0.0
+    assert scored_at_once >= len(power_ons) - 1
+    total = sum(b - a for a, b in data.train)
+    assert float(s.weight.sum()) <= total and float(s.weight.sum()) > 0.8 * total
 
 
 def test_model_file_is_self_describing(data, tmp_path):
@@ -50,7 +79,14 @@ def test_model_file_is_self_describing(data, tmp_path):
     assert saved["data"]["sha256"] == data.identity["sha256"]
     v = file["validation"]
     assert v["streaming"]["mae_kg"] == pytest.approx(v["streaming"]["mae_N"] / 9.80665)
-    assert file["deadband_N"] == pytest.approx([DEADBAND_FACTOR * e for e in v["streaming"]["mae_N_per_cable"]])
+    assert file["deadband"]["method"] == "rest" and file["deadband"]["rest_points"] > 1000
+    q = file["deadband"]["rest_error_quantiles_N"]
+    assert np.all(np.asarray(q["p99"]) <= np.asarray(file["deadband_N"]))
+    assert np.all(np.asarray(file["deadband_N"]) <= np.asarray(file["deadband"]["rest_error_max_N"]))
+    assert file["region"] == data.region and file["region"]["points"] == data.identity["rows"]
+    paper = train(TrainConfig(**TINY, deadband="paper"), data, tmp_path / "p", progress=False)
+    assert paper["deadband_N"] == pytest.approx([DEADBAND_FACTOR * e
+                                                 for e in paper["validation"]["streaming"]["mae_N_per_cable"]])
     assert not (tmp_path / "m.ckpt").exists()
     model, loaded = load_model(tmp_path / "m.pt")
     assert loaded["config"]["hidden"] == 8
@@ -204,3 +240,34 @@ def test_the_papers_sgd_recipe_is_available(data, tmp_path):
     file = train(TrainConfig(**{**TINY, "epochs": 1, "optimizer": "sgd"}), data, tmp_path / "sgd", progress=False)
     assert file["config"]["optimizer"] == "sgd" and TrainConfig(optimizer="sgd").learning_rate() == 0.005
     assert np.isfinite(file["validation"]["streaming"]["mae_N"])
+
+
+def test_state_noise_perturbs_the_carried_state_reproducibly_and_is_off_at_zero():
+    from host.train import _perturb_state
+
+    state = (torch.full((1, 4, 8), 2.0), torch.zeros((1, 4, 8)))
+    assert _perturb_state(state, 0.0, torch.Generator().manual_seed(1)) is state
+    a = _perturb_state(state, 0.05, torch.Generator().manual_seed(1))
+    b = _perturb_state(state, 0.05, torch.Generator().manual_seed(1))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    spread = (a[0] - state[0]).std().item()
+    assert 0.1 < spread < 0.2  # 5 % of (1 + |2|)
+    assert 0.03 < (a[1] - state[1]).std().item() < 0.07
+
+
+def test_state_noise_changes_training_and_is_recorded(data, tmp_path):
+    plain = train(TrainConfig(**TINY, state_noise=0.0), data, tmp_path / "plain", progress=False)
+    noisy = train(TrainConfig(**TINY), data, tmp_path / "noisy", progress=False)
+    assert noisy["config"]["state_noise"] == 0.05 and plain["config"]["state_noise"] == 0.0
+    assert any(not torch.equal(plain["state_dict"][k], noisy["state_dict"][k]) for k in plain["state_dict"])
+
+
+def test_export_can_put_the_papers_deadband_in_the_blob(tmp_path, capsys):
+    file = torch.load("models/lstm64.pt", weights_only=False)  # trained with the default, rest-quantile deadband
+    paper = [round(DEADBAND_FACTOR * e * 1000) for e in file["validation"]["streaming"]["mae_N_per_cable"]]
+    own = [round(v * 1000) for v in file["deadband_N"]]
+    for choice, expected in (("paper", paper), ("model", own)):
+        out = tmp_path / choice
+        assert main(["export-weights", "models/lstm64.pt", "--out", str(out), "--no-eval", "--deadband", choice]) == 0
+        assert json.loads((out / "weights.json").read_text())["deadband_mN"] == expected
+    assert paper != own

@@ -14,6 +14,7 @@ from typing import Any
 import pint
 
 DEFAULT_CONFIG_NAME = "robot.toml"
+PRESET_DIR = "presets"  # named robot configurations: `--robot-config paper-like` is presets/paper_like.toml
 _ENTRY_KEYS = {"value", "unit", "min", "max", "source"}
 
 
@@ -96,9 +97,12 @@ class RobotConfig:
     def __init__(self, document: dict[str, Any], schema: dict[str, Any], origin: str):
         self.origin = origin
         self.params: dict[str, Parameter] = {}
+        self._optional: dict[str, tuple] = {}  # optional key -> (default, unit): left out of as_document() at that value
         for section, entries in schema.items():
             for name, spec in entries.items():
                 key = f"{section}.{name}"
+                if spec.get("optional"):
+                    self._optional[key] = (spec["value"], spec.get("unit", ""))
                 entry = document[section][name]
                 if "value" not in entry:
                     raise ConfigError(f"robot config key '{key}': missing value")
@@ -136,6 +140,8 @@ class RobotConfig:
         direction = self.si("environment.gravity_direction")
         if math.fsum(d * d for d in direction) < 1e-12:
             raise ConfigError("robot config key 'environment.gravity_direction': must not be the zero vector")
+        if self.si("environment.slow_period_min") > self.si("environment.slow_period_max"):
+            raise ConfigError("robot config key 'environment.slow_period_min': must not exceed environment.slow_period_max")
 
     def with_overrides(self, overrides: dict[str, tuple[Any, str]]) -> "RobotConfig":
         """A copy with `{"section.key": (value, unit)}` replaced, validated the same way as a file."""
@@ -151,13 +157,15 @@ class RobotConfig:
         for key, p in self.params.items():
             section, _, name = key.partition(".")
             value = list(p.value) if isinstance(p.value, tuple) else p.value
+            if self._optional.get(key) == (value, p.unit):
+                continue  # a bench effect at its default: the document stays that of the robot before it existed
             doc.setdefault(section, {})[name] = {"value": value, "unit": p.unit}
         return doc
 
 
 def _build(base: dict, override: dict | None, origin: str) -> RobotConfig:
     schema = _default_document()
-    merged = _merge(schema, base, "defaults") if base is not schema else schema
+    merged = _merge(schema, base, "defaults") if base != schema else schema
     if override:
         merged = _merge(merged, override, origin)
     return RobotConfig(merged, schema, origin)
@@ -168,16 +176,34 @@ def config_from_document(document: dict[str, Any], origin: str = "recording") ->
     return _build(_default_document(), document, origin)
 
 
+def preset_names() -> list[str]:
+    """Names of the bundled robot presets, as given to `--robot-config` (`paper-like`)."""
+    folder = resources.files("host.sim").joinpath(PRESET_DIR)
+    return sorted(f.name[:-5].replace("_", "-") for f in folder.iterdir() if f.name.endswith(".toml"))
+
+
+def _preset_text(name: str) -> str | None:
+    """The TOML text of the bundled preset `name`, or None when there is none of that name."""
+    key = name.replace("_", "-")
+    if not key or any(c in key for c in "/\\.") or key not in preset_names():
+        return None
+    return resources.files("host.sim").joinpath(PRESET_DIR, key.replace("-", "_") + ".toml").read_text(encoding="utf-8")
+
+
 def load_config(path: str | Path | None = None) -> RobotConfig:
-    """The default robot, with the entries of the TOML file at `path` (if given) overriding it."""
+    """The default robot, with the entries of the TOML file at `path` (if given) overriding it. A `path` that is
+    no file but the name of a bundled preset (`paper-like`) loads that preset."""
     schema = _default_document()
     if path is None:
         return RobotConfig(schema, schema, "defaults")
+    preset = None if Path(path).exists() else _preset_text(str(path))
+    if preset is not None:
+        return _build(schema, tomllib.loads(preset), f"preset '{path}'")
     path = Path(path)
     try:
         override = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"robot config file '{path}' does not exist") from None
+        raise ConfigError(f"robot config file '{path}' does not exist (or name a preset: {', '.join(preset_names())})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"robot config file '{path}' cannot be read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:

@@ -18,7 +18,12 @@ Model (one sub-segment per pair of neighbouring guide disks, all sizes fixed at 
     forces (the closed-form derivative of the arc kinematics);
   * sensor: gain and offset errors, slow drift, white noise, ADC quantisation and the 255/256 filter,
     either sample by sample at 20 kHz ("exact") or, per control tick, with the filtered noise drawn
-    from its exact distribution ("fast"); the deterministic part is identical in both.
+    from its exact distribution ("fast"); the deterministic part is identical in both;
+  * bench effects, all off by default (P_BENCH = 0 skips them, so the default robot is bit-identical to
+    the one without them): gauge temperature drift of offset and gain, tendon creep with a recoverable
+    and a permanent part, servo pulse jitter, zero drift and a slowly varying backlash; the run-to-run
+    friction spread needs no kernel support beyond per-tendon and per-sub-segment friction arrays.
+    The slow variations are sums of sinusoids advanced by one rotation per control tick (`waves`).
 """
 
 from __future__ import annotations
@@ -38,14 +43,24 @@ from host.sim.sensor import adc_code, filter_update
     P_DT, P_TICK, P_STEPS_PER_TICK, P_SAMPLES_PER_STEP, P_FILTER_A, P_ADC_MAX,
     P_GRAV_X, P_GRAV_Y, P_GRAV_Z, P_KC, P_CC, P_MU_WALL, P_RDISK,
     P_NOISE, P_EXACT, P_A_TICK, P_SD_TICK, P_RHO_DRIFT, P_SD_DRIFT,
+    P_BENCH, P_FRIC_SPREAD, P_THERM_OFF, P_THERM_GAIN, P_JITTER, P_JITTER_COL, P_ZERO_DRIFT, P_PLAY_VAR,
+    P_CREEP_J, P_CREEP_PERM, P_CREEP_RATE,
     N_PARAMS,
-) = range(46)
+) = range(57)
 
 # Columns of the per-tick standard-normal draws: filtered-noise innovation (3), drift innovation (3),
 # then in exact mode one value per raw sample and cable.
 NOISE_W = 0
 NOISE_DRIFT = 3
 NOISE_SAMPLES = 6
+# (servo jitter, when on, takes 3 more columns at the end of each row, P_JITTER_COL onwards)
+
+# Rows of the slow-variation array `waves` (WAVE_ROWS, components, 5 = amplitude, cos and sin of the
+# per-tick phase step, current cos and sin): gauge temperature, servo zero, servo play, 3 rows each.
+WAVE_GAUGE = 0
+WAVE_ZERO = 3
+WAVE_PLAY = 6
+WAVE_ROWS = 9
 
 # Per-sub-segment arrays packed alongside: inertia J_j and damping C_j, lumped disk masses.
 MAX_SUB = 8
@@ -312,8 +327,9 @@ def _generalized(b, origins, rots, forces, h, ns, q_ext):
 
 
 @njit(cache=True, inline="always")
-def _tensions(P, dirs, b, ns, u, s, f_axial, tp, td, ed_out, ep_out, a):
-    """Tensions from wheel take-up u, slip s, bending b and external axial load; returns the backbone shortening."""
+def _tensions(P, dirs, b, ns, u, s, taut, k, f_axial, tp, td, ed_out, ep_out, a):
+    """Tensions from wheel take-up u, slip s, bending b and external axial load; returns the backbone shortening.
+    taut[k] is where each tendon goes taut: taut_position plus its creep elongation."""
     r = P[P_R]
     kp = P[P_KP]
     kd = P[P_KD]
@@ -337,7 +353,7 @@ def _tensions(P, dirs, b, ns, u, s, f_axial, tp, td, ed_out, ep_out, a):
         delta = new
     for i in range(3):
         ed = a[i] - delta
-        ep = u[i] - P[P_UTAUT] - s[i]
+        ep = u[i] - taut[k, i] - s[i]
         ed_out[i] = ed
         ep_out[i] = ep
         td[i] = kd * ed if ed > 0.0 else 0.0
@@ -355,8 +371,13 @@ def run_block(
     y_det, y_exact, w_noise, drift, gain_true, offset_true,
     noise,
     out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
+    creep, creep_set, taut, waves, fric, mhy_seg,
 ):
-    """Advance `len(cables)` control ticks. clock = [tick, step, next_frame_time, prev_stage, loads_seen]."""
+    """Advance `len(cables)` control ticks. clock = [tick, step, next_frame_time, prev_stage, loads_seen].
+
+    creep (n_inst, 3) is each tendon's total creep elongation (m), creep_set its permanent part and taut the
+    take-up at which the tendon goes taut, taut_position + creep (the creep costs nothing when off); fric (3,)
+    scales each tendon's guide friction and mhy_seg (ns,) is each sub-segment's hysteresis moment."""
     ns = int(P[P_NS])
     h_rest = P[P_H]
     dt = P[P_DT]
@@ -370,7 +391,6 @@ def run_block(
     ei_h = P[P_EI_H]
     stiff = P[P_STIFFEN]
     kh = P[P_KH]
-    mhy = P[P_MHY]
     kv = P[P_KV]
     relax = 1.0 - math.exp(-dt / P[P_TAU_V])
     kp = P[P_KP]
@@ -382,6 +402,16 @@ def run_block(
     f0k = P[P_F0] * (tmuk / tmus if tmus > 0.0 else 1.0)
     cslip = P[P_CSLIP]
     gravity_on = (P[P_GRAV_X] != 0.0) or (P[P_GRAV_Y] != 0.0) or (P[P_GRAV_Z] != 0.0)
+    bench = P[P_BENCH] > 0.5
+    fric_spread = P[P_FRIC_SPREAD] > 0.5
+    jitter_col = int(P[P_JITTER_COL])
+    n_waves = waves.shape[1]
+    slow = np.zeros(WAVE_ROWS)  # this tick's value of each slow variation (unit rms)
+    backlash = np.full(3, P[P_BL])
+    jitter = np.zeros(3)
+    zero = np.zeros(3)
+    therm_off = np.zeros(3)
+    therm_gain = np.zeros(3)
 
     origins = np.zeros((ns + 1, 3))
     rots = np.zeros((ns + 1, 3, 3))
@@ -401,6 +431,23 @@ def run_block(
         stage_now = stage[t_local]
         stage_prev = clock[3]
         contact_total = 0.0
+        if bench:
+            for row in range(WAVE_ROWS):
+                acc = 0.0
+                for c in range(n_waves):  # indexed in place: a row view would cost a reference count each
+                    re = waves[row, c, 3]
+                    im = waves[row, c, 4]
+                    acc += waves[row, c, 0] * re
+                    waves[row, c, 3] = re * waves[row, c, 1] - im * waves[row, c, 2]  # rotate to the next tick's phase
+                    waves[row, c, 4] = re * waves[row, c, 2] + im * waves[row, c, 1]
+                slow[row] = acc
+            for i in range(3):
+                play = max(0.0, 1.0 + P[P_PLAY_VAR] * slow[WAVE_PLAY + i])
+                backlash[i] = P[P_BL] * play
+                jitter[i] = P[P_JITTER] * play * noise[t_local, jitter_col + i] if jitter_col > 0 else 0.0
+                zero[i] = P[P_ZERO_DRIFT] * slow[WAVE_ZERO + i]
+                therm_off[i] = P[P_THERM_OFF] * slow[WAVE_GAUGE + i]
+                therm_gain[i] = P[P_THERM_GAIN] * slow[WAVE_GAUGE + i]
         for st in range(steps_per_tick):
             stage_z = stage_prev + (stage_now - stage_prev) * (st + 1) / steps_per_tick
             step = int(clock[1])
@@ -411,6 +458,8 @@ def run_block(
                 if idx >= 0 and idx > tick - RING:
                     for i in range(3):
                         latched[i] = ring[idx % RING, i]
+                        if bench:  # the servo misreads the pulse (jitter) and its feedback zero wanders
+                            latched[i] += jitter[i] + zero[i]
                 clock[2] += P[P_FRAME]
             for k in range(n_inst):
                 bk = b[k]
@@ -429,9 +478,9 @@ def run_block(
                     if tp_state[k, i] > 0.0:
                         wheel[k, i] = m
                     else:
-                        wheel[k, i] = min(max(wheel[k, i], m), m + P[P_BL])
+                        wheel[k, i] = min(max(wheel[k, i], m), m + backlash[i])
                 # --- tendon tensions and capstan friction at the guides
-                _tensions(P, dirs, bk, ns, wheel[k], slip[k], f_axial_all[k], tp_state[k], td_state[k], ed, ep, scratch)
+                _tensions(P, dirs, bk, ns, wheel[k], slip[k], taut, k, f_axial_all[k], tp_state[k], td_state[k], ed, ep, scratch)
                 wrap = wrap0
                 for j in range(ns):
                     wrap += math.sqrt(bk[j, 0] ** 2 + bk[j, 1] ** 2)
@@ -441,18 +490,26 @@ def run_block(
                 for i in range(3):
                     tsum = tp_state[k, i] + td_state[k, i]
                     dT = tp_state[k, i] - td_state[k, i]
+                    if fric_spread:  # this run's friction of tendon i
+                        cap_s = math.tanh(0.5 * tmus * fric[i] * wrap)
+                        cap_k = math.tanh(0.5 * tmuk * fric[i] * wrap)
+                        f0s_i = f0s * fric[i]
+                        f0k_i = f0k * fric[i]
+                    else:
+                        f0s_i = f0s
+                        f0k_i = f0k
                     if stuck[k, i] > 0.5:
-                        if abs(dT) > cap_s * tsum + f0s:
+                        if abs(dT) > cap_s * tsum + f0s_i:
                             stuck[k, i] = 0.0
                     if stuck[k, i] < 0.5:
-                        fk = cap_k * tsum + f0k
+                        fk = cap_k * tsum + f0k_i
                         kk = (kp if ep[i] > 0.0 else 0.0) + (kd if ed[i] > 0.0 else 0.0)
                         excess = abs(dT) - fk
                         if excess <= 0.0 or kk == 0.0:
                             stuck[k, i] = 1.0
                         else:
                             slip[k, i] += math.copysign(excess / (kk + cslip / dt), dT)
-                delta = _tensions(P, dirs, bk, ns, wheel[k], slip[k], f_axial_all[k], tp_state[k], td_state[k], ed, ep, scratch)
+                delta = _tensions(P, dirs, bk, ns, wheel[k], slip[k], taut, k, f_axial_all[k], tp_state[k], td_state[k], ed, ep, scratch)
                 h = h_rest - delta / ns
                 if k == 0:
                     h_out = h
@@ -506,8 +563,8 @@ def run_block(
                     mx = kh * (bk[j, 0] - ph[k, j, 0])
                     my = kh * (bk[j, 1] - ph[k, j, 1])
                     mm = math.sqrt(mx * mx + my * my)
-                    if mm > mhy:
-                        scale = mhy / (kh * mm)
+                    if mm > mhy_seg[j]:
+                        scale = mhy_seg[j] / (kh * mm)
                         ph[k, j, 0] = bk[j, 0] - mx * scale
                         ph[k, j, 1] = bk[j, 1] - my * scale
                     for a in range(2):
@@ -515,6 +572,8 @@ def run_block(
             # --- sensor chain on the proximal tension of instance 0
             for i in range(3):
                 x = gain_true[i] * tp_state[0, i] + offset_true[i] + drift[i]
+                if bench:  # the gauge's temperature moves its zero and its gain
+                    x += gain_true[i] * therm_gain[i] * tp_state[0, i] + therm_off[i]
                 if exact:
                     base = st * spp
                     yy = y_exact[i]
@@ -536,6 +595,18 @@ def run_block(
             out_tp[t_local, i] = tp_state[0, i]
             out_tp_int[t_local, i] = tp_state[n_inst - 1, i]
             out_wheel[t_local, i] = wheel[0, i]
+        if bench and P[P_CREEP_J] > 0.0:
+            # creep relaxes toward J*T at the creep rate; the permanent part only ever grows (bedding-in)
+            for k in range(n_inst):
+                for i in range(3):
+                    target = P[P_CREEP_J] * tp_state[k, i]
+                    perm = creep_set[k, i]
+                    perm += max(0.0, P[P_CREEP_PERM] * target - perm) * P[P_CREEP_RATE]
+                    rec = creep[k, i] - creep_set[k, i]
+                    rec += ((1.0 - P[P_CREEP_PERM]) * target - rec) * P[P_CREEP_RATE]
+                    creep_set[k, i] = perm
+                    creep[k, i] = perm + rec
+                    taut[k, i] = P[P_UTAUT] + creep[k, i]
         _fk(b[0], h_out, ns, stage_now, origins, rots)
         for a in range(3):
             out_tip[t_local, a] = origins[ns, a]

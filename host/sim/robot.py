@@ -12,6 +12,11 @@ from host.sim.config import RobotConfig, load_config
 from host.sim.sensor import filter_weight, filtered_noise_sd, stationary_noise_sd
 
 SENSOR_MODES = ("fast", "exact")
+WAVES_PER_SIGNAL = 6  # sinusoids in each slow variation (and as many again for the shared room temperature)
+BENCH_SEED_TAG = 0x6265  # keeps the bench effects' draws apart from the noise stream, which stays as it was
+# the bench effects that need the kernel's per-tick work; the friction spreads are drawn once per reset
+BENCH_KEYS = ("sensor.thermal_offset", "sensor.thermal_gain", "servo.jitter", "servo.zero_drift",
+              "servo.play_variation", "tendons.creep_compliance")
 
 
 def pack_parameters(cfg: RobotConfig, sensor_mode: str):
@@ -63,6 +68,19 @@ def pack_parameters(cfg: RobotConfig, sensor_mode: str):
     P[K.P_RDISK] = si("geometry.disk_radius")
     P[K.P_NOISE] = si("sensor.noise")
     P[K.P_EXACT] = 1.0 if sensor_mode == "exact" else 0.0
+    P[K.P_BENCH] = 1.0 if any(si(key) > 0 for key in BENCH_KEYS) else 0.0
+    P[K.P_FRIC_SPREAD] = 1.0 if si("tendons.friction_spread") > 0 else 0.0
+    P[K.P_THERM_OFF] = si("sensor.thermal_offset")
+    P[K.P_THERM_GAIN] = si("sensor.thermal_gain")
+    P[K.P_JITTER] = si("servo.jitter")
+    # jitter draws take the last 3 noise columns, after those of exact mode; 0 = no jitter columns
+    P[K.P_JITTER_COL] = K.NOISE_SAMPLES + (3 * int(P[K.P_STEPS_PER_TICK] * P[K.P_SAMPLES_PER_STEP])
+                                           if sensor_mode == "exact" else 0) if P[K.P_JITTER] > 0 else 0
+    P[K.P_ZERO_DRIFT] = si("servo.zero_drift")
+    P[K.P_PLAY_VAR] = si("servo.play_variation")
+    P[K.P_CREEP_J] = si("tendons.creep_compliance")
+    P[K.P_CREEP_PERM] = si("tendons.creep_permanent")
+    P[K.P_CREEP_RATE] = -math.expm1(-P[K.P_TICK] / si("tendons.creep_time"))  # per-tick relaxation fraction
 
     angle0 = si("geometry.first_tendon_angle")
     dirs = np.array([[math.cos(angle0 + i * 2 * math.pi / 3), math.sin(angle0 + i * 2 * math.pi / 3)] for i in range(3)])
@@ -151,6 +169,10 @@ class SimulatedRobot(Plant):
         self.f_axial = np.zeros(n_inst)  # axial load they put on the backbone
         self.prev_origins = np.zeros((ns + 1, 3))
         self.anchors = np.zeros((ns + 1, 4))  # wall-friction anchor xyz and an in-contact flag per disk
+        self.creep = np.zeros((n_inst, 3))  # total creep elongation of each tendon (m): freshly tensioned at reset
+        self.creep_set = np.zeros((n_inst, 3))  # its permanent part
+        self.taut = np.full((n_inst, 3), self.P[K.P_UTAUT])  # where each tendon goes taut: taut_position + creep
+        self._draw_bench_effects()
         self.ring = np.tile(home, (K.RING, 1))
         self.latched = home.copy()
         phase = self.rng.uniform(0.0, self.P[K.P_FRAME])
@@ -174,9 +196,55 @@ class SimulatedRobot(Plant):
         self.y_exact = x0 + self.w_noise
         self._last_stage = 0.0
 
+    def _draw_bench_effects(self) -> None:
+        """This run's friction and slow-variation sinusoids, from the plant seed; no draws while the effects are off."""
+        si = self.config.si
+        rng = np.random.default_rng([self.seed, BENCH_SEED_TAG])
+        spread = si("tendons.friction_spread")
+        self.fric = np.exp(spread * rng.standard_normal(3)) if spread > 0 else np.ones(3)
+        spread = si("backbone.friction_spread")
+        scale = np.exp(spread * rng.standard_normal(self.ns)) if spread > 0 else np.ones(self.ns)
+        self.mhy_seg = si("backbone.hysteresis_moment") * scale
+        nw = WAVES_PER_SIGNAL
+        # columns: amplitude, cos and sin of the phase step per tick, current cos and sin (see kernel.WAVE_*)
+        self.waves = np.zeros((K.WAVE_ROWS, 2 * nw, 5))
+        self.waves[:, :, 1] = 1.0
+        if self.P[K.P_BENCH] < 0.5:
+            return
+        lo, hi = math.log(si("environment.slow_period_min")), math.log(si("environment.slow_period_max"))
+
+        def draw():  # nw sinusoids of random phase and log-uniform period, unit rms in total
+            omega = 2 * math.pi / np.exp(rng.uniform(lo, hi, nw))
+            phase = rng.uniform(0.0, 2 * math.pi, nw)
+            return np.full(nw, math.sqrt(2.0 / nw)), omega, phase
+
+        shared = si("sensor.thermal_shared")
+        room = draw()
+        for row in range(K.WAVE_ROWS):
+            own = draw()
+            parts = [own]
+            if row < K.WAVE_ZERO:  # gauges: their own temperature plus the common room temperature
+                parts = [(own[0] * math.sqrt(1 - shared), *own[1:]), (room[0] * math.sqrt(shared), *room[1:])]
+            for n, (amp, omega, phase) in enumerate(parts):
+                cols = slice(n * nw, (n + 1) * nw)
+                self.waves[row, cols, 0] = amp
+                self.waves[row, cols, 1] = np.cos(omega / self.rate_hz)
+                self.waves[row, cols, 2] = np.sin(omega / self.rate_hz)
+                self.waves[row, cols, 3] = np.cos(phase)
+                self.waves[row, cols, 4] = np.sin(phase)
+
     @property
     def time(self) -> float:
         return self.clock[0] / self.rate_hz
+
+    def power_cycle(self, seed: int) -> bool:
+        # switching the robot off and on restarts its electronics and mechanics, not the bench: the cables keep
+        # their creep, the gauges and servos their temperature, the guides their friction (reset() draws anew)
+        bench = [arr.copy() for arr in (self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg)]
+        self.reset(seed)
+        for arr, kept in zip((self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg), bench):
+            arr[...] = kept
+        return True
 
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         self._packed_obstacles = _pack_obstacles(list(obstacles))
@@ -197,12 +265,16 @@ class SimulatedRobot(Plant):
         return home_cables(self.config)
 
     def noise_floor(self) -> dict:
-        """Error of a perfect predictor of the noise-free reading: the filtered white noise (plus ADC rounding)
-        and the slow drift, which no command history can predict. Per cable, in N, for the fast sensor model."""
+        """Error of a perfect predictor of the noise-free reading: the filtered white noise (plus ADC rounding),
+        the slow drift and the gauges' temperature drift, which no command history can predict. Per cable, in N,
+        for the fast sensor model; the gain part of the temperature drift is taken at the home tension."""
         si = self.config.si
         a = self.P[K.P_FILTER_A]
         noise_var = si("sensor.noise") ** 2 + 1.0 / 12.0
-        sd_counts = math.sqrt(stationary_noise_sd(noise_var, a) ** 2 + si("sensor.drift") ** 2)
+        # gauge temperature drift: its zero, and its gain taken at the home tension (a typical one)
+        thermal = si("sensor.thermal_offset") ** 2 + (si("sensor.thermal_gain") * self.gain_nominal
+                                                      * si("tendons.home_tension")) ** 2
+        sd_counts = math.sqrt(stationary_noise_sd(noise_var, a) ** 2 + si("sensor.drift") ** 2 + thermal)
         sd = sd_counts / self.gain_nominal
         return {"sd_N": sd, "mae_N": sd * math.sqrt(2.0 / math.pi), "rmse_N": sd}
 
@@ -210,6 +282,7 @@ class SimulatedRobot(Plant):
     def _noise_for(self, n: int) -> np.ndarray:
         """All random draws for n ticks in one array, row by row, so results do not depend on block sizes."""
         width = K.NOISE_SAMPLES + (3 * self.samples_per_tick if self.sensor_mode == "exact" else 0)
+        width += 3 if self.P[K.P_JITTER_COL] > 0 else 0  # servo jitter, when on
         return self.rng.standard_normal((n, width))
 
     def step(self, cables, stage=None, tip_force=None) -> PlantSamples:
@@ -228,7 +301,7 @@ class SimulatedRobot(Plant):
         if loaded and not self.twin_active:
             # the twin starts as an exact copy, then never sees loads: its tensions are F_int
             for arr in (self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td,
-                        self.q_ext, self.f_axial):
+                        self.q_ext, self.f_axial, self.creep, self.creep_set, self.taut):
                 arr[1] = arr[0]
             self.twin_active = True
         n_inst = 2 if self.twin_active else 1
@@ -263,6 +336,7 @@ class SimulatedRobot(Plant):
             self.y_det, self.y_exact, self.w_noise, self.drift, self.gain_true, self.offset_true,
             noise,
             out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
+            self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg,
         )
         return PlantSamples(
             time=(t_start + 1 + np.arange(n)) / self.rate_hz,

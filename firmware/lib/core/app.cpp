@@ -201,6 +201,9 @@ void App::tick() {
     } else {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = setpoint_[k];
     }
+    // the region guard held a move at the edge of the model's training data: reported until clear_fault, like
+    // slack; not a fault of the mode, which stays compliant and can still move back inside
+    if (compliant && last_.at_region_boundary) faults_ |= msg::kFault_region;
     // safety: any cable above the safe tension releases to the home pose in this same tick, and latches
     for (int k = 0; k < kInputs; ++k)
         if (last_.tension_mN[k] > params_.max_tension_mN) latch_fault(msg::kFault_over_tension);
@@ -256,6 +259,10 @@ void App::send_hello() {
     r.sample_rate_hz = config_.sample_rate_hz;
     r.mode = uint8_t(mode_);
     for (int s = 0; s < 2; ++s) r.weight_slots[s] = weight_slots_[s];
+    for (int f = 0; f < kRegionFaces; ++f) {  // the host warns before a compliant run starts outside it
+        r.region_lo_nm[f] = info_.region.lo_nm[f];
+        r.region_hi_nm[f] = info_.region.hi_nm[f];
+    }
     send(r);
 }
 

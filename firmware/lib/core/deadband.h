@@ -1,9 +1,11 @@
-// The paper's deadband law (eq. 8) on each cable, integrated to a command with rate and travel limits.
+// The paper's deadband law (eq. 8) on each cable, integrated to a command with rate and travel limits, and kept inside
+// the model's training region.
 #pragma once
 
 #include <stdint.h>
 
 #include "fixed.h"
+#include "region.h"
 
 namespace tc {
 
@@ -24,9 +26,14 @@ public:
     }
 
     // take_up (optional): cables found slack, which instead take up at the rate limit (a slack tendon can leave
-    // its pulley, and the law alone leaves it slack wherever the model expects little tension)
-    void step(const DeadbandParams& p, const int32_t setpoint_nm[kInputs], const int32_t f_ext_mN[kInputs],
-              int32_t command_nm[kInputs], const bool* take_up = nullptr) {
+    // its pulley, and the law alone leaves it slack wherever the model expects little tension).
+    // command_nm holds the previous tick's command on entry and the next on return. The law's candidate moves
+    // are then applied cable by cable (0, 1, 2, as host.fixedpoint.region_guard), each kept only if it does not
+    // take the pose further outside the region: outward moves stop at a face, a pose outside can only come back.
+    // Returns true when a move was refused (the pose is at the region's boundary).
+    bool step(const DeadbandParams& p, const Region& region, const int32_t setpoint_nm[kInputs],
+              const int32_t f_ext_mN[kInputs], int32_t command_nm[kInputs], const bool* take_up = nullptr) {
+        int32_t candidate[kInputs];
         for (int k = 0; k < kInputs; ++k) {
             const int64_t e = clamp64(f_ext_mN[k], -kExcessLimit_mN, kExcessLimit_mN);
             const int64_t lam = p.lambda_mN[k];
@@ -34,10 +41,25 @@ public:
             const int64_t move = take_up && take_up[k] ? int64_t(p.max_step_nm)
                                  : clamp64(round_shift(-excess * p.gain_q16, kControlGainFrac),
                                            -int64_t(p.max_step_nm), p.max_step_nm);
-            const int64_t command = clamp64(int64_t(setpoint_nm[k]) + offset_nm_[k] + move, p.q_min_nm, p.q_max_nm);
-            command_nm[k] = int32_t(command);
-            offset_nm_[k] = sat32(command - setpoint_nm[k]);
+            candidate[k] = int32_t(clamp64(int64_t(setpoint_nm[k]) + offset_nm_[k] + move, p.q_min_nm, p.q_max_nm));
         }
+        bool refused = false;
+        int64_t violation = -1;  // of the pose so far; computed only once a cable moves (a still cable is kept)
+        for (int k = 0; k < kInputs; ++k) {
+            if (candidate[k] == command_nm[k]) continue;
+            if (violation < 0) violation = region_violation(region, command_nm);
+            const int32_t before = command_nm[k];
+            command_nm[k] = candidate[k];
+            const int64_t v = region_violation(region, command_nm);
+            if (v <= violation) {
+                violation = v;
+            } else {
+                command_nm[k] = before;
+                refused = true;
+            }
+        }
+        for (int k = 0; k < kInputs; ++k) offset_nm_[k] = sat32(int64_t(command_nm[k]) - setpoint_nm[k]);
+        return refused;
     }
 
     const int32_t* offset_nm() const { return offset_nm_; }

@@ -14,12 +14,16 @@ struct TickOutput {
     int32_t f_int_mN[kInputs];    // predicted unloaded tension for the command applied this tick
     int32_t f_ext_mN[kInputs];    // measured minus predicted
     int32_t command_nm[kInputs];  // the command for the next tick
+    int32_t at_region_boundary;   // 1 when the region guard held a cable's move this tick (compliant mode)
 };
 
 template <int H>
 class CompliancePipeline {
 public:
-    void bind(const uint8_t* blob, const BlobInfo& info) { model_.bind(blob, info); }
+    void bind(const uint8_t* blob, const BlobInfo& info) {
+        model_.bind(blob, info);
+        region_ = info.region;  // the model's own: where its predictions were trained
+    }
 
     void reset(const Calibration& cal, const DeadbandParams& control, const int32_t first_setpoint_nm[kInputs]) {
         cal_ = cal;
@@ -52,8 +56,10 @@ public:
             out->tension_mN[k] = cal_.tension_mN(k, filter_.state(k));
             out->f_ext_mN[k] = sat32(int64_t(out->tension_mN[k]) - out->f_int_mN[k]);
         }
+        out->at_region_boundary = 0;
         if (compliant) {
-            controller_.step(control_, setpoint_nm, out->f_ext_mN, command_nm_, take_up);
+            out->at_region_boundary =
+                controller_.step(control_, region_, setpoint_nm, out->f_ext_mN, command_nm_, take_up);
         } else {
             controller_.reset();
             for (int k = 0; k < kInputs; ++k)
@@ -70,6 +76,7 @@ private:
     TensionFilter filter_;
     Calibration cal_ = {};
     DeadbandParams control_ = {};
+    Region region_ = {};
     TensionModel<H> model_;
     DeadbandController controller_;
     int32_t command_nm_[kInputs] = {0, 0, 0};

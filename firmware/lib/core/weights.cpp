@@ -8,12 +8,13 @@ const char* blob_status_text(BlobStatus status) {
         case BlobStatus::ok: return "ok";
         case BlobStatus::too_short: return "weight blob too short";
         case BlobStatus::bad_magic: return "not a weight blob (bad magic)";
-        case BlobStatus::bad_version: return "weight blob format version not readable by this build";
+        case BlobStatus::bad_version: return "weight blob of another format version; re-export it with host export-weights";
         case BlobStatus::bad_header: return "weight blob header size unexpected";
         case BlobStatus::unsupported_shape: return "unsupported model shape (supported: LSTM-32/64, 3 inputs, FC-32, 3 outputs)";
         case BlobStatus::format_mismatch: return "weight blob made for other activation tables or number formats";
         case BlobStatus::bad_formats: return "weight blob has invalid cell or head formats";
         case BlobStatus::bad_rate: return "weight blob has an invalid model rate";
+        case BlobStatus::bad_region: return "weight blob has a malformed region (a face's lower bound above its upper)";
         case BlobStatus::bad_length: return "weight blob length does not match its model shape";
         case BlobStatus::bad_crc: return "weight blob CRC mismatch";
         case BlobStatus::misaligned: return "weight blob not 8-byte aligned in memory";
@@ -50,6 +51,12 @@ BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
     if (cell_frac < kCellFracMin || cell_frac > kCellFracMax || head_frac > kQ15) return BlobStatus::bad_formats;
     const uint32_t model_rate = read_u32(blob + kHeader_model_rate_hz);
     if (model_rate < 1 || model_rate > 20000) return BlobStatus::bad_rate;
+    Region region;
+    for (int f = 0; f < kRegionFaces; ++f) {
+        region.lo_nm[f] = int32_t(read_u32(blob + kHeader_region_lo_nm + 4 * f));
+        region.hi_nm[f] = int32_t(read_u32(blob + kHeader_region_hi_nm + 4 * f));
+        if (region.lo_nm[f] > region.hi_nm[f]) return BlobStatus::bad_region;
+    }
     if (read_u32(blob + kHeader_payload_bytes) + kBlobHeaderBytes + 4 != blob_total_bytes(hidden) ||
         len != blob_total_bytes(hidden))
         return BlobStatus::bad_length;
@@ -70,6 +77,7 @@ BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
             info->lambda_mN[k] = int32_t(read_u32(blob + kHeader_lambda_mN + 4 * k));
         info->size = len;
         info->model_rate_hz = model_rate;
+        info->region = region;
     }
     return BlobStatus::ok;
 }

@@ -6,6 +6,7 @@
 
 #include "generated/blob_layout.h"
 #include "generated/formats.h"
+#include "region.h"
 
 namespace tc {
 
@@ -19,6 +20,7 @@ enum class BlobStatus : uint8_t {
     format_mismatch,
     bad_formats,
     bad_rate,
+    bad_region,
     bad_length,
     bad_crc,
     misaligned,
@@ -33,6 +35,7 @@ struct BlobInfo {
     uint8_t model_id[16] = {};
     int32_t lambda_mN[kInputs] = {};
     uint32_t model_rate_hz = 0;  // the rate of the training data: the LSTM steps at this rate
+    Region region = {};          // where the training data went: the controller does not command poses outside
     uint32_t crc32 = 0;
     uint32_t stored_crc32 = 0;  // what the blob claims, for the error message
     size_t size = 0;

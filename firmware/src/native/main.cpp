@@ -65,6 +65,10 @@ const uint8_t* load_blob(const char* path, tc::BlobInfo* info) {
         if (status == tc::BlobStatus::bad_crc)
             fprintf(stderr, "error: %s (stored %08x, computed %08x)\n", tc::blob_status_text(status),
                     unsigned(info->stored_crc32), unsigned(info->crc32));
+        else if (status == tc::BlobStatus::bad_version)
+            fprintf(stderr, "error: weight blob format version %u, this build reads version %u; re-export it with "
+                    "host export-weights\n", unsigned(tc::read_u16(data + tc::kHeader_format_version)),
+                    unsigned(tc::kBlobFormatVersion));
         else
             fail(tc::blob_status_text(status));
         return nullptr;
@@ -180,7 +184,11 @@ int cmd_check(const char* path) {
     if (!load_blob(path, &info)) return 2;
     printf("ok: LSTM-%d, %u bytes, crc32 %08x, model ", info.hidden, unsigned(info.size), unsigned(info.crc32));
     print_id(info.model_id);
-    printf(", deadband %d %d %d mN\n", int(info.lambda_mN[0]), int(info.lambda_mN[1]), int(info.lambda_mN[2]));
+    printf(", deadband %d %d %d mN", int(info.lambda_mN[0]), int(info.lambda_mN[1]), int(info.lambda_mN[2]));
+    bool bounded = false;
+    for (int f = 0; f < tc::kRegionFaces; ++f)
+        bounded = bounded || info.region.lo_nm[f] != INT32_MIN || info.region.hi_nm[f] != INT32_MAX;
+    printf(bounded ? ", region of %d faces\n" : ", no region (unbounded)\n", tc::kRegionFaces);
     return 0;
 }
 

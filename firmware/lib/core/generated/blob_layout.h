@@ -7,8 +7,8 @@
 namespace tc {
 
 inline constexpr char kBlobMagic[5] = "TCLW";
-inline constexpr uint16_t kBlobFormatVersion = 2;
-inline constexpr size_t kBlobHeaderBytes = 64;
+inline constexpr uint16_t kBlobFormatVersion = 3;
+inline constexpr size_t kBlobHeaderBytes = 128;
 
 // byte offsets of the header fields
 inline constexpr size_t kHeader_magic = 0;
@@ -31,50 +31,53 @@ inline constexpr size_t kHeader_model_rate_hz = 28;
 inline constexpr size_t kHeader_model_id = 32;
 inline constexpr size_t kHeader_lambda_mN = 48;
 inline constexpr size_t kHeader_reserved2 = 60;
+inline constexpr size_t kHeader_region_lo_nm = 64;
+inline constexpr size_t kHeader_region_hi_nm = 92;
+inline constexpr size_t kHeader_reserved3 = 120;
 
 // payload sections for each supported LSTM size: byte offsets from the blob start
 template <int H> struct BlobLayout;
 
 template <> struct BlobLayout<32> {
     static constexpr size_t kPayloadBytes = 12752;
-    static constexpr size_t kTotalBytes = 12820;
-    static constexpr size_t in_offset_nm = 64;  // int32_t[3]
-    static constexpr size_t in_mult = 80;  // int32_t[3]
-    static constexpr size_t in_shift = 96;  // uint8_t[3]
-    static constexpr size_t w_ih = 104;  // int16_t[384]
-    static constexpr size_t w_hh = 872;  // int16_t[4096]
-    static constexpr size_t lstm_frac = 9064;  // uint8_t[128]
-    static constexpr size_t lstm_bias = 9192;  // int64_t[128]
-    static constexpr size_t fc1_w = 10216;  // int16_t[1024]
-    static constexpr size_t fc1_frac = 12264;  // uint8_t[32]
-    static constexpr size_t fc1_bias = 12296;  // int64_t[32]
-    static constexpr size_t fc2_w = 12552;  // int16_t[96]
-    static constexpr size_t fc2_frac = 12744;  // uint8_t[3]
-    static constexpr size_t fc2_bias = 12752;  // int64_t[3]
-    static constexpr size_t out_offset_mN = 12776;  // int32_t[3]
-    static constexpr size_t out_mult = 12792;  // int32_t[3]
-    static constexpr size_t out_shift = 12808;  // uint8_t[3]
+    static constexpr size_t kTotalBytes = 12884;
+    static constexpr size_t in_offset_nm = 128;  // int32_t[3]
+    static constexpr size_t in_mult = 144;  // int32_t[3]
+    static constexpr size_t in_shift = 160;  // uint8_t[3]
+    static constexpr size_t w_ih = 168;  // int16_t[384]
+    static constexpr size_t w_hh = 936;  // int16_t[4096]
+    static constexpr size_t lstm_frac = 9128;  // uint8_t[128]
+    static constexpr size_t lstm_bias = 9256;  // int64_t[128]
+    static constexpr size_t fc1_w = 10280;  // int16_t[1024]
+    static constexpr size_t fc1_frac = 12328;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 12360;  // int64_t[32]
+    static constexpr size_t fc2_w = 12616;  // int16_t[96]
+    static constexpr size_t fc2_frac = 12808;  // uint8_t[3]
+    static constexpr size_t fc2_bias = 12816;  // int64_t[3]
+    static constexpr size_t out_offset_mN = 12840;  // int32_t[3]
+    static constexpr size_t out_mult = 12856;  // int32_t[3]
+    static constexpr size_t out_shift = 12872;  // uint8_t[3]
 };
 
 template <> struct BlobLayout<64> {
     static constexpr size_t kPayloadBytes = 41296;
-    static constexpr size_t kTotalBytes = 41364;
-    static constexpr size_t in_offset_nm = 64;  // int32_t[3]
-    static constexpr size_t in_mult = 80;  // int32_t[3]
-    static constexpr size_t in_shift = 96;  // uint8_t[3]
-    static constexpr size_t w_ih = 104;  // int16_t[768]
-    static constexpr size_t w_hh = 1640;  // int16_t[16384]
-    static constexpr size_t lstm_frac = 34408;  // uint8_t[256]
-    static constexpr size_t lstm_bias = 34664;  // int64_t[256]
-    static constexpr size_t fc1_w = 36712;  // int16_t[2048]
-    static constexpr size_t fc1_frac = 40808;  // uint8_t[32]
-    static constexpr size_t fc1_bias = 40840;  // int64_t[32]
-    static constexpr size_t fc2_w = 41096;  // int16_t[96]
-    static constexpr size_t fc2_frac = 41288;  // uint8_t[3]
-    static constexpr size_t fc2_bias = 41296;  // int64_t[3]
-    static constexpr size_t out_offset_mN = 41320;  // int32_t[3]
-    static constexpr size_t out_mult = 41336;  // int32_t[3]
-    static constexpr size_t out_shift = 41352;  // uint8_t[3]
+    static constexpr size_t kTotalBytes = 41428;
+    static constexpr size_t in_offset_nm = 128;  // int32_t[3]
+    static constexpr size_t in_mult = 144;  // int32_t[3]
+    static constexpr size_t in_shift = 160;  // uint8_t[3]
+    static constexpr size_t w_ih = 168;  // int16_t[768]
+    static constexpr size_t w_hh = 1704;  // int16_t[16384]
+    static constexpr size_t lstm_frac = 34472;  // uint8_t[256]
+    static constexpr size_t lstm_bias = 34728;  // int64_t[256]
+    static constexpr size_t fc1_w = 36776;  // int16_t[2048]
+    static constexpr size_t fc1_frac = 40872;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 40904;  // int64_t[32]
+    static constexpr size_t fc2_w = 41160;  // int16_t[96]
+    static constexpr size_t fc2_frac = 41352;  // uint8_t[3]
+    static constexpr size_t fc2_bias = 41360;  // int64_t[3]
+    static constexpr size_t out_offset_mN = 41384;  // int32_t[3]
+    static constexpr size_t out_mult = 41400;  // int32_t[3]
+    static constexpr size_t out_shift = 41416;  // uint8_t[3]
 };
 
 // total blob bytes for a hidden size, 0 when unsupported

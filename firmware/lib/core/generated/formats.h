@@ -26,6 +26,9 @@ inline constexpr int32_t kExcessLimit_mN = 16777216;
 
 inline constexpr int kSupportedHidden[2] = {32, 64};
 
+inline constexpr int kRegionFaces = 7;
+inline constexpr int8_t kRegionDirections[7][3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {1, -1, 0}, {0, 1, -1}, {-1, 0, 1}, {1, 1, 1}};
+
 // sigmoid over [0, 2^kSigmoidRangeLog2] and tanh over [0, 2^kTanhRangeLog2], Q0.15
 inline constexpr int16_t kSigmoidTable[1025] = {
     16384, 16512, 16640, 16768, 16896, 17024, 17151, 17279, 17407, 17534, 17661, 17789,

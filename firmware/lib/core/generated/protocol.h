@@ -9,8 +9,8 @@
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 3;
-inline constexpr uint32_t kSchemaHash = 0x8202255bu;
+inline constexpr uint16_t kProtocolVersion = 4;
+inline constexpr uint32_t kSchemaHash = 0x278f65e4u;
 inline constexpr size_t kMaxPayload = 245;
 
 enum class Mode : uint8_t {
@@ -27,6 +27,7 @@ inline constexpr uint16_t kFault_sensor = 4;
 inline constexpr uint16_t kFault_deadline = 8;
 inline constexpr uint16_t kFault_overrun = 16;
 inline constexpr uint16_t kFault_weights = 32;
+inline constexpr uint16_t kFault_region = 64;
 
 enum class Slot : uint8_t {
     empty = 0,
@@ -60,7 +61,7 @@ struct Hello {
 struct HelloReply {
     static constexpr uint8_t kId = 2;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 37;
+    static constexpr size_t kMaxPayload = 93;
     uint16_t protocol_version = {};
     uint32_t schema_hash = {};
     uint32_t firmware_version = {};
@@ -70,6 +71,8 @@ struct HelloReply {
     uint32_t sample_rate_hz = {};
     uint8_t mode = {};
     uint8_t weight_slots[2] = {};
+    int32_t region_lo_nm[7] = {};
+    int32_t region_hi_nm[7] = {};
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(protocol_version);
@@ -81,6 +84,8 @@ struct HelloReply {
         w.put(sample_rate_hz);
         w.put(mode);
         w.put(weight_slots, 2);
+        w.put(region_lo_nm, 7);
+        w.put(region_hi_nm, 7);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -94,6 +99,8 @@ struct HelloReply {
         r.get(&sample_rate_hz);
         r.get(&mode);
         r.get(weight_slots, 2);
+        r.get(region_lo_nm, 7);
+        r.get(region_hi_nm, 7);
         return r.ok() && r.at_end();
     }
 };
