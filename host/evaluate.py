@@ -23,7 +23,7 @@ import numpy as np
 from host import region as Region
 from host.sim.sweep import QUASI_STATIC_SPEED, motion_profile
 from host.train import WARMUP, DataError, check_same_robot, denormalise, errors, load_dataset, load_model, \
-    predict_streaming
+    predict_streaming, run_ranges
 
 REACH_FRACTION = 0.65  # amplitudes are this fraction of the region's extent from the base pose
 BASE_MARGIN = 0.10  # a base pose keeps this fraction of each face's width from that face
@@ -455,12 +455,6 @@ def rest_error_quantiles(model_path, seeds: int = 3, robot_config=None) -> dict:
 
 
 # --------------------------------------------------------------------------- recordings
-def _stretches(runs: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(runs)) + 1
-    bounds = np.concatenate([[0], edges, [len(runs)]])
-    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-
-
 def evaluate_recording(model, file: dict, path) -> dict:
     """The model's streaming error on one recording: all of it when independent, the validation block when it is
     the model's own training recording (the rest was trained on)."""
@@ -484,7 +478,7 @@ def evaluate_recording(model, file: dict, path) -> dict:
         window = int(file["seq"]) if file["arch"] != "mlp" else 1
         stretches = [(a, b) for a, b in data.validation if b - a > max(WARMUP, window)]
     else:
-        stretches = [(a, b) for a, b in _stretches(data.runs) if b - a > WARMUP]
+        stretches = [(a, b) for a, b in run_ranges(data) if b - a > WARMUP]
     if not stretches:
         raise DataError(f"recording '{path}' has no stretch longer than {WARMUP} ticks to score")
     norm = file["norm"]

@@ -18,8 +18,8 @@ def plot_predictions(model, file: dict, data: Dataset, out: Path, seconds: float
 
     a, b = data.validation[0]
     rate = data.identity["rate_hz"]
-    x, _ = data.normalise()
-    pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
+    x, _ = data.normalise_with(file["norm"])  # the model's own statistics, whichever recording this is
+    pred = denormalise(predict_streaming(model, x[a:b]), file["norm"])
     lo = WARMUP + int(start * rate)
     hi = min(len(pred), lo + int(seconds * rate))
     if hi <= lo:
