@@ -331,21 +331,12 @@ def cmd_bench_firmware(args) -> int:
 
 
 def cmd_upload_weights(args) -> int:
-    import tempfile
-
     from host.commands import upload_weights
 
     path = Path(args.weights)
     if not path.exists():
         raise UserError(f"'{path}' does not exist")
-    if path.suffix == ".pt":  # a model file: export it first (formats from its stored calibration)
-        from host.export_weights import export
-
-        with tempfile.TemporaryDirectory() as tmp:
-            export(path, tmp, evaluate=False, warn=_warn)
-            blob = (Path(tmp) / "weights.bin").read_bytes()
-    else:
-        blob = path.read_bytes()
+    blob = _blob_bytes(path)
     with _connected(args.port) as (link, _):
         info = upload_weights(link, blob)
     print(f"uploaded LSTM-{info.hidden} ({info.size} bytes, model {info.model_id.hex()}) and activated it")
@@ -575,24 +566,29 @@ def cmd_export_weights(args) -> int:
     return 0
 
 
-def _read_blob(weights: str) -> bytes:
-    """A weight blob from weights.bin, or exported from a .pt model file; checked, one line if it is bad."""
+def _blob_bytes(path: Path, warn=_warn) -> bytes:
+    """The bytes of a weight blob: weights.bin as it is, or a .pt model file exported first (formats from its stored
+    calibration)."""
     import tempfile
 
+    if path.suffix != ".pt":
+        return path.read_bytes()
+    from host.export_weights import export
+
+    with tempfile.TemporaryDirectory() as tmp:
+        export(path, tmp, evaluate=False, warn=warn)
+        return (Path(tmp) / "weights.bin").read_bytes()
+
+
+def _read_blob(weights: str) -> bytes:
+    """A weight blob from weights.bin, or exported from a .pt model file; checked, one line if it is bad."""
     from host.weights_blob import BlobError, check
 
     path = Path(weights)
     if not path.is_file():
         raise UserError(f"cannot read weights '{weights}': no such file")
     try:
-        if path.suffix == ".pt":  # a model file: export it first (formats from its stored calibration)
-            from host.export_weights import export
-
-            with tempfile.TemporaryDirectory() as tmp:
-                export(path, tmp, evaluate=False)
-                blob = (Path(tmp) / "weights.bin").read_bytes()
-        else:
-            blob = path.read_bytes()
+        blob = _blob_bytes(path, warn=None)
         check(blob)
     except OSError as exc:
         raise UserError(f"cannot read weights '{weights}': {exc.strerror}") from None

@@ -254,7 +254,8 @@ class Collector:
         return out
 
     # ----------------------------------------------------------------- segments
-    def _send(self, cmd: np.ndarray, sleeping: np.ndarray) -> PlantSamples:
+    def _send(self, cmd: np.ndarray, sleeping: np.ndarray) -> np.ndarray:
+        """Send, record and check a block of commands; returns which ticks were outside the band."""
         if self.travel is not None:
             cmd = np.clip(cmd, 0.0, self.travel)
         s = self.plant.step(cmd)
@@ -267,20 +268,24 @@ class Collector:
         self._back_off(s.tension, self.t0 + s.time[-1])
         self._watchdog(outside)
         self.last_command = np.asarray(cmd[-1], float).copy()
-        return s
+        return outside
 
     def _hold(self, ticks: int, cmd: np.ndarray, progress) -> int:
         """Stand still; a rest that drifts out of the band ends early (returns the ticks it took), as motion backs off."""
         done = 0
         while done < ticks:
             n = min(self.chunk, ticks - done)
-            s = self._send(np.tile(cmd, (n, 1)), np.ones(n, np.bool_))
+            outside = self._send(np.tile(cmd, (n, 1)), np.ones(n, np.bool_))
             done += n
             if progress:
                 progress(n / self.plant.rate_hz)
-            if np.any((s.tension > self.band.high) | (s.tension < self.band.low)):
+            if outside.any():
                 break
         return done
+
+    def _offset_at_home(self) -> np.ndarray:
+        """The cable-space offset that puts the command at home while (x, y) is at the centre of the surface."""
+        return -xyc_to_cables(np.array([[0.0, 0.0, float(self.surface.c_at([[0.0, 0.0]])[0]) + self.dc]]))[0]
 
     def _cycle_plant(self) -> None:
         """Switch the robot off and on where the plant can; the recording's clock runs on while the plant's restarts."""
@@ -306,7 +311,7 @@ class Collector:
         # start the motion again from home: (x, y) at the centre, the offset cancelling the surface's c
         self.state = M.initial_state()
         self.state[M.S_HEADING] = self.rng.uniform(0, 2 * np.pi)
-        self.offset = -xyc_to_cables(np.array([[0.0, 0.0, float(self.surface.c_at([[0.0, 0.0]])[0]) + self.dc]]))[0]
+        self.offset = self._offset_at_home()
         self.offset_target = np.zeros(3)
         self.offset_hold = 0.0
         self.last_command = self.home.copy()
@@ -401,7 +406,7 @@ class Collector:
         self._cycle_plant()
         self.writer.log_segment({"segment": self.segment, "run": self.run_index, "t_start": self.t0 + self.plant.time,
                                  "kind": "power_on"})
-        self.offset = -xyc_to_cables(np.array([[0.0, 0.0, float(self.surface.c_at([[0.0, 0.0]])[0])]]))[0]
+        self.offset = self._offset_at_home()
         ticks = self._hold(ticks, self.home, progress)
         self.segment += 1
         return ticks

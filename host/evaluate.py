@@ -482,7 +482,7 @@ def evaluate_recording(model, file: dict, path) -> dict:
     if not stretches:
         raise DataError(f"recording '{path}' has no stretch longer than {WARMUP} ticks to score")
     norm = file["norm"]
-    x = ((data.commands - np.array(norm["command_mean"])) / np.array(norm["command_std"])).astype(np.float32)
+    x, _ = data.normalise_with(norm)
     preds, targets, truths = [], [], []
     for a, b in stretches:
         pred = denormalise(predict_streaming(model, x[a:b]), norm)

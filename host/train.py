@@ -235,6 +235,11 @@ def evaluate(model, data: Dataset, window: int, stride: int = 10) -> dict:
             "window": window, "subsample_stride": stride}
 
 
+def run_starts(data: Dataset) -> set[int]:
+    """The rows where a run begins: a power cycle, a resume or a hole in the recording; the LSTM starts from zero."""
+    return set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+
+
 def run_ranges(data: Dataset) -> list[tuple[int, int]]:
     """The whole recording as its runs: the stretches a model is run over from zero state."""
     cuts = np.flatnonzero(np.diff(data.runs)) + 1
@@ -242,15 +247,15 @@ def run_ranges(data: Dataset) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def score_recording(model, data: Dataset) -> dict:
-    """Streaming error over every run of a recording (zero state at each run start, WARMUP ticks unscored): the
-    honest figure for a recording the model never saw, e.g. another seed of the same robot."""
-    x, _ = data.normalise_with(data.norm)
+def score_recording(model, norm: dict, data: Dataset) -> dict:
+    """Streaming error over every run of a recording (zero state at each run start, WARMUP ticks unscored), in the
+    model's normalisation `norm`: the honest figure for a recording the model never saw, e.g. another seed."""
+    x, _ = data.normalise_with(norm)
     preds, trues = [], []
     for a, b in run_ranges(data):
         if b - a <= WARMUP:
             continue
-        preds.append(denormalise(predict_streaming(model, x[a:b]), data.norm)[WARMUP:])
+        preds.append(denormalise(predict_streaming(model, x[a:b]), norm)[WARMUP:])
         trues.append(data.tension[a + WARMUP:b])
     if not preds:
         raise DataError(f"recording '{data.identity['path']}' has no run longer than {WARMUP} ticks to score")
@@ -265,11 +270,11 @@ def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarr
     its first tick: that is when a robot switched on in compliant mode is most at risk of walking. Other ranges
     start mid-run and skip WARMUP ticks, as validation does."""
     x, _ = data.normalise()
-    run_starts = set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+    starts = run_starts(data)
     still_ticks = max(1, int(round(REST_AFTER_S * data.identity["rate_hz"])))
     out = []
     for a, b in ranges:
-        skip = 0 if a in run_starts else WARMUP
+        skip = 0 if a in starts else WARMUP
         if b - a <= skip + still_ticks:
             continue
         pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
@@ -324,12 +329,12 @@ def _streams(data: Dataset, x: np.ndarray, y: np.ndarray, batch: int, seq: int, 
     into several pieces; those later pieces start mid-run from zero state, so their first `warmup` steps are not
     scored. Every piece is a whole number of chunks, so state resets fall on chunk boundaries. A finite-memory
     model (score_power_on False) reads its context across piece boundaries, so no piece is scored before it."""
-    run_starts = set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+    starts = run_starts(data)
     total = sum(b - a for a, b in data.train)
     share = max(seq, (total // batch) // seq * seq)
     pieces = []  # (start, length, power_on)
     for a, b in data.train:
-        power_on = a in run_starts and score_power_on
+        power_on = a in starts and score_power_on
         start = a if power_on else a + int(rng.integers(0, seq))
         while b - start >= seq:
             length = min(share, (b - start) // seq * seq)
@@ -501,8 +506,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     others = []
     for other in independent:
         check_same_robot({"robot_config": data.robot_config}, other)
-        other.norm = data.norm
-        others.append(score_recording(model, other))
+        others.append(score_recording(model, data.norm, other))
     rest = rest_errors(model, data, data.validation) if cfg.deadband == "rest" else None
     deadband = choose_deadband(cfg.deadband, result, rest)
     lam = deadband["lambda_N"]
