@@ -120,15 +120,19 @@ class Insertions(Scripted):
         return (0.0 if t is None else self.stage(t)), None
 
 
-def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = 5.0,
-         obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0), config=None) -> dict:
+BETA_MM_S_N = 5.0  # the deadband law's gain (paper eq. 8, hand-tuned there): cable speed per newton past lambda
+
+
+def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = BETA_MM_S_N,
+         obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0), config=None,
+         lambda_N=None) -> dict:
     """Run one scripted disturbance through paced SITL from power-on; returns per-tick arrays of ground truth and
     telemetry.
 
     mode: "compliant"; "hold", the baseline (the cables frozen at the power-on pose); or "idle" at the home pose
     plus home_offset_mm (controller off, F_ext still computed). The scenario starts in the tick after the mode is
     set. blob: weights to upload over the protocol first (default: the firmware's compiled-in ones).
-    config: the robot (default: the default robot)."""
+    config: the robot (default: the default robot). lambda_N: a deadband per cable (N) instead of the model's."""
     with Sitl(program, rate_hz=rate_hz, seed=seed, config=config, scenario=scenario, paced=True) as sitl:
         scenario.robot = sitl.robot
         if obstacles:
@@ -139,7 +143,8 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
             if blob is not None:
                 upload_weights(link, blob)
             home = sitl.robot.home_cables() + np.asarray(home_offset_mm)
-            link.request(params_message(rate_hz, home, beta_mm_s_N=beta))
+            link.request(params_message(rate_hz, home, beta_mm_s_N=beta,
+                                        lambda_N=(0.0, 0.0, 0.0) if lambda_N is None else lambda_N))
             set_mode(link, mode)
             scenario.start = sitl.tick
             sitl.advance(int(scenario.duration * rate_hz) + 1)
@@ -154,7 +159,7 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
         if t is not None:
             f_ext[i] = np.array(t.f_ext_mN) / 1e3
     return {"t": (ticks[keep] - scenario.start) / rate_hz, "contact_N": np.array([r[3] for r in rows])[keep],
-            "f_ext_N": f_ext[keep], "lambda_N": _model_lambda(blob)}
+            "f_ext_N": f_ext[keep], "lambda_N": _model_lambda(blob) if lambda_N is None else np.asarray(lambda_N)}
 
 
 def _model_lambda(blob: bytes | None) -> np.ndarray:
@@ -213,9 +218,10 @@ def _impulse_figures(run: dict, scenario: BlockPushes, window_s: float = 2.0) ->
 
 
 def impulse(rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20, blob: bytes | None = None,
-            config=None, depth_range_mm=(2.0, 10.0)) -> dict:
+            config=None, depth_range_mm=(2.0, 10.0), beta: float = BETA_MM_S_N, lambda_N=None) -> dict:
     """One seed: `impulses` block pushes of depth_range_mm past first contact (a negative depth stops short of the
-    tip), with the controller and with it off."""
+    tip), with the controller and with it off. beta, lambda_N: the controller's gain and deadband (None: the
+    model's)."""
     cfg = config or load_config()
     from host.sim import SimulatedRobot
 
@@ -225,7 +231,8 @@ def impulse(rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20,
     runs = {}
     for name, mode in RUNS:
         sc = BlockPushes(depths, tip, rate_hz)
-        runs[name] = _impulse_figures(_run(sc, rate_hz, mode, program, seed, blob=blob, config=cfg), sc)
+        runs[name] = _impulse_figures(_run(sc, rate_hz, mode, program, seed, blob=blob, config=cfg, beta=beta,
+                                           lambda_N=lambda_N), sc)
     return {"experiment": "impulse", "seed": seed, "rate_hz": rate_hz, "impulses": impulses,
             "depths_mm": [float(d) for d in depths], "runs": runs}
 
@@ -235,14 +242,16 @@ TOUCHING_TUBE_N = 0.5  # contact force above which the robot counts as touching 
 
 
 def insertion(rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10, blob: bytes | None = None,
-              config=None) -> dict:
-    """One seed: `cycles` insertions into the curved tube, with the controller and with it off."""
+              config=None, beta: float = BETA_MM_S_N, lambda_N=None) -> dict:
+    """One seed: `cycles` insertions into the curved tube, with the controller and with it off. beta, lambda_N: the
+    controller's gain and deadband (None: the model's)."""
     cfg = config or load_config()
     tube = Tube.from_config(cfg)
     runs = {}
     for name, mode in RUNS:
         sc = Insertions(rate_hz, cycles=cycles)
-        run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob, config=cfg)
+        run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob, config=cfg, beta=beta,
+                   lambda_N=lambda_N)
         f = run["contact_N"]
         t = run["t"]
         dt = 1.0 / rate_hz
@@ -397,7 +406,8 @@ def run(name: str, out: Path | None, seeds=range(5), rate_hz: int = 100, program
     """Experiment `name` for every seed; per seed and over seeds, every run (compliant, controller off, or idle)
     with the mean and spread of each figure. Writes out.json and out.png when out is given.
 
-    options go to the experiment (impulses, cycles, poses, directions, depth_range_mm)."""
+    options go to the experiment (impulses, cycles, poses, directions, depth_range_mm; beta and lambda_N for the
+    compliant ones)."""
     cfg = load_config(robot_config)
     if program is None:
         from host.firmware import build

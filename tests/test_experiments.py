@@ -89,3 +89,13 @@ def test_paced_sitl_runs_are_deterministic(program, tmp_path):
     assert a["runs"] == b["runs"]
     c = E.impulse(program=program, impulses=2, seed=1)
     assert c["runs"]["compliant"]["mean_tip_force_N"] != a["runs"]["compliant"]["mean_tip_force_N"]
+
+
+def test_deadband_and_gain_overrides_reach_the_firmware(program):
+    # a deadband wider than any contact force leaves the compliant controller still: the same contact as with it off
+    wide = E.insertion(program=program, cycles=1, lambda_N=(50.0, 50.0, 50.0))["runs"]
+    assert wide["compliant"]["max_contact_N"] == pytest.approx(wide["controller off"]["max_contact_N"], rel=0.02)
+    # a stronger gain with the same deadband yields faster: less time pressed above 6 N
+    slow = E.insertion(program=program, cycles=1, beta=2.0, lambda_N=(1.0, 1.0, 1.0))["runs"]["compliant"]
+    fast = E.insertion(program=program, cycles=1, beta=10.0, lambda_N=(1.0, 1.0, 1.0))["runs"]["compliant"]
+    assert fast["seconds_above_N"]["6"] < 0.8 * slow["seconds_above_N"]["6"]
