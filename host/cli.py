@@ -61,6 +61,71 @@ def _positive(kind):
     return parse
 
 
+def _numbers(text: str, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}, not '{text}'") from None
+    if not all(abs(v) < float("inf") for v in values):  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{what}, not '{text}'")
+    return values
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    """--home A,B,C: the take-up in mm of each cable (one value: the same for all three)."""
+    values = _numbers(text, "home must be A,B,C (mm per cable) or one take-up in mm for all three")
+    if len(values) not in (1, 3):
+        raise argparse.ArgumentTypeError(f"home must be A,B,C (mm per cable) or one take-up for all three, not '{text}'")
+    return values * 3 if len(values) == 1 else values
+
+
+def _deadband(text: str) -> tuple[float, float, float]:
+    """--lambda A,B,C: a deadband in N per cable (one value: all three), each positive."""
+    values = _numbers(text, "lambda must be A,B,C (N per cable) or one value for all three")
+    if len(values) not in (1, 3) or not all(v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"lambda must be A,B,C or one value, positive newtons, not '{text}'")
+    return values * 3 if len(values) == 1 else values
+
+
+def _travel(text: str) -> tuple[float, float]:
+    values = _numbers(text, "travel must be MIN,MAX in mm")
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"travel must be MIN,MAX in mm, not '{text}'")
+    return values
+
+
+def _motion(args):
+    """(home or None, travel, speed) of --home, --travel, --speed, checked together: one line if they make no sense."""
+    from host.commands import check_motion
+
+    try:
+        check_motion(args.home, args.travel, args.speed)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    return args.home, args.travel, args.speed
+
+
+def _motion_given(args) -> bool:
+    return args.home is not None or args.travel != DEFAULT_TRAVEL or args.speed != DEFAULT_SPEED
+
+
+DEFAULT_TRAVEL = (0.0, 60.0)  # mm, params_message's
+DEFAULT_SPEED = 20.0  # mm/s
+
+
+def _at_least(minimum, kind=int):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+        if not value >= minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, not {text}")
+        return value
+
+    return parse
+
+
 def cmd_sim_sweep(args) -> int:
     from host.sim import SimulatedRobot
     from host.sim.sweep import phenomena, run_sweep, write_outputs
@@ -130,7 +195,11 @@ def plant_factory_for(args):
         from host.serial_plant import serial_plant_factory
 
         _check_port(args.port)
-        return serial_plant_factory(args.port, _robot_config(args))
+        home, travel, speed = _motion(args)
+        return serial_plant_factory(args.port, _robot_config(args), baudrate=_baud(args), home_mm=home,
+                                    q_range_mm=travel, max_speed_mm_s=speed)
+    if _motion_given(args):
+        raise UserError("--home, --travel and --speed set a board's motion: they need --port (a board or 'sitl')")
     return simulator_factory(_robot_config(args))
 
 
@@ -143,19 +212,28 @@ def _check_port(port: str) -> None:
         raise UserError(f"serial port '{port}' does not exist")
 
 
+def _baud(args) -> int:
+    """--baud, else the board images' line rate (firmware/protocol/messages.toml link_baud)."""
+    from host.protocol_messages import LINK_BAUD
+
+    return getattr(args, "baud", None) or LINK_BAUD
+
+
 @contextlib.contextmanager
-def _connected(port: str):
-    """(Link, Sitl or None) for --port, handshaken; 'sitl' starts the software-in-the-loop firmware for this
-    command. Link failures inside the block become one-line errors; both are closed on the way out."""
+def _connected(port: str, baud: int | None = None, config=None, scenario=None):
+    """(Link, Sitl or None) for --port at `baud` (default: the boards' rate), handshaken; 'sitl' starts the
+    software-in-the-loop firmware for this command (its robot from `config`, what happens to it from `scenario`).
+    Link failures inside the block become one-line errors; both are closed on the way out."""
+    from host import protocol_messages as pm
     from host.link import Link, LinkError, slot_report
     from host.serial_plant import open_port
     from host.weights_blob import BlobError
 
     _check_port(port)
-    name, sitl = open_port(port)
+    name, sitl = open_port(port, config=config, scenario=scenario)
     link = None
     try:
-        link = Link(name)
+        link = Link(name, baudrate=baud or pm.LINK_BAUD)
         report = slot_report(link.handshake())
         if report:
             print(f"warning: {report}", file=sys.stderr)
@@ -258,7 +336,7 @@ def cmd_flash(args) -> int:
     try:  # the offline image first, so there is one to flash by other means whatever PlatformIO does
         im = build(args.env, out_dir=ROOT / ".pio" / "flash" / args.env / "xbuild",
                    defines={"TC_DEFAULT_WEIGHTS_HEADER": f'"{header}"'})
-        print(f"image: {im.bin} (flash {im.flash} B, RAM {im.ram} B)")
+        print(f"image: {im.elf} (flash {im.flash} B, RAM {im.ram} B); DfuSe upload file {im.dfu}")
     except XbuildError as exc:
         print(f"note: {str(exc).splitlines()[0]}", file=sys.stderr)
         im = None
@@ -271,13 +349,24 @@ def cmd_flash(args) -> int:
     if r.returncode != 0:
         text = r.stdout + r.stderr
         if "HTTPClientError" in text or "Could not resolve" in text or "registry" in text.lower():
-            where = f"; the image is {im.bin}, flash it with st-flash or dfu-util" if im else ""
+            where = f"; flash the image yourself, keeping the stored parameters: {_manual_upload(args.env, im)}" \
+                if im else ""
             raise UserError(f"PlatformIO cannot reach its registry to install the ststm32 platform{where}")
         tail = "\n".join(text.strip().splitlines()[-12:])
         print(tail, file=sys.stderr)
         raise UserError(f"pio run -e {args.env} -t upload failed (its output is above)")
     print(f"flashed {args.env}")
     return 0
+
+
+def _manual_upload(env: str, im) -> str:
+    """The command that uploads an offline image without erasing the parameter sectors 1-2 (host/flash_image.py):
+    the DfuSe file over the ROM's USB DFU loader, or one st-flash write per flash region over an ST-LINK."""
+    if env == "adafruit_feather_f405":
+        return f"dfu-util -d 0483:df11 -a 0 -s :leave -D {im.dfu} (BOOT0 high, then reset)"
+    writes = [f"st-flash {'--reset ' if k == len(im.region_bins) - 1 else ''}write {path} 0x{address:08x}"
+              for k, (path, address) in enumerate(im.region_bins)]
+    return " && ".join(writes) + f", or openocd -f board/st_nucleo_f4.cfg -c \"program {im.elf} verify reset exit\""
 
 
 def cmd_fuzz(args) -> int:
@@ -337,24 +426,47 @@ def cmd_upload_weights(args) -> int:
     if not path.exists():
         raise UserError(f"'{path}' does not exist")
     blob = _blob_bytes(path)
-    with _connected(args.port) as (link, _):
+    with _connected(args.port, _baud(args)) as (link, _):
         info = upload_weights(link, blob)
     print(f"uploaded LSTM-{info.hidden} ({info.size} bytes, model {info.model_id.hex()}) and activated it")
     return 0
 
 
 def cmd_run(args) -> int:
-    import numpy as np
+    from host import protocol_messages as pm
+    from host.commands import board_home, check_motion, params_message, region_warning, request, set_mode, wait_at_home
 
-    from host.commands import params_message, region_warning, set_mode
-
-    with _connected(args.port) as (link, sitl):
+    home, travel, speed = _motion(args)
+    # the stored home is where the servos start at power-on (the pose the robot is parked at): a board's own,
+    # never the simulator's guess; SITL ('sitl') knows its simulated robot's
+    if args.save and args.port != "sitl" and home is None:
+        raise UserError("--save on a board needs --home A,B,C: the take-up in mm each cable is parked at, where the "
+                        "servos start at the next power-on")
+    with _connected(args.port, _baud(args)) as (link, sitl):
         rate = link.hello.control_rate_hz
-        home = None
-        if args.beta is not None or args.save or args.boot:
-            home = sitl.robot.home_cables() if sitl else np.full(3, args.home)
-            link.request(params_message(rate, home, beta_mm_s_N=args.beta if args.beta is not None else 5.0,
-                                        boot_mode=args.mode if args.boot else "idle", save=args.save))
+        off = link.hello.servo == pm.Servo.OFF
+        if home is None and sitl:
+            home = sitl.robot.home_cables()
+        send = args.beta is not None or args.save or args.boot or _motion_given(args) or (off and sitl is not None)
+        if off and args.mode != "idle" and home is None:
+            raise UserError(f"the board has no home pose stored, so its servos are off: give --home A,B,C (the "
+                            f"take-up in mm each cable is parked at) to run it in {args.mode} mode")
+        if send:
+            if home is None:  # other settings only: keep the home the board holds
+                home = board_home(link)
+                if home is None:
+                    raise UserError("the board shows no home pose (it is not idle at home): give --home A,B,C in mm")
+            try:
+                check_motion(home, travel, speed)
+            except ValueError as exc:
+                raise UserError(str(exc)) from None
+            if args.mode == "idle":  # idle first: a save writes flash, which the board refuses outside idle
+                set_mode(link, "idle")
+            request(link, params_message(rate, home, beta_mm_s_N=args.beta if args.beta is not None else 5.0,
+                                         q_range_mm=travel, max_speed_mm_s=speed,
+                                         boot_mode=args.mode if args.boot else "idle", save=args.save),
+                    "saving the parameters" if args.save else "setting the parameters")
+            wait_at_home(link, home, speed)  # idle ramps to a new home slowly; the mode starts from there
         # before the controller runs: a setpoint outside the model's training region is held by the firmware's guard
         outside = region_warning(link, home, compliant=args.mode == "compliant") if home is not None or \
             args.mode == "compliant" else None
@@ -364,6 +476,9 @@ def cmd_run(args) -> int:
         if args.seconds:
             tel = link.wait_telemetry(max(1, int(args.seconds * rate)), timeout=args.seconds * 10 + 10)[-1]
             print(f"mode {tel.mode} after {args.seconds:g} s; F_ext {[round(v / 1000, 3) for v in tel.f_ext_mN]} N")
+        if not send and off:
+            print("note: the board has no home pose stored: its servos stay off (no pulses) until one is set with "
+                  "--home", file=sys.stderr)
     print(f"firmware on {args.port} is in {args.mode} mode")
     return 0
 
@@ -378,11 +493,13 @@ def cmd_monitor(args) -> int:
     def row(values, scale, fmt):
         return " ".join(format(v / scale, fmt) for v in values)
 
-    with _connected(args.port) as (link, _):
+    with _connected(args.port, _baud(args)) as (link, _):
         hello = link.hello
         print(f"firmware {version_text(hello.firmware_version)}, LSTM-{hello.hidden}, {hello.control_rate_hz} Hz, "
               f"model {bytes(hello.model_id).hex()[:12]}, "
               + ("training region bounded" if board_region(hello) else "no training region (unbounded)"))
+        if hello.servo == pm.Servo.OFF:
+            print("servos off: no home pose stored, so no pulses until one is set (host run idle --home A,B,C --save)")
         print(f"{'tick':>9} {'mode':>9} {'faults':>6} | {'tension [N]':^20} | {'F_int [N]':^20} | {'F_ext [N]':^20} | "
               f"{'command [mm]':^23} | flags (region: a move out of the training region held)")
         started = time.monotonic()
@@ -397,6 +514,120 @@ def cmd_monitor(args) -> int:
         except KeyboardInterrupt:
             pass
     print()
+    return 0
+
+
+def cmd_doctor(args) -> int:
+    import json
+
+    from host import protocol_messages as pm
+    from host.commands import params_message, wait_at_home
+    from host.doctor import DoctorError, DoctorSettings, print_report, timed_run
+    from host.link import LinkError
+
+    if args.excursion > 2.0:
+        raise UserError(f"--excursion must be at most 2 mm (a small, safe move), not {args.excursion:g}")
+    if args.json:
+        _writable_file(Path(args.json))
+    settings = DoctorSettings(excursion_mm=args.excursion, noise_limit_N=args.noise_limit, cycle_hz=args.cycle_hz)
+    with _connected(args.port, _baud(args)) as (link, sitl):
+        try:
+            if sitl is not None and link.hello.servo == pm.Servo.OFF:
+                # a SITL started for this command knows its robot's home, as an owner knows theirs (host run idle
+                # --home): parked there first, like a board that has one stored
+                home = sitl.robot.home_cables()
+                link.request(params_message(link.hello.control_rate_hz, home))
+                wait_at_home(link, home, 20.0)
+            report = timed_run(link, settings, clear_fault=args.clear_fault, port=args.port)
+        except (DoctorError, LinkError) as exc:
+            raise UserError(f"doctor stopped: {exc}") from None
+    print_report(report, args.port)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"port": args.port, **report.as_dict()}, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return 1 if report.problems else 0
+
+
+def _gauge_bench(args):
+    """(config, scenario) of --port sitl for tare and calibration: --robot-config's robot on a simulated bench whose
+    cables the command unhooks and loads itself (host.sitl.GaugeRig); (None, None) for a board."""
+    if args.port != "sitl":
+        return None, None
+    from host.sitl import GaugeRig
+
+    return _robot_config(args), GaugeRig()
+
+
+def _gauge_rig(sitl, gravity: float):
+    """Who hangs the loads: SITL's simulated bench, else the person at the terminal."""
+    from host.gauges import PromptRig, SimulatedRig
+
+    prompt = PromptRig(gravity)
+    return SimulatedRig(sitl, prompt) if sitl else prompt
+
+
+def cmd_tare(args) -> int:
+    import json
+
+    from host.gauges import CalibrationError, tare
+
+    if args.json:
+        _writable_file(Path(args.json))
+    with _connected(args.port, _baud(args), *_gauge_bench(args)) as (link, sitl):
+        try:
+            result = tare(link, _gauge_rig(sitl, 9.80665), log2_samples=args.samples_log2, rail_low=args.rail_low,
+                          save=args.save)
+        except CalibrationError as exc:
+            raise UserError(str(exc)) from None
+    print("\n".join(result.table()))
+    for line in result.warnings:
+        _warn(line)
+    print("stored on the board" if args.save else "in force until the board restarts (--save stores it)")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"port": args.port, **result.as_dict()}, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_calibrate_gauges(args) -> int:
+    import json
+
+    from host.gauges import (STANDARD_GRAVITY, CalibrationError, calibrate_gauges, calibration_table, check_planned,
+                             parse_loads, rail_warnings, save_calibration)
+
+    gravity = args.gravity or STANDARD_GRAVITY
+    try:
+        loads = parse_loads(args.loads, gravity) if args.loads is not None else None
+        if loads is not None:
+            check_planned(loads)
+    except ValueError as exc:
+        raise UserError(f"--loads: {exc}") from None
+    if args.json:
+        _writable_file(Path(args.json))
+    with _connected(args.port, _baud(args), *_gauge_bench(args)) as (link, sitl):
+        try:
+            cal = calibrate_gauges(link, _gauge_rig(sitl, gravity), loads, settle_s=args.settle,
+                                   average_s=args.average, max_residual_N=args.max_residual)
+            print("\n".join(calibration_table(cal)))
+            for line in cal.warnings + (rail_warnings(cal, args.rail_low) if args.save else []):
+                _warn(line)
+            if args.save and not cal.problems:
+                after = save_calibration(link, cal, rail_low=args.rail_low)
+                print("stored on the board: " + "; ".join(
+                    f"cable {k + 1} {after.counts_per_N[k]:.3f} counts/N, zero {after.zero_counts[k]:.2f}, low rail "
+                    f"{after.rail_low[k]}" for k in range(3)))
+        except CalibrationError as exc:
+            raise UserError(str(exc)) from None
+    if args.json:  # a refused fit too: its numbers say what went wrong
+        doc = {"port": args.port, "loads": args.loads, "gravity": gravity, **cal.as_dict()}
+        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    if cal.problems:
+        for line in cal.problems[1:]:
+            print(f"problem: {line}", file=sys.stderr)
+        raise UserError(cal.problems[0])
+    if not args.save:
+        print("not written to the board (--save writes and stores it)")
     return 0
 
 
@@ -610,9 +841,12 @@ def cmd_experiment(args) -> int:
     for name in names:
         for rate in args.rate:
             path = out / f"{name}-{rate}hz"
+            controller = {}  # the deadband law's settings, for the experiments that run it
+            if name in E.COMPLIANT_EXPERIMENTS:
+                controller = {k: v for k, v in (("beta", args.beta), ("lambda_N", args.deadband)) if v is not None}
             try:
                 r = E.run(name, path, seeds, rate_hz=rate, blob=blob, robot_config=args.robot_config,
-                          weights=args.weights)
+                          weights=args.weights, **controller)
             except RuntimeError as exc:
                 raise UserError(str(exc).splitlines()[0]) from None
             results.append(r)
@@ -753,6 +987,21 @@ def build_parser() -> argparse.ArgumentParser:
     def robot_config_arg(p):
         p.add_argument("--robot-config", metavar="FILE", help="TOML file overriding simulator parameters (see host/sim/robot.toml)")
 
+    def motion_args(p):  # the board's motion settings (set_params): home per cable, travel, speed limit
+        p.add_argument("--home", type=_home, metavar="A,B,C", help="home take-up in mm per cable (one value: all "
+                       "three), the pose idle holds and the servos start at; default: SITL's own, else the board's")
+        p.add_argument("--travel", type=_travel, default=DEFAULT_TRAVEL, metavar="MIN,MAX",
+                       help="the travel every command is kept in, mm (default 0,60)")
+        p.add_argument("--speed", type=_positive(float), default=DEFAULT_SPEED, metavar="MM_S",
+                       help="speed limit of the compliant controller and of idle's move home, mm/s (default 20; "
+                            "idle moves home at 2 mm/s at most)")
+
+    def baud_arg(p):  # beside every --port: the line rate a USB-serial adapter or the ST-LINK's COM port is set to
+        from host.protocol_messages import LINK_BAUD
+
+        p.add_argument("--baud", type=_positive(int), default=LINK_BAUD,
+                       help=f"serial line rate (default {LINK_BAUD}, the board images'; a pty or socket ignores it)")
+
     sim = sub.add_parser("sim", help="the built-in simulated robot").add_subparsers(dest="sim_command", required=True)
     sweep = sim.add_parser("sweep", help="paper Fig. 2: tension during linear cable motion at several speeds")
     sweep.add_argument("--out", required=True, help="output directory for sweep.png, sweep.csv, sweep.json")
@@ -781,6 +1030,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--overwrite", action="store_true", help="replace an existing recording")
     col.add_argument("--port", help="the firmware's serial port (a board, a SITL pty, socket://...), or 'sitl' to run "
                      "the native firmware against the simulator; default: the simulator directly")
+    baud_arg(col)
+    motion_args(col)
     col.add_argument("--part-seconds", type=_positive(float), default=600.0, help="robot seconds per Parquet part")
     col.add_argument("--quiet", action="store_true", help="no progress bar")
     robot_config_arg(col)
@@ -878,23 +1129,82 @@ def build_parser() -> argparse.ArgumentParser:
     uw = sub.add_parser("upload-weights", help="send a weight blob (or a model file) to the firmware and activate it")
     uw.add_argument("weights", help="weights.bin from host export-weights, or a .pt model file")
     uw.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    baud_arg(uw)
     uw.set_defaults(func=cmd_upload_weights)
 
     rn = sub.add_parser("run", help="put the firmware in a mode: idle, collect, compliant, hold")
     rn.add_argument("mode", choices=("idle", "compliant", "hold"))
     rn.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    baud_arg(rn)
     rn.add_argument("--beta", type=_positive(float), help="controller gain in mm/s per N (default 5)")
-    rn.add_argument("--home", type=float, default=14.5, help="home take-up in mm for a board (SITL knows its own)")
+    motion_args(rn)
     rn.add_argument("--boot", action="store_true", help="also make this the mode entered at power-up")
-    rn.add_argument("--save", action="store_true", help="store the parameters in flash")
+    rn.add_argument("--save", action="store_true", help="store the parameters in flash (the board must be idle; on a "
+                    "board --home is required: the servos start there at power-on)")
     rn.add_argument("--seconds", type=_positive(float), help="wait this long and report F_ext")
     rn.set_defaults(func=cmd_run)
 
     mo = sub.add_parser("monitor", help="live view of the firmware's telemetry")
     mo.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    baud_arg(mo)
     mo.add_argument("--seconds", type=_positive(float), help="stop after this many seconds")
     mo.add_argument("--interval", type=_positive(float), default=0.2)
     mo.set_defaults(func=cmd_monitor)
+
+    dr = sub.add_parser("doctor", help="wiring and sanity check of a board in idle mode: each servo moves a little "
+                        "and its own gauge must answer with the right sign; gauge noise and range, loop timing, "
+                        "weight slots; exit 1 with one line per problem")
+    dr.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
+    baud_arg(dr)
+    dr.add_argument("--json", metavar="PATH", help="also write the checks and their numbers to PATH")
+    dr.add_argument("--excursion", type=_positive(float), default=0.4, metavar="MM",
+                    help="take-up and let-out of each cable about home, at most 2 (default %(default)s mm)")
+    dr.add_argument("--noise-limit", type=_positive(float), default=0.1, metavar="N",
+                    help="largest rms gauge noise at rest (default %(default)s N)")
+    dr.add_argument("--cycle-hz", type=_positive(float), default=168e6, metavar="HZ",
+                    help="what telemetry's loop_cycles counts per second: the STM32 core clock (default 168e6); "
+                         "1e9 for the native build, which counts ns")
+    dr.add_argument("--clear-fault", action="store_true",
+                    help="clear a latched fault first (once its cause is fixed); the checks show whether it returns")
+    dr.set_defaults(func=cmd_doctor)
+
+    def gauge_port_args(p):
+        p.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl': a private SITL whose "
+                       "simulated bench unhooks and loads the cables itself (its robot from --robot-config)")
+        baud_arg(p)
+        p.add_argument("--rail-low", type=_at_least(0), metavar="COUNTS", help="low railed threshold of every cable: "
+                       "a raw reading below it for 10 ms in collect or compliant mode latches the sensor fault; 0 "
+                       "switches it off (default: half of each cable's zero reading)")
+        p.add_argument("--save", action="store_true", help="store the result in the board's flash (idle or fault "
+                       "mode); the board's motion settings stay")
+        p.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
+        robot_config_arg(p)
+
+    ta = sub.add_parser("tare", help="zero each cable's gauge from the board's own readings, the cables unloaded "
+                        "(unhooked from the robot, or slack); the gains stay")
+    gauge_port_args(ta)
+    ta.add_argument("--samples-log2", type=int, choices=range(0, 17), default=14, metavar="N",
+                    help="average 2^N raw 20 kHz samples per cable, 0..16 (default %(default)s: 0.8 s)")
+    ta.set_defaults(func=cmd_tare)
+
+    cb = sub.add_parser("calibrate", help="calibrations with known loads").add_subparsers(dest="calibrate_command",
+                                                                                         required=True)
+    cg = cb.add_parser("gauges", help="gain and zero of each cable's gauge by least squares from known loads (masses "
+                       "hung on the unhooked cable, or a spring scale), each cable in turn; a table with residuals")
+    gauge_port_args(cg)
+    cg.add_argument("--loads", metavar="LIST", help="the loads, hung on each cable in turn, e.g. 0,5,10,20 (N) or "
+                    "0,0.5,1,2kg or 0,500g,1kg; you are asked to hang each and press Enter. Without it you type "
+                    "each load as you hang it. At least 3 distinct loads per cable")
+    cg.add_argument("--gravity", type=_positive(float), metavar="M/S2",
+                    help="turns masses into newtons (default 9.80665, standard gravity)")
+    cg.add_argument("--settle", type=_at_least(0.0, float), default=1.0, metavar="S",
+                    help="robot time to wait after each load is hung (default %(default)s s)")
+    cg.add_argument("--average", type=_positive(float), default=2.0, metavar="S",
+                    help="robot time the reading is averaged over at each load (default %(default)s s)")
+    cg.add_argument("--max-residual", type=_positive(float), metavar="N",
+                    help="largest distance of a point from the fitted line (default 2 %% of the load span, at least "
+                         "0.05 N)")
+    cg.set_defaults(func=cmd_calibrate_gauges)
 
     exp = sub.add_parser("experiment", help="the paper's experiments through the firmware in SITL (PNG + JSON)")
     exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration", "all"))
@@ -905,6 +1215,10 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--seed", type=int, default=0, help="first seed")
     exp.add_argument("--seeds", type=_positive(int), default=5, help="seeds to run, from --seed on (default 5): "
                      "mean, standard deviation, min and max of every figure")
+    exp.add_argument("--beta", type=_positive(float), help="the deadband law's gain in mm/s per N past lambda, for "
+                     "impulse and insertion (default 5)")
+    exp.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="deadband in N per cable "
+                     "instead of the model's, for impulse and insertion")
     robot_config_arg(exp)
     exp.set_defaults(func=cmd_experiment)
 

@@ -98,6 +98,7 @@ def protocol_header() -> str:
              "#include <stdint.h>", "", '#include "../wire.h"', "", "namespace tc {", "namespace msg {", "",
              f"inline constexpr uint16_t kProtocolVersion = {sc.version};",
              f"inline constexpr uint32_t kSchemaHash = 0x{sc.hash:08x}u;",
+             f"inline constexpr uint32_t kLinkBaud = {sc.link_baud};  // the protocol UART's line rate, 8N1",
              f"inline constexpr size_t kMaxPayload = {max(m.max_payload for m in sc.messages)};", ""]
     for enum, values in sc.enums.items():
         if enum == "fault":
@@ -148,7 +149,8 @@ def protocol_python() -> str:
              "", 'Do not edit: run `python -m host.codegen`."""', "", "from __future__ import annotations", "",
              "import struct", "from dataclasses import dataclass, field", "from enum import IntEnum, IntFlag",
              "from typing import ClassVar", "", f"PROTOCOL_VERSION = {sc.version}",
-             f"SCHEMA_HASH = 0x{sc.hash:08x}", f"MAX_PAYLOAD = {max(m.max_payload for m in sc.messages)}", "", "",
+             f"SCHEMA_HASH = 0x{sc.hash:08x}", f"MAX_PAYLOAD = {max(m.max_payload for m in sc.messages)}",
+             f"LINK_BAUD = {sc.link_baud}  # the board images' serial line rate, the default for a port", "", "",
              "class MessageError(ValueError):", '    """A payload that does not decode as its message type."""', ""]
     for enum, values in sc.enums.items():
         base = "IntFlag" if enum == "fault" else "IntEnum"

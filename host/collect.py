@@ -477,8 +477,10 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
             t0 = -plant.time
         else:
             t0 = already - plant.time
+        # each run's own calibration: a resumed recording may continue on a board tared or calibrated since
         meta["runs"].append({"run": run, "t_start": t0 + plant.time, "started": _dt.datetime.now(_dt.timezone.utc)
-                             .isoformat(timespec="seconds"), "plant_seed": plant.describe().get("seed")})
+                             .isoformat(timespec="seconds"), "plant_seed": plant.describe().get("seed"),
+                             "calibration": plant.describe().get("calibration")})
         writer.write_meta(meta)
         if resume:
             writer.log_event({"t": already, "run": run, "kind": "resume"})

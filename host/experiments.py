@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from host import weights_blob as wb
-from host.commands import params_message, set_mode, upload_weights
+from host.commands import BETA_MM_S_N, params_message, set_mode, upload_weights
 from host.link import Link
 from host.plant import Plane, Tube
 from host.sim import load_config
@@ -118,9 +118,6 @@ class Insertions(Scripted):
     def inputs(self, tick):
         t = self.at(tick)
         return (0.0 if t is None else self.stage(t)), None
-
-
-BETA_MM_S_N = 5.0  # the deadband law's gain (paper eq. 8, hand-tuned there): cable speed per newton past lambda
 
 
 def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = BETA_MM_S_N,
@@ -343,6 +340,7 @@ def tip_calibration(rate_hz: int = 100, program=None, seed: int = 0, poses: int 
 
 # ------------------------------------------------------------------ over seeds
 EXPERIMENTS = {"impulse": impulse, "insertion": insertion, "tip-calibration": tip_calibration}
+COMPLIANT_EXPERIMENTS = ("impulse", "insertion")  # those that run the deadband law (beta, lambda_N); tip-calibration is idle
 SERIES = ("t_s", "mean_tip_force_N", "curves", "contact_N", "applied_N", "estimated_N", "labels")  # per-tick/-load
 # the headline figures of each experiment: (path in a run's figures, table label, format)
 HEADLINES = {

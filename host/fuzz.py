@@ -46,9 +46,9 @@ def build(out_dir: Path | None = None) -> Path:
     missing = clang_missing()
     if missing:
         raise FuzzError(missing)
-    from host.xbuild import _option, _read_ini
+    from host.xbuild import _flags, _get, project_config
 
-    common = [f for f in (_option(_read_ini(ROOT / "platformio.ini"), "env", "build_flags") or "").split()
+    common = [f for f in _flags(_get(project_config(), "env", "build_flags"))
               if not f.startswith("-O") and not f.startswith("-I")]
     out = Path(out_dir) if out_dir else ROOT / ".pio" / "fuzz"
     out.mkdir(parents=True, exist_ok=True)

@@ -57,13 +57,16 @@ class Ack:
 
 
 class Link:
-    def __init__(self, port: str, baudrate: int = 2_000_000, timeout: float = 0.5, retries: int = 5,
+    def __init__(self, port: str, baudrate: int = pm.LINK_BAUD, timeout: float = 0.5, retries: int = 5,
                  telemetry_buffer: int = 1_000_000):
+        """baudrate: the line rate the host sets on a serial device (the board's, from the protocol schema);
+        a pty or a socket:// URL ignores it."""
         try:
             self.port = serial.serial_for_url(port, baudrate=baudrate, timeout=0.05)
         except (serial.SerialException, ValueError, OSError) as exc:
-            raise LinkError(f"cannot open port '{port}': {exc}") from None
+            raise LinkError(f"cannot open port '{port}' at {baudrate} baud: {exc}") from None
         self.name = port
+        self.baudrate = baudrate
         self.timeout, self.retries = timeout, retries
         self.deframer = framing.Deframer()
         self.telemetry: collections.deque = collections.deque(maxlen=telemetry_buffer)
@@ -175,7 +178,8 @@ class Link:
                         f"{reply.protocol_version} (schema {reply.schema_hash:08x}), this host speaks "
                         f"{pm.PROTOCOL_VERSION} (schema {pm.SCHEMA_HASH:08x}); rebuild the firmware or update the host")
                 return reply
-        raise LinkError(f"no answer from firmware on {self.name}")
+        hint = f"; the board images run at {pm.LINK_BAUD} baud" if self.baudrate != pm.LINK_BAUD else ""
+        raise LinkError(f"no answer from firmware on {self.name} at {self.baudrate} baud after {self.retries} hellos{hint}")
 
     def snapshot(self) -> list:
         """Every buffered telemetry frame, copied consistently while the reader keeps adding."""

@@ -9,9 +9,10 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-PROTOCOL_VERSION = 4
-SCHEMA_HASH = 0x278f65e4
+PROTOCOL_VERSION = 5
+SCHEMA_HASH = 0xe3820401
 MAX_PAYLOAD = 245
+LINK_BAUD = 921600  # the board images' serial line rate, the default for a port
 
 
 class MessageError(ValueError):
@@ -53,6 +54,19 @@ class Status(IntEnum):
     BAD_UPLOAD = 3
     STORAGE = 4
     UNKNOWN = 5
+    BUSY = 6
+    NO_HOME = 7
+
+
+class ParamGroup(IntEnum):
+    MOTION = 1
+    GAUGES = 2
+
+
+class Servo(IntEnum):
+    OFF = 0
+    RAMP = 1
+    ON = 2
 
 
 @dataclass
@@ -83,8 +97,8 @@ class HelloReply:
     ID: ClassVar[int] = 2
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
-    MAX_PAYLOAD: ClassVar[int] = 93
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B7i7i')
+    MAX_PAYLOAD: ClassVar[int] = 132
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B7i7iBH3i3i3H3H')
     protocol_version: int = 0
     schema_hash: int = 0
     firmware_version: int = 0
@@ -96,9 +110,15 @@ class HelloReply:
     weight_slots: tuple = field(default_factory=lambda: (0, 0,))
     region_lo_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))
     region_hi_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))
+    servo: int = 0
+    adc_max: int = 0
+    gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
+    gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
+    rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
+    rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots, *self.region_lo_nm, *self.region_hi_nm)
+        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots, *self.region_lo_nm, *self.region_hi_nm, self.servo, self.adc_max, *self.gauge_gain_q16, *self.gauge_offset_q16, *self.rail_low_counts, *self.rail_high_counts)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -106,7 +126,7 @@ class HelloReply:
         if len(payload) != n:
             raise MessageError(f"bad hello_reply payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]), tuple(v[25:32]), tuple(v[32:39]))
+        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]), tuple(v[25:32]), tuple(v[32:39]), v[39], v[40], tuple(v[41:44]), tuple(v[44:47]), tuple(v[47:50]), tuple(v[50:53]))
 
 
 @dataclass
@@ -185,8 +205,8 @@ class SetParams:
     ID: ClassVar[int] = 6
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
-    MAX_PAYLOAD: ClassVar[int] = 56
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<3iiiii3iiHHBBHi')
+    MAX_PAYLOAD: ClassVar[int] = 93
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<3iiiii3iiHHBBHiB3i3i3H3H')
     lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))
     beta_gain_q16: int = 0
     max_step_nm: int = 0
@@ -200,9 +220,14 @@ class SetParams:
     save: int = 0
     overrun_limit: int = 0
     slack_mN: int = 0
+    groups: int = 0
+    gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
+    gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
+    rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
+    rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(*self.lambda_mN, self.beta_gain_q16, self.max_step_nm, self.q_min_nm, self.q_max_nm, *self.home_nm, self.max_tension_mN, self.deadline_ticks, self.telemetry_divider, self.boot_mode, self.save, self.overrun_limit, self.slack_mN)
+        return self._FIXED.pack(*self.lambda_mN, self.beta_gain_q16, self.max_step_nm, self.q_min_nm, self.q_max_nm, *self.home_nm, self.max_tension_mN, self.deadline_ticks, self.telemetry_divider, self.boot_mode, self.save, self.overrun_limit, self.slack_mN, self.groups, *self.gauge_gain_q16, *self.gauge_offset_q16, *self.rail_low_counts, *self.rail_high_counts)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -210,7 +235,7 @@ class SetParams:
         if len(payload) != n:
             raise MessageError(f"bad set_params payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(tuple(v[0:3]), v[3], v[4], v[5], v[6], tuple(v[7:10]), v[10], v[11], v[12], v[13], v[14], v[15], v[16])
+        return cls(tuple(v[0:3]), v[3], v[4], v[5], v[6], tuple(v[7:10]), v[10], v[11], v[12], v[13], v[14], v[15], v[16], v[17], tuple(v[18:21]), tuple(v[21:24]), tuple(v[24:27]), tuple(v[27:30]))
 
 
 @dataclass
@@ -246,8 +271,8 @@ class Telemetry:
     ID: ClassVar[int] = 8
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
-    MAX_PAYLOAD: ClassVar[int] = 77
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<IBH3i3i3i3i3iIHHH')
+    MAX_PAYLOAD: ClassVar[int] = 84
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<IBH3i3i3i3i3iIHHHB3H')
     tick: int = 0
     mode: int = 0
     faults: int = 0
@@ -260,9 +285,11 @@ class Telemetry:
     overruns: int = 0
     bad_frames: int = 0
     queued: int = 0
+    servo: int = 0
+    gauge_q2: tuple = field(default_factory=lambda: (0, 0, 0,))
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(self.tick, self.mode, self.faults, *self.command_nm, *self.position_nm, *self.tension_mN, *self.f_int_mN, *self.f_ext_mN, self.loop_cycles, self.overruns, self.bad_frames, self.queued)
+        return self._FIXED.pack(self.tick, self.mode, self.faults, *self.command_nm, *self.position_nm, *self.tension_mN, *self.f_int_mN, *self.f_ext_mN, self.loop_cycles, self.overruns, self.bad_frames, self.queued, self.servo, *self.gauge_q2)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -270,7 +297,7 @@ class Telemetry:
         if len(payload) != n:
             raise MessageError(f"bad telemetry payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(v[0], v[1], v[2], tuple(v[3:6]), tuple(v[6:9]), tuple(v[9:12]), tuple(v[12:15]), tuple(v[15:18]), v[18], v[19], v[20], v[21])
+        return cls(v[0], v[1], v[2], tuple(v[3:6]), tuple(v[6:9]), tuple(v[9:12]), tuple(v[12:15]), tuple(v[15:18]), v[18], v[19], v[20], v[21], v[22], tuple(v[23:26]))
 
 
 @dataclass

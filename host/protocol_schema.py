@@ -56,6 +56,7 @@ class Schema:
     hash: int
     enums: dict[str, dict[str, int]]
     messages: tuple[Message, ...]
+    link_baud: int  # the serial line rate of the board images and the host's default
 
 
 def load(path: Path = SCHEMA_PATH) -> Schema:
@@ -75,5 +76,8 @@ def load(path: Path = SCHEMA_PATH) -> Schema:
         ids.add(m["id"])
         messages.append(Message(m["name"], int(m["id"]), m["from"], bool(m.get("reliable", False)), fields))
     # the hash covers the file's bytes: any change to the definition, comments included, is a new schema
+    baud = doc.get("link_baud")
+    if not isinstance(baud, int) or baud <= 0:
+        raise ValueError(f"{path}: link_baud must be a positive integer (the serial line rate)")
     return Schema(int(doc["protocol_version"]), zlib.crc32(raw), {k: dict(v) for k, v in doc["enums"].items()},
-                  tuple(messages))
+                  tuple(messages), baud)

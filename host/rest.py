@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from host import protocol_messages as pm
-from host.commands import params_message, upload_weights
+from host.commands import BETA_MM_S_N, params_message, upload_weights
 from host.link import Link
 from host.sim import load_config
 from host.sitl import Scenario, Sitl
@@ -63,7 +63,7 @@ class ServoRecorder(Scenario):
             self.ticks = tick + 1
 
 
-def provision_flash(flash: Path, program, rate_hz: int, config, blob: bytes | None, beta: float = 5.0,
+def provision_flash(flash: Path, program, rate_hz: int, config, blob: bytes | None, beta: float = BETA_MM_S_N,
                     lambda_N=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, str]:
     """Store the weights (if any) and the parameters with boot mode compliant in `flash`; returns the home pose (mm)
     and the id of the model the firmware runs.

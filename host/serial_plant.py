@@ -18,7 +18,8 @@ import numpy as np
 import serial
 
 from host import protocol_messages as pm
-from host.commands import params_message, set_mode
+from host.commands import board_home, params_message, request, set_mode, wait_at_home
+from host.gauges import board_calibration
 from host.link import Link, LinkError, slot_states
 from host.plant import Plant, PlantSamples
 
@@ -31,25 +32,44 @@ class LinkLost(LinkError):
 
 
 class SerialPlant(Plant):
-    def __init__(self, port: str, home_mm=None, counts_per_N: float = 50.0, zero_counts: float = 200.0,
-                 sitl=None, reconnect_s: float = 30.0):
-        """sitl: the software-in-the-loop firmware behind `port`, if this plant started it (closed with it)."""
+    def __init__(self, port: str, home_mm=None, sitl=None, reconnect_s: float = 30.0, baudrate: int = pm.LINK_BAUD, q_range_mm=(0.0, 60.0),
+                 max_speed_mm_s: float = 20.0):
+        """sitl: the software-in-the-loop firmware behind `port`, if this plant started it (closed with it);
+        baudrate: the line rate set on a serial device. home_mm (per cable), q_range_mm (travel) and max_speed_mm_s
+        go to the board's parameters (not stored); without home_mm the board's own: the pose it holds in idle."""
         self.sitl = sitl
         self.port_name = port
+        self.baudrate = baudrate
         self.reconnect_s = reconnect_s
-        self._home = np.asarray(home_mm if home_mm is not None else np.full(3, 14.5), float)
+        self._home = None if home_mm is None else np.asarray(home_mm, float)
+        self.q_range_mm, self.max_speed_mm_s = tuple(q_range_mm), float(max_speed_mm_s)
         self.link = self._connect()
         self.rate_hz = float(self.hello.control_rate_hz)
-        self.counts_per_N, self.zero_counts = counts_per_N, zero_counts
         self._ticks = 0
         self._events: list[dict] = []
         self._last_rx = time.monotonic()
 
-    def _connect(self) -> Link:
-        link = Link(self.port_name)
+    def _connect(self, resume: bool = False) -> Link:
+        """resume: after a dropped link, where the board holds the collection's pose (kept: the plan goes on from
+        there); else the board first goes idle, so it ramps to the home the collection starts from."""
+        link = Link(self.port_name, baudrate=self.baudrate)
         try:
             self.hello = link.handshake()
-            link.request(params_message(float(self.hello.control_rate_hz), self._home, deadline_s=0.5))
+            if not resume and self.hello.mode != pm.Mode.IDLE:
+                set_mode(link, "idle")
+            if self._home is None:  # the simulator's home is no real robot's: the board's own, or ask for one
+                if self.hello.servo != pm.Servo.OFF:
+                    wait_at_home(link, None, self.max_speed_mm_s)  # idle's ramp there, if it was elsewhere
+                self._home = board_home(link)
+                if self._home is None:
+                    raise LinkError("the board shows no home pose (it has none stored, or is not idle at home): "
+                                    "give --home A,B,C, the take-up in mm each cable is parked at")
+            request(link, params_message(float(self.hello.control_rate_hz), self._home, deadline_s=0.5,
+                                         q_range_mm=self.q_range_mm, max_speed_mm_s=self.max_speed_mm_s),
+                    "collecting")
+            # idle ramps to a new home slowly: collect from there, not from half-way (its first setpoint is home)
+            if not resume:
+                wait_at_home(link, self._home, self.max_speed_mm_s)
             set_mode(link, "collect")
         except LinkError:
             link.close()
@@ -62,7 +82,7 @@ class SerialPlant(Plant):
         deadline = time.monotonic() + self.reconnect_s
         while True:
             try:
-                self.link = self._connect()
+                self.link = self._connect(resume=True)
                 return
             except LinkError as exc:
                 if time.monotonic() > deadline:
@@ -86,7 +106,8 @@ class SerialPlant(Plant):
         out = {"plant": "serial", "port": self.link.name, "rate_hz": self.rate_hz,
                "firmware_version": self.hello.firmware_version, "model_id": bytes(self.hello.model_id).hex(),
                "weight_slots": [s.name.lower() if isinstance(s, pm.Slot) else s for s in slot_states(self.hello)],
-               "calibration": {"counts_per_N": self.counts_per_N, "zero_counts": self.zero_counts}}
+               # the board's own, from the handshake (after a reconnect, the newest): what its tensions came from
+               "calibration": board_calibration(self.hello).describe()}
         if self.sitl is not None:  # the recording's metadata names the simulated robot behind the firmware
             out["sitl"] = self.sitl.robot.describe()
         return out
@@ -115,7 +136,7 @@ class SerialPlant(Plant):
         tension = np.array([t.tension_mN for t in rows]) / 1e3
         return PlantSamples(
             time=(np.array(tick_of_row) + 1) / self.rate_hz, command=cables.copy(), tension=tension,
-            adc=tension * self.counts_per_N + self.zero_counts, stage=np.zeros(n),
+            adc=np.array([t.gauge_q2 for t in rows]) / 4.0, stage=np.zeros(n),  # the board's filtered raw reading
             **PlantSamples.unknown_ground_truth(n))
 
     def _stream(self, q_nm: np.ndarray, rows: list, tick_of_row: list, first_tick: int) -> None:
@@ -152,22 +173,27 @@ class SerialPlant(Plant):
             self.sitl.close()
 
 
-def open_port(port: str, seed: int = 0, rate_hz: int = 100, config=None):
-    """(link port name, Sitl or None): the word 'sitl' starts the software-in-the-loop firmware for this command."""
+def open_port(port: str, seed: int = 0, rate_hz: int = 100, config=None, scenario=None):
+    """(link port name, Sitl or None): the word 'sitl' starts the software-in-the-loop firmware for this command
+    (scenario: what happens to its robot, e.g. host.sitl.GaugeRig for a calibration)."""
     if port != "sitl":
         return port, None
     from host.sitl import Sitl
 
-    sitl = Sitl(rate_hz=rate_hz, seed=seed, config=config)
+    sitl = Sitl(rate_hz=rate_hz, seed=seed, config=config, scenario=scenario)
     return sitl.port, sitl
 
 
-def serial_plant_factory(port: str, config=None):
-    """plant_factory(seed, run) for `host collect --port`: the same robot for every run."""
+def serial_plant_factory(port: str, config=None, baudrate: int = pm.LINK_BAUD, home_mm=None, q_range_mm=(0.0, 60.0),
+                         max_speed_mm_s: float = 20.0):
+    """plant_factory(seed, run) for `host collect --port`: the same robot for every run. home_mm: per cable (default:
+    SITL's simulated robot's, or the board's own)."""
     def factory(seed: int, run: int):
         name, sitl = open_port(port, seed=seed, config=config)
+        home = home_mm if home_mm is not None else sitl.robot.home_cables() if sitl else None
         try:
-            return SerialPlant(name, home_mm=sitl.robot.home_cables() if sitl else None, sitl=sitl)
+            return SerialPlant(name, home_mm=home, sitl=sitl, baudrate=baudrate, q_range_mm=q_range_mm,
+                               max_speed_mm_s=max_speed_mm_s)
         except LinkError:
             if sitl:
                 sitl.close()

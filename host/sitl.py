@@ -24,10 +24,52 @@ from host.sim.sensor import raw_samples
 
 SAMPLE_RATE_HZ = 20_000
 REPLY_BYTES = 15  # 3 x int32 command (nm), u8 mode, u16 faults
+NO_PULSE = -2 ** 31  # a reply's command when the servos get no pulses
 
 
 class SitlError(RuntimeError):
     pass
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """The board's wiring to the robot ([wiring] in the robot config): which ADC channel each gauge is on, channels
+    stuck at a constant reading, servos turning the other way. The default is wired as labelled, and changes nothing."""
+
+    channel: tuple = (0, 1, 2)       # ADC channel (0-based) of cable k's gauge
+    stuck: tuple = (-1, -1, -1)      # raw counts of each ADC channel, -1: it reads its gauge
+    direction: tuple = (1, 1, 1)     # -1: servo k's command turns its cable the other way about `pivot_mm`
+    pivot_mm: tuple = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def from_config(cls, cfg) -> "Wiring":
+        from host.sim.robot import home_cables
+
+        return cls(tuple(int(c) - 1 for c in cfg.si("wiring.gauge_channel")),
+                   tuple(int(v) for v in cfg.si("wiring.stuck_counts")),
+                   tuple(int(v) for v in cfg.si("wiring.servo_direction")), tuple(home_cables(cfg)))
+
+    @property
+    def default(self) -> bool:
+        return self.channel == (0, 1, 2) and self.stuck == (-1, -1, -1) and self.direction == (1, 1, 1)
+
+    def channels(self, raw: np.ndarray) -> np.ndarray:
+        """Per-cable raw samples (n, 3) as the ADC channels read them."""
+        if self.default:
+            return raw
+        out = np.empty_like(raw)
+        out[:, list(self.channel)] = raw
+        for c, counts in enumerate(self.stuck):
+            if counts >= 0:
+                out[:, c] = counts
+        return out
+
+    def cables(self, command_mm: np.ndarray) -> np.ndarray:
+        """Where the servos put the cables (mm) for the firmware's commands."""
+        if self.direction == (1, 1, 1):
+            return command_mm
+        pivot = np.asarray(self.pivot_mm)
+        return pivot + np.asarray(self.direction) * (command_mm - pivot)
 
 
 @dataclass
@@ -43,6 +85,22 @@ class Scenario:
     def overrun(self, tick: int) -> bool:
         """Whether the board reports this tick as started late (fault injection; never on the simulator)."""
         return False
+
+    def gauge_tension(self, tick: int, tension_N: np.ndarray) -> np.ndarray:
+        """The tension (N) each gauge carries: the robot's cable tension, unless something else pulls the gauge."""
+        return tension_N
+
+
+@dataclass
+class GaugeRig(Scenario):
+    """A calibration bench: a cable unhooked from the robot with a known load hung on its gauge (a mass, or a
+    spring scale held steady), which then reads that load alone. loads_N per cable, NaN for a cable still on the
+    robot; host/gauges.py's SimulatedRig sets them as `host calibrate gauges` and `host tare` go."""
+
+    loads_N: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+
+    def gauge_tension(self, tick, tension_N):
+        return np.where(np.isnan(self.loads_N), tension_N, self.loads_N)
 
 
 @dataclass
@@ -81,6 +139,7 @@ class Sitl:
         self.rng = np.random.default_rng([seed, 7])
         self.noise_counts = float(self.robot.config.si("sensor.noise"))
         self.adc_max = 2 ** int(self.robot.config.si("sensor.adc_bits")) - 1
+        self.wiring = Wiring.from_config(self.robot.config)
         if qemu:
             if flash is not None:
                 raise SitlError("the QEMU image keeps its flash in RAM: --flash is for the native build")
@@ -94,6 +153,7 @@ class Sitl:
         self.command_mm = self.robot.home_cables()
         self.mode = 0
         self.faults = 0
+        self.pulses = False  # whether the firmware drove the servos in the last tick
         self._analog = self._analog_now(self.robot.step(self.command_mm[None]))
         self._stop = threading.Event()
         self.paced = paced
@@ -106,10 +166,12 @@ class Sitl:
 
     def _analog_now(self, samples) -> np.ndarray:
         r = self.robot
-        return r.gain_true * samples.tension_true[0] + r.offset_true + r.drift
+        tension = self.scenario.gauge_tension(self.tick, samples.tension_true[0])
+        return r.gain_true * tension + r.offset_true + r.drift
 
     def _raw(self, analog: np.ndarray) -> np.ndarray:
-        return raw_samples(self._analog, analog, self.per_tick, self.noise_counts, self.rng, self.adc_max)[0]
+        raw = raw_samples(self._analog, analog, self.per_tick, self.noise_counts, self.rng, self.adc_max)[0]
+        return self.wiring.channels(raw)
 
     def attach(self, link) -> None:
         """Pace this link's messages: each write is followed by one tick that hands them to the firmware."""
@@ -142,7 +204,7 @@ class Sitl:
                 if self.paced:
                     expected = self._link.bytes_written & 0xFFFFFFFF if self._link is not None else 0
                 stage, tip_force = self.scenario.inputs(self.tick)
-                samples = self.robot.step(self.command_mm[None], stage=stage, tip_force=tip_force)
+                samples = self.robot.step(self.wiring.cables(self.command_mm)[None], stage=stage, tip_force=tip_force)
                 analog = self._analog_now(samples)
                 flags = 1 if self.scenario.overrun(self.tick) else 0
                 firmware.send(np.array([expected, flags], "<u4").tobytes() + self._raw(analog).tobytes())
@@ -151,6 +213,10 @@ class Sitl:
                 if len(reply) != REPLY_BYTES:
                     raise SitlError("the firmware process ended")
                 command = np.frombuffer(reply[:12], "<i4").astype(np.int64)
+                # INT32_MIN: no pulse (the firmware knows no home yet); a geared servo without pulses stays put
+                self.pulses = not np.all(command == NO_PULSE)
+                if not self.pulses:
+                    command = np.round(self.command_mm * 1e6).astype(np.int64)
                 self.mode = reply[12]
                 self.faults = int.from_bytes(reply[13:15], "little")
                 self.scenario.record(self.tick, samples, command, self.mode, self.faults)

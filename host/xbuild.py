@@ -1,15 +1,16 @@
 """Cross-building the STM32 envs of platformio.ini with Debian's arm-none-eabi toolchain, no PlatformIO registry.
 
-The flags, sources and linker script come from platformio.ini itself (the one source of truth): `build_flags`
-with its `${section.key}` references and `extends`, `custom_cpu_flags`, `custom_link_flags`, `build_src_filter`
-and `board_build.ldscript`. Objects are rebuilt when a source, a header it includes or the flags change.
-Written here rather than taken from PlatformIO because PlatformIO's STM32 platform and toolchain packages come
-only from its registry.
+The flags, sources and linker script come from platformio.ini itself (the one source of truth), read by
+PlatformIO's own ProjectConfig, which needs no platform: `build_flags` with its `${section.key}` references and
+`extends`, `custom_cpu_flags`, `custom_link_flags`, `build_src_filter` and `board_build.ldscript`. Objects are
+rebuilt when a source, a header it includes or the flags change. The build itself is done here rather than by
+PlatformIO because PlatformIO's STM32 platform and toolchain packages come only from its registry. Beside the
+.elf and .bin each image gets firmware.dfu and one .bin per flash region: the upload files that keep the stored
+parameters (host/flash_image.py).
 """
 
 from __future__ import annotations
 
-import configparser
 import hashlib
 import re
 import shlex
@@ -48,6 +49,8 @@ class Image:
     text: int
     data: int
     bss: int
+    dfu: Path | None = None  # the DfuSe upload file: one element per flash region, the parameter sectors untouched
+    region_bins: tuple = ()  # (path, address) of one raw file per region, for st-flash
 
     @property
     def flash(self) -> int:
@@ -58,58 +61,60 @@ class Image:
         return self.data + self.bss
 
 
-def _read_ini(path: Path) -> configparser.ConfigParser:
-    ini = configparser.ConfigParser(interpolation=None, inline_comment_prefixes=(";",))
-    ini.optionxform = str
-    ini.read(path)
-    return ini
+def project_config(ini_path: Path = ROOT / "platformio.ini"):
+    """platformio.ini as PlatformIO itself reads it: ProjectConfig resolves `extends`, the [env] defaults and
+    `${section.key}`, offline (it needs no platform). Directory options resolve against the project's folder."""
+    from platformio import fs
+    from platformio.project.config import ProjectConfig
+    from platformio.project.exception import ProjectError
+
+    if not Path(ini_path).is_file():
+        raise XbuildError(f"no project file {ini_path}")
+    try:
+        with fs.cd(str(Path(ini_path).parent)):
+            config = ProjectConfig(str(ini_path), parse_extra=False)
+            config.validate(silent=True)
+    except ProjectError as exc:
+        raise XbuildError(f"platformio.ini: {exc}") from None
+    return config
 
 
-def _option(ini, section: str, key: str, seen=()) -> str | None:
-    """A key of a section as PlatformIO resolves it: own value, else `extends`, else [env]; `${s.k}` expanded."""
-    if section in seen:
-        raise XbuildError(f"platformio.ini: `extends` loops through [{section}]")
-    value = None
-    if ini.has_option(section, key):
-        value = ini.get(section, key)
-    elif ini.has_option(section, "extends"):
-        for parent in ini.get(section, "extends").split(","):
-            value = _option(ini, parent.strip(), key, seen + (section,))
-            if value is not None:
-                break
-    if value is None and section.startswith("env:") and ini.has_option("env", key):
-        value = ini.get("env", key)
-    if value is None:
-        return None
+def _get(config, section: str, key: str, default=None):
+    """One option, expanded; a dangling `${...}` becomes an XbuildError naming it."""
+    from platformio import fs
+    from platformio.project.exception import ProjectError
 
-    def expand(m):
-        ref_section, ref_key = m.group(1), m.group(2)
-        resolved = _option(ini, ref_section, ref_key, seen + (section,))
-        if resolved is None:
-            raise XbuildError(f"platformio.ini: ${{{ref_section}.{ref_key}}} is not defined")
-        return resolved
+    try:
+        with fs.cd(str(Path(config.path).parent)):
+            return config.get(section, key, default)
+    except ProjectError as exc:
+        raise XbuildError(f"platformio.ini: [{section}] {key}: {exc}") from None
 
-    return re.sub(r"\$\{([^}.]+)\.([^}]+)\}", expand, value)
+
+def _flags(value) -> list[str]:
+    """A flags option as PlatformIO splits it: one entry per line, each shell-split."""
+    lines = value if isinstance(value, list) else [value or ""]
+    return [f for line in lines for f in shlex.split(str(line))]
 
 
 def env_flags(env: str, ini_path: Path = ROOT / "platformio.ini") -> EnvFlags:
-    ini = _read_ini(ini_path)
+    config = project_config(ini_path)
     section = f"env:{env}"
-    if not ini.has_section(section):
+    if not config.has_section(section):
         raise XbuildError(f"platformio.ini has no [env:{env}]")
-    project = ini["platformio"]
-    src_dir = ROOT / project.get("src_dir", "src")
-    lib_dir = ROOT / project.get("lib_dir", "lib")
-    cpu = shlex.split(_option(ini, section, "custom_cpu_flags") or "")
+    project_dir = Path(config.path).parent
+    src_dir = Path(_get(config, "platformio", "src_dir"))
+    lib_dir = Path(_get(config, "platformio", "lib_dir"))
+    cpu = _flags(_get(config, section, "custom_cpu_flags"))
     if not cpu:
         raise XbuildError(f"[env:{env}] is not a cross-built env (no custom_cpu_flags)")
-    build_flags = shlex.split(_option(ini, section, "build_flags") or "")
-    link = shlex.split(_option(ini, section, "custom_link_flags") or "")
-    ldscript = ROOT / (_option(ini, section, "board_build.ldscript") or "")
+    build_flags = _flags(_get(config, section, "build_flags", []))
+    link = _flags(_get(config, section, "custom_link_flags"))
+    ldscript = project_dir / (_get(config, section, "board_build.ldscript") or "")
     # the source filter's +<dir/> entries under src_dir, then every library under lib_dir (PlatformIO's LDF
     # finds them through the includes; this project has one, the core)
     sources = []
-    for pattern in re.findall(r"\+<([^>]+)>", _option(ini, section, "build_src_filter") or "+<*>"):
+    for pattern in re.findall(r"\+<([^>]+)>", " ".join(_get(config, section, "build_src_filter", []) or ["+<*>"])):
         base = src_dir / pattern.rstrip("/*")
         sources += sorted(base.rglob("*.cpp")) if base.is_dir() else [base]
     includes = []
@@ -117,7 +122,7 @@ def env_flags(env: str, ini_path: Path = ROOT / "platformio.ini") -> EnvFlags:
         sources += sorted(lib.rglob("*.cpp"))
         includes.append(f"-I{lib}")
     # -I paths in platformio.ini are relative to the project
-    build_flags = [f"-I{ROOT / f[2:]}" if f.startswith("-I") and not Path(f[2:]).is_absolute() else f
+    build_flags = [f"-I{project_dir / f[2:]}" if f.startswith("-I") and not Path(f[2:]).is_absolute() else f
                    for f in build_flags]
     return EnvFlags(env, cpu + build_flags + includes, cpu + link, sources, ldscript)
 
@@ -178,7 +183,25 @@ def build(env: str, out_dir: Path | None = None, defines: dict | None = None, jo
     if r.returncode != 0:
         raise XbuildError(f"linking {env} failed\n{r.stderr.strip()}")
     subprocess.run([PREFIX + "objcopy", "-O", "binary", "--gap-fill", "0xff", str(elf), str(binary)], check=True)
-    return Image(env, elf, binary, *sizes(elf))
+    dfu, region_bins = upload_files(elf, out)
+    return Image(env, elf, binary, *sizes(elf), dfu=dfu, region_bins=region_bins)
+
+
+def upload_files(elf: Path, out: Path) -> tuple[Path, tuple]:
+    """firmware.dfu and one raw file per flash region, from the ELF: the uploads that leave the parameter and
+    weight sectors alone (host/flash_image.py says why the .bin does not)."""
+    from host import flash_image as fi
+
+    try:
+        regions = fi.elf_regions(elf)
+        fi.check_keeps(regions)
+        dfu = out / "firmware.dfu"
+        dfu.write_bytes(fi.dfuse(regions))
+    except fi.FlashImageError as exc:
+        raise XbuildError(f"{elf.name}: {exc}") from None
+    for old in out.glob("firmware-0x*.bin"):  # a region that moved leaves no stale file behind
+        old.unlink()
+    return dfu, tuple(fi.region_files(regions, out))
 
 
 def sizes(elf: Path) -> tuple[int, int, int]:

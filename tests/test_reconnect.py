@@ -43,7 +43,7 @@ def test_collection_survives_a_dropped_link(program, tmp_path):
     lost, resumed = gaps[0]["t_lost"], gaps[0]["t_resumed"]
     assert abs(t[jumps[0]] - lost) < 1e-6  # the last row before the gap, then the first tick after it
     assert abs(t[jumps[0] + 1] - (resumed + 0.01)) < 1e-6
-    assert resumed - lost >= 0.3  # the outage, in robot time
+    assert round((resumed - lost) * 100) >= 30  # the outage, in robot time (whole ticks: 0.3 s is 0.2999... apart)
     assert set(rec.table().column("run").to_numpy().tolist()) == {0}  # the same run goes on
     missing = int(round((t[jumps[0] + 1] - t[jumps[0]]) * 100)) - 1  # the ticks of the gap, no others
     assert len(t) == int(round((t[-1] - t[0]) * 100)) + 1 - missing

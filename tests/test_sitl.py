@@ -58,6 +58,7 @@ def test_compliant_mode_relieves_a_push_and_a_fault_latches(program):
     trace = Push()
     with Sitl(program, scenario=trace) as sitl, Link(sitl.port) as link:
         link.handshake()
+        link.request(params_message(100, sitl.robot.home_cables()))  # a fresh board's servos wait for a home
         set_mode(link, "compliant")
         link.wait_telemetry(700, timeout=30)
         cmds = np.array([r[5] for r in trace.rows])

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from host import weights_blob as wb
-from host.commands import set_mode, upload_weights
+from host.commands import params_message, set_mode, upload_weights
 from host.firmware import ROOT
 from host.link import Link
 from host.sitl import Sitl, Trace
-from host.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, _option, _read_ini, build, env_flags, symbols
+from host.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, _flags, _get, build, env_flags, project_config, symbols
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +38,10 @@ def test_vector_table_starts_the_image_at_reset(images):
 
 
 def test_cross_build_uses_platformio_flags_and_fails_on_warnings(tmp_path):
-    ini = _read_ini(ROOT / "platformio.ini")
-    common = _option(ini, "env", "build_flags").split()
+    config = project_config(ROOT / "platformio.ini")
+    common = _flags(_get(config, "env", "build_flags"))
     flags = env_flags("nucleo_f446re")
-    for f in common + _option(ini, "stm32", "custom_cpu_flags").split():
+    for f in common + _flags(_get(config, "stm32", "custom_cpu_flags")):
         if not f.startswith("-I"):
             assert f in flags.compile, f
     assert "-mfloat-abi=hard" in flags.link and "-DTC_BOARD_NUCLEO_F446RE" in flags.compile
@@ -70,6 +70,7 @@ def _closed_loop(qemu: bool, rate_hz: int, ticks: int, blob: bytes | None = None
             if blob is not None:
                 upload_weights(link, blob)
                 hello = link.handshake()
+            link.request(params_message(rate_hz, sitl.robot.home_cables()))  # a fresh board's servos wait for a home
             set_mode(link, "compliant")
             sitl.advance(ticks)
             frames = link.telemetry_through(sitl.tick)

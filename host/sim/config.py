@@ -142,6 +142,13 @@ class RobotConfig:
             raise ConfigError("robot config key 'environment.gravity_direction': must not be the zero vector")
         if self.si("environment.slow_period_min") > self.si("environment.slow_period_max"):
             raise ConfigError("robot config key 'environment.slow_period_min': must not exceed environment.slow_period_max")
+        if sorted(self.si("wiring.gauge_channel")) != [1, 2, 3]:
+            raise ConfigError("robot config key 'wiring.gauge_channel': must be a permutation of 1, 2, 3 (one channel per gauge)")
+        adc_max = 2 ** int(self.si("sensor.adc_bits")) - 1
+        if any(v != int(v) or v > adc_max for v in self.si("wiring.stuck_counts")):
+            raise ConfigError(f"robot config key 'wiring.stuck_counts': each must be -1 (working) or whole counts 0..{adc_max}")
+        if any(v not in (-1, 1) for v in self.si("wiring.servo_direction")):
+            raise ConfigError("robot config key 'wiring.servo_direction': each must be 1 or -1 (reversed)")
 
     def with_overrides(self, overrides: dict[str, tuple[Any, str]]) -> "RobotConfig":
         """A copy with `{"section.key": (value, unit)}` replaced, validated the same way as a file."""

@@ -3,7 +3,7 @@
 
 namespace tc {
 
-Params default_params(uint16_t control_rate_hz) {
+Params default_params(uint16_t control_rate_hz, uint16_t adc_max) {
     Params p = {};
     p.version = App::kParamsVersion;
     // beta = 5 mm/s per N of excess force, as nm per tick per mN in Q16
@@ -15,6 +15,11 @@ Params default_params(uint16_t control_rate_hz) {
         p.home_nm[k] = 14500000;
         p.gain_q16[k] = 20 << kGainFrac;        // 50 counts per N: the simulator's nominal amplifier
         p.offset_q16[k] = 200 << kFilterFrac;  // its nominal zero
+        // low: a reading of 0, as before (it latches only in collect and compliant, so an amplifier whose zero
+        // is 0 V can be brought up and calibrated in idle); high: ~1.6 % below full scale, where an amplifier
+        // with a rail-to-rail output saturates (before, only full scale itself)
+        p.rail_low_counts[k] = 1;
+        p.rail_high_counts[k] = uint16_t(adc_max - (adc_max + 1) / 64);
     }
     p.max_tension_mN = 65000;  // the paper's maximum safe operating force
     p.deadline_ticks = uint16_t(control_rate_hz / 5);  // 200 ms
@@ -26,7 +31,7 @@ Params default_params(uint16_t control_rate_hz) {
 }
 
 App::App(BoardIo& io, Flash& flash, const StorageLayout& layout, const AppConfig& config)
-    : io_(io), storage_(flash, layout), config_(config) {
+    : io_(io), flash_(flash, mode_), storage_(flash_, layout), config_(config) {
     samples_per_tick_ = int(config.sample_rate_hz / config.control_rate_hz);
     if (samples_per_tick_ < 1) samples_per_tick_ = 1;
 }
@@ -75,16 +80,44 @@ void App::apply_params() {
     });
 }
 
+bool App::load_stored_params(Params* out) const {
+    const size_t len = storage_.params_length();
+    if (len != sizeof(Params) && len != kParamsV2Bytes) return false;
+    Params p = default_params(config_.control_rate_hz, config_.adc_max);  // the fields a shorter record lacks
+    if (!storage_.load_params(reinterpret_cast<uint8_t*>(&p), len)) return false;
+    if (len == kParamsV2Bytes) {
+        if (p.version != 2) return false;
+        p.version = kParamsVersion;
+        p.has_home = 1;  // every version 2 record was stored by a set_params, which carried a home
+    } else if (p.version != kParamsVersion) {
+        return false;
+    }
+    *out = p;
+    return true;
+}
+
 void App::reset_pipeline(const int32_t setpoint[kInputs]) {
     with_pipeline([&](auto& p) { p.reset(cal_, control_, setpoint); });
-    for (int k = 0; k < kInputs; ++k) setpoint_[k] = setpoint[k];
+    for (int k = 0; k < kInputs; ++k) {
+        setpoint_[k] = setpoint[k];
+        // the pose the servos are at: hold and idle's ramp start from it (hold at boot held 0 mm before)
+        last_.command_nm[k] = int32_t(clamp64(setpoint[k], params_.q_min_nm, params_.q_max_nm));
+    }
 }
 
 void App::boot() {
-    params_ = default_params(config_.control_rate_hz);
+    params_ = default_params(config_.control_rate_hz, config_.adc_max);
     Params stored;
-    if (storage_.load_params(reinterpret_cast<uint8_t*>(&stored), sizeof(stored)) && stored.version == kParamsVersion)
-        params_ = stored;
+    // Power-on without position feedback: the firmware cannot know where a servo is, and a servo's first pulse
+    // drives it there at the servo's own full speed. So the first pulse is the stored home, the pose the robot
+    // was parked at when the parameters were saved (idle holds it): a robot parked at home does not move. A
+    // board with no stored parameters knows no home for this robot (the default home is the simulator's), so it
+    // sends no pulses at all (servo off, only idle allowed) until set_params gives one. Moves the firmware then
+    // makes on its own run at the ramp speed (tick).
+    // A record stored by a gauge calibration alone carries its calibration but no home (has_home 0).
+    const bool loaded = load_stored_params(&stored);
+    if (loaded) params_ = stored;
+    homed_ = loaded && stored.has_home;
     // the newest complete model; if the model check refuses it, the other slot's older one; else the compiled-in
     size_t len = 0;
     int slot = -1, running = -1;
@@ -106,6 +139,19 @@ void App::boot() {
     reset_pipeline(params_.home_nm);
     for (int k = 0; k < kInputs; ++k) compliant_setpoint_[k] = params_.home_nm[k];
     enter(msg::Mode(params_.boot_mode));
+    update_servo_state();
+}
+
+int32_t App::ramp_step_nm() const {
+    const int32_t ramp = int32_t(kRampSpeed_nm_s / config_.control_rate_hz);
+    const int32_t step = ramp < params_.max_step_nm ? ramp : params_.max_step_nm;
+    return step > 0 ? step : 1;  // a stored record of an older firmware may allow a speed of 0
+}
+
+void App::update_servo_state() {
+    bool away = false;
+    for (int k = 0; k < kInputs; ++k) away = away || last_.command_nm[k] != params_.home_nm[k];
+    servo_ = !homed_ ? msg::Servo::off : mode_ == msg::Mode::idle && away ? msg::Servo::ramp : msg::Servo::on;
 }
 
 void App::enter(msg::Mode mode) {
@@ -119,6 +165,8 @@ void App::enter(msg::Mode mode) {
         queued_ = 0;
         queue_head_ = 0;
     }
+    // a tare still averaging ends unfinished: its offsets would step the tensions the motion now follows
+    if (mode == msg::Mode::collect || mode == msg::Mode::compliant) taring_ = false;
     since_command_ = 0;
     mode_ = mode;
 }
@@ -142,9 +190,10 @@ void App::sample(const uint16_t raw[kInputs]) {
         use = value;
         ++inject_sample_;
     }
-    for (int k = 0; k < kInputs; ++k) {
-        const bool railed = use[k] == 0 || use[k] >= config_.adc_max;
-        railed_[k] = railed ? railed_[k] + 1 : 0;
+    for (int k = 0; k < kInputs; ++k) {  // counted up to the limit, so a gauge railed low in idle cannot overflow
+        const bool low = use[k] < params_.rail_low_counts[k], high = use[k] >= params_.rail_high_counts[k];
+        railed_low_[k] = low ? (railed_low_[k] < kRailedSamples ? railed_low_[k] + 1 : kRailedSamples) : 0;
+        railed_high_[k] = high ? (railed_high_[k] < kRailedSamples ? railed_high_[k] + 1 : kRailedSamples) : 0;
     }
     if (taring_ && tare_.add(use)) {
         for (int k = 0; k < kInputs; ++k) params_.offset_q16[k] = tare_.offset_q16(k);
@@ -161,8 +210,13 @@ void App::tick() {
         --injected_;
         inject_sample_ = 0;
     }
+    // railed high: in every mode. Railed low: where motion follows the gauges; in idle and hold the servos do not,
+    // and an amplifier whose zero is 0 V reads there unloaded (a dead gauge reads the same: collect and
+    // compliant latch the fault on it)
+    const bool follows_gauges = mode_ == msg::Mode::collect || mode_ == msg::Mode::compliant;
     for (int k = 0; k < kInputs; ++k)
-        if (railed_[k] >= kRailedSamples) latch_fault(msg::kFault_sensor);
+        if (railed_high_[k] >= kRailedSamples || (follows_gauges && railed_low_[k] >= kRailedSamples))
+            latch_fault(msg::kFault_sensor);
 
     // the setpoint this tick, by mode
     switch (mode_) {
@@ -183,7 +237,15 @@ void App::tick() {
             for (int k = 0; k < kInputs; ++k) setpoint_[k] = last_.command_nm[k];
             break;
         case msg::Mode::idle:
-        case msg::Mode::fault:
+            // the firmware's own move, to the home pose: at the ramp speed. Before, idle jumped to home at the
+            // servos' full speed (a new home, the end of a compliant run or a collection).
+            for (int k = 0; k < kInputs; ++k) {
+                const int64_t step = ramp_step_nm();
+                const int64_t d = int64_t(params_.home_nm[k]) - last_.command_nm[k];
+                setpoint_[k] = int32_t(last_.command_nm[k] + clamp64(d, -step, step));
+            }
+            break;
+        case msg::Mode::fault:  // released to the home pose at once: the safety response, not a ramp
             for (int k = 0; k < kInputs; ++k) setpoint_[k] = params_.home_nm[k];
             break;
     }
@@ -199,7 +261,8 @@ void App::tick() {
         const bool step_model = tick_ % uint32_t(model_divider_) == 0;
         with_pipeline([&](auto& p) { p.tick(setpoint_, compliant, &last_, step_model, take_up); });
     } else {
-        for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = setpoint_[k];
+        for (int k = 0; k < kInputs; ++k)
+            last_.command_nm[k] = int32_t(clamp64(setpoint_[k], params_.q_min_nm, params_.q_max_nm));
     }
     // the region guard held a move at the edge of the model's training data: reported until clear_fault, like
     // slack; not a fault of the mode, which stays compliant and can still move back inside
@@ -216,7 +279,12 @@ void App::tick() {
         for (int k = 0; k < kInputs; ++k) last_.command_nm[k] = params_.home_nm[k];
         with_pipeline([&](auto& p) { p.reset(cal_, control_, params_.home_nm); });
     }
-    io_.write_servos(last_.command_nm);
+    // no home pose known: no pulses (boot); the rest of the tick (sensor checks, telemetry) runs all the same
+    if (homed_)
+        io_.write_servos(last_.command_nm);
+    else
+        io_.servos_off();
+    update_servo_state();
     ++tick_;
     loop_cycles_ = io_.cycle_count() - start;
     if (params_.telemetry_divider && ++telemetry_count_ >= params_.telemetry_divider) {
@@ -259,9 +327,17 @@ void App::send_hello() {
     r.sample_rate_hz = config_.sample_rate_hz;
     r.mode = uint8_t(mode_);
     for (int s = 0; s < 2; ++s) r.weight_slots[s] = weight_slots_[s];
+    r.servo = uint8_t(servo_);
     for (int f = 0; f < kRegionFaces; ++f) {  // the host warns before a compliant run starts outside it
         r.region_lo_nm[f] = info_.region.lo_nm[f];
         r.region_hi_nm[f] = info_.region.hi_nm[f];
+    }
+    r.adc_max = config_.adc_max;
+    for (int k = 0; k < kInputs; ++k) {  // the calibration in force: a recording through the board carries it
+        r.gauge_gain_q16[k] = params_.gain_q16[k];
+        r.gauge_offset_q16[k] = params_.offset_q16[k];
+        r.rail_low_counts[k] = params_.rail_low_counts[k];
+        r.rail_high_counts[k] = params_.rail_high_counts[k];
     }
     send(r);
 }
@@ -282,32 +358,80 @@ void App::send_telemetry() {
     t.overruns = overruns_;
     t.bad_frames = uint16_t(bad_frames());
     t.queued = uint16_t(queued_);
+    t.servo = uint8_t(servo_);
+    int32_t filtered_q16[kInputs] = {};
+    with_pipeline([&](auto& p) {
+        for (int k = 0; k < kInputs; ++k) filtered_q16[k] = p.filtered_q16(k);
+    });
+    for (int k = 0; k < kInputs; ++k)  // Q16 to Q2, rounded; the 14-bit clamp of the raw samples keeps it in range
+        t.gauge_q2[k] = uint16_t(clamp64(round_shift(filtered_q16[k], kFilterFrac - 2), 0, 0xFFFF));
     send(t);
 }
 
 msg::Status App::handle_set_params(const msg::SetParams& m) {
-    if (m.q_min_nm >= m.q_max_nm || m.max_step_nm < 0 || m.beta_gain_q16 < 0 || m.max_tension_mN <= 0 ||
-        m.boot_mode > uint8_t(msg::Mode::hold) || m.boot_mode == uint8_t(msg::Mode::collect))
+    constexpr uint8_t kMotion = uint8_t(msg::ParamGroup::motion), kGauges = uint8_t(msg::ParamGroup::gauges);
+    const bool motion = m.groups & kMotion, gauges = m.groups & kGauges;
+    if (m.groups == 0 || (m.groups & ~(kMotion | kGauges))) return msg::Status::bad_value;
+    // a speed of 0 would leave the controller and idle's ramp unable to move
+    if (motion && (m.q_min_nm >= m.q_max_nm || m.max_step_nm <= 0 || m.beta_gain_q16 < 0 || m.max_tension_mN <= 0 ||
+                   m.boot_mode > uint8_t(msg::Mode::hold) || m.boot_mode == uint8_t(msg::Mode::collect)))
         return msg::Status::bad_value;
-    for (int k = 0; k < kInputs; ++k)
+    for (int k = 0; motion && k < kInputs; ++k)
         if (m.lambda_mN[k] < 0 || m.home_nm[k] < m.q_min_nm || m.home_nm[k] > m.q_max_nm) return msg::Status::bad_value;
-    for (int k = 0; k < kInputs; ++k) {
-        params_.lambda_mN[k] = m.lambda_mN[k];
-        params_.home_nm[k] = m.home_nm[k];
+    // the gauges: a gain of 0 or below would blind the over-tension check; the high rail cannot be switched off
+    // (at most full scale), the low one can (0), for an amplifier whose zero is 0 V
+    constexpr int32_t kOffsetLimit = kAdcMax << kFilterFrac;
+    for (int k = 0; gauges && k < kInputs; ++k)
+        if (m.gauge_gain_q16[k] <= 0 || m.gauge_offset_q16[k] < -kOffsetLimit || m.gauge_offset_q16[k] > kOffsetLimit ||
+            m.rail_high_counts[k] > config_.adc_max || m.rail_low_counts[k] >= m.rail_high_counts[k])
+            return msg::Status::bad_value;
+    // a save erases a parameter sector (see flash_writable): refused whole, nothing applied
+    if (m.save && !flash_writable(mode_)) return msg::Status::busy;
+    if (motion) {
+        for (int k = 0; k < kInputs; ++k) {
+            params_.lambda_mN[k] = m.lambda_mN[k];
+            params_.home_nm[k] = m.home_nm[k];
+        }
+        params_.beta_gain_q16 = m.beta_gain_q16;
+        params_.max_step_nm = m.max_step_nm;
+        params_.q_min_nm = m.q_min_nm;
+        params_.q_max_nm = m.q_max_nm;
+        params_.max_tension_mN = m.max_tension_mN;
+        params_.deadline_ticks = m.deadline_ticks;
+        params_.telemetry_divider = m.telemetry_divider;
+        params_.boot_mode = m.boot_mode;
+        params_.overrun_limit = m.overrun_limit;
+        params_.slack_mN = m.slack_mN;
+        params_.has_home = 1;
     }
-    params_.beta_gain_q16 = m.beta_gain_q16;
-    params_.max_step_nm = m.max_step_nm;
-    params_.q_min_nm = m.q_min_nm;
-    params_.q_max_nm = m.q_max_nm;
-    params_.max_tension_mN = m.max_tension_mN;
-    params_.deadline_ticks = m.deadline_ticks;
-    params_.telemetry_divider = m.telemetry_divider;
-    params_.boot_mode = m.boot_mode;
-    params_.overrun_limit = m.overrun_limit;
-    params_.slack_mN = m.slack_mN;
+    if (gauges) {
+        for (int k = 0; k < kInputs; ++k) {
+            params_.gain_q16[k] = m.gauge_gain_q16[k];
+            params_.offset_q16[k] = m.gauge_offset_q16[k];
+            params_.rail_low_counts[k] = m.rail_low_counts[k];
+            params_.rail_high_counts[k] = m.rail_high_counts[k];
+        }
+        taring_ = false;  // these replace the offsets a tare still averaging would set
+    }
     apply_params();
-    if (m.save && !storage_.save_params(reinterpret_cast<const uint8_t*>(&params_), sizeof(params_)))
-        return msg::Status::storage;
+    if (motion && !homed_) {  // the first home pose since power-on: the pulses start at it (the servos were off)
+        homed_ = true;
+        reset_pipeline(params_.home_nm);
+        update_servo_state();
+    }
+    if (m.save) {  // the groups set here replace theirs in the stored record; the others keep their stored values
+        Params stored;
+        if (!load_stored_params(&stored)) stored = default_params(config_.control_rate_hz, config_.adc_max);
+        Params out = motion ? params_ : stored;
+        const Params& from = gauges ? params_ : stored;
+        for (int k = 0; k < kInputs; ++k) {
+            out.gain_q16[k] = from.gain_q16[k];
+            out.offset_q16[k] = from.offset_q16[k];
+            out.rail_low_counts[k] = from.rail_low_counts[k];
+            out.rail_high_counts[k] = from.rail_high_counts[k];
+        }
+        if (!storage_.save_params(reinterpret_cast<const uint8_t*>(&out), sizeof(out))) return msg::Status::storage;
+    }
     return msg::Status::ok;
 }
 
@@ -347,6 +471,8 @@ void App::handle_frame() {
                 s = msg::Status::bad_state;  // only clear_fault leaves a fault
             else if (m.mode == uint8_t(msg::Mode::compliant) && hidden_ == 0)
                 s = msg::Status::bad_state;
+            else if (!homed_ && m.mode != uint8_t(msg::Mode::idle))
+                s = msg::Status::no_home;  // the servos are off: nothing to collect with, control or hold
             else {
                 faults_ &= uint16_t(~msg::kFault_deadline);
                 enter(msg::Mode(m.mode));
@@ -359,7 +485,7 @@ void App::handle_frame() {
             faults_ = 0;
             overruns_ = 0;  // the limit counts afresh
             if (mode_ == msg::Mode::fault) enter(msg::Mode::idle);
-            for (int k = 0; k < kInputs; ++k) railed_[k] = 0;
+            for (int k = 0; k < kInputs; ++k) railed_low_[k] = railed_high_[k] = 0;
             for (int k = 0; k < kInputs; ++k) slack_ticks_[k] = 0;  // still slack: reported again in 50 ms
             ack(type, seq, msg::Status::ok);
             return;
@@ -402,13 +528,25 @@ void App::handle_frame() {
                 ack(type, seq, msg::Status::bad_value);
                 return;
             }
+            if (mode_ == msg::Mode::collect || mode_ == msg::Mode::compliant) {  // motion follows the gauges there
+                ack(type, seq, msg::Status::bad_state);
+                return;
+            }
             tare_.begin(m.log2_samples);
             taring_ = true;
             ack(type, seq, msg::Status::ok);
             return;
         }
+        // Everything that writes flash (upload_begin erases the inactive weight slot, chunks, commit and activate
+        // program it, a parameter save erases a parameter sector) is refused with status busy outside idle and
+        // fault: the CPU stalls for the erase, up to 2 s for a 128 KB sector, and byte programming 16 us a
+        // byte, with no control tick and no safety check meanwhile (see flash_writable).
         case msg::UploadBegin::kId: {
             TC_DECODE(UploadBegin, m)
+            if (!flash_writable(mode_)) {
+                ack(type, seq, msg::Status::busy);
+                return;
+            }
             upload_crc_ = m.crc32;
             const bool ok = storage_.begin_weights(m.size);
             if (ok) weight_slots_[storage_.upload_slot()] = uint8_t(msg::Slot::empty);  // erased for the upload
@@ -417,11 +555,19 @@ void App::handle_frame() {
         }
         case msg::UploadChunk::kId: {
             TC_DECODE(UploadChunk, m)
+            if (!flash_writable(mode_)) {
+                ack(type, seq, msg::Status::busy);
+                return;
+            }
             ack(type, seq, storage_.write_weights(m.offset, m.data, m.data_len) ? msg::Status::ok : msg::Status::bad_upload);
             return;
         }
         case msg::UploadCommit::kId: {
             TC_DECODE(UploadCommit, m)
+            if (!flash_writable(mode_)) {
+                ack(type, seq, msg::Status::busy);
+                return;
+            }
             BlobInfo info;
             const bool whole = storage_.upload_size() > 0 && storage_.upload_written() == storage_.upload_size();
             const bool valid = whole && check_blob(storage_.pending_weights(), storage_.upload_size(), &info) == BlobStatus::ok;
@@ -430,8 +576,8 @@ void App::handle_frame() {
         }
         case msg::UploadActivate::kId: {
             TC_DECODE(UploadActivate, m)
-            if (mode_ == msg::Mode::compliant) {
-                ack(type, seq, msg::Status::bad_state);  // never swap the model under the controller
+            if (!flash_writable(mode_)) {  // a flash write; and never swap the model under the controller
+                ack(type, seq, msg::Status::busy);
                 return;
             }
             size_t n = 0;

@@ -17,6 +17,9 @@ namespace tc {
 class BoardIo {
 public:
     virtual void write_servos(const int32_t command_nm[kInputs]) = 0;
+    // no pulses on any servo output: a hobby servo without pulses stops driving (goes limp). The App calls it
+    // instead of write_servos every tick until it knows a home pose (see App::tick)
+    virtual void servos_off() = 0;
     virtual void serial_write(const uint8_t* data, size_t len) = 0;
     virtual uint32_t cycle_count() = 0;  // free-running counter for the loop-time figure
 };
@@ -27,10 +30,11 @@ struct AppConfig {
     uint32_t firmware_version;
     const uint8_t* default_weights;  // compiled in, used when flash holds none
     size_t default_weights_len;
-    uint16_t adc_max;  // a reading at 0 or at adc_max is railed
+    uint16_t adc_max;  // the converter's full scale, counts: the default railed-high threshold sits just below it
 };
 
-// Persisted parameters (one flash record); version bumps when the layout changes.
+// Persisted parameters (one flash record); version bumps when the layout changes. Version 3 appended the railed
+// thresholds to version 2's record, which boot() still reads (kParamsV2Bytes; the thresholds then default).
 struct Params {
     uint32_t version;
     int32_t lambda_mN[kInputs];  // 0: the model's own deadband
@@ -42,21 +46,40 @@ struct Params {
     uint16_t deadline_ticks;
     uint16_t telemetry_divider;
     uint8_t boot_mode;
-    uint8_t reserved;
+    // 1 once a set_params of the motion group (which carries the home pose) made these: a record stored by a
+    // gauge calibration alone holds the default home, which is no home of this robot (version 2: reserved, 0)
+    uint8_t has_home;
     uint16_t overrun_limit;  // fault after this many control overruns; 0: never
     int32_t slack_mN;        // a cable below it for kSlackMs is slack; 0: never
-    int32_t gain_q16[kInputs];
-    int32_t offset_q16[kInputs];
+    // the gauges (set_params' gauge group): tension (mN) = gain_q16 x (filtered - offset_q16), Q16 each
+    int32_t gain_q16[kInputs];     // mN per ADC count
+    int32_t offset_q16[kInputs];   // the filtered reading at zero tension, ADC counts
+    uint16_t rail_low_counts[kInputs];   // a raw sample below it is railed low (0: never)
+    uint16_t rail_high_counts[kInputs];  // at or above it, railed high
 };
 
-Params default_params(uint16_t control_rate_hz);
+inline constexpr size_t kParamsV2Bytes = offsetof(Params, rail_low_counts);  // the version 2 record
+
+Params default_params(uint16_t control_rate_hz, uint16_t adc_max);
 
 class App {
 public:
-    static constexpr uint32_t kParamsVersion = 2;
+    static constexpr uint32_t kParamsVersion = 3;
     static constexpr int kQueueTicks = 128;
     static constexpr int kRailedSamples = 200;  // 10 ms at 20 kHz
     static constexpr int kSlackMs = 50;
+    // Speed of the moves the firmware makes on its own: idle's move to the home pose (a new home, the end of
+    // another mode). At most the speed parameter (max_step_nm). See App::tick for the power-on reasoning.
+    static constexpr int32_t kRampSpeed_nm_s = 2000000;  // 2 mm/s
+
+    // Flash may be written (erased, programmed) only in these modes. A sector erase stalls the STM32F4's CPU
+    // for up to 2 s (a 128 KB weight sector; 16 KB parameter sectors take up to 0.5 s) and byte programming 16 us
+    // a byte: no control tick, no over-tension or sensor check runs meanwhile while the servos hold their last
+    // pulse. Idle (at home, controller off) and fault (released to home) can afford it; compliant (the
+    // controller), collect (host-driven motion) and hold (a pose the host left, maybe under load) cannot.
+    static constexpr bool flash_writable(msg::Mode mode) {
+        return mode == msg::Mode::idle || mode == msg::Mode::fault;
+    }
 
     App(BoardIo& io, Flash& flash, const StorageLayout& layout, const AppConfig& config);
 
@@ -68,11 +91,13 @@ public:
     void overrun();
 
     msg::Mode mode() const { return mode_; }
+    msg::Servo servo() const { return servo_; }
     uint16_t faults() const { return faults_; }
     int hidden() const { return hidden_; }
     const uint8_t* model_id() const { return info_.model_id; }
     // each weight slot's msg::Slot as found at boot (updated by an upload's begin and activation)
     const uint8_t* weight_slots() const { return weight_slots_; }
+    const Params& params() const { return params_; }  // in force
     // collect mode with nothing queued: a lock-stepped port (SITL) waits for the host before ticking
     bool starved() const { return mode_ == msg::Mode::collect && queued_ == 0; }
     const TickOutput& last() const { return last_; }
@@ -80,6 +105,26 @@ public:
     uint32_t bad_frames() const { return deframer_.bad_frames() + bad_payloads_; }
 
 private:
+    // The flash as the App's Storage sees it: erase and program go through only while flash_writable(mode).
+    // The message handlers refuse flash work in the other modes themselves (status busy); this is the backstop
+    // for any path that reaches the storage.
+    class GuardedFlash : public Flash {
+    public:
+        GuardedFlash(Flash& flash, const msg::Mode& mode) : flash_(flash), mode_(mode) {}
+        size_t sector_size(size_t sector) const override { return flash_.sector_size(sector); }
+        size_t sector_offset(size_t sector) const override { return flash_.sector_offset(sector); }
+        size_t sector_count() const override { return flash_.sector_count(); }
+        bool erase(size_t sector) override { return flash_writable(mode_) && flash_.erase(sector); }
+        bool program(size_t addr, const uint8_t* data, size_t len) override {
+            return flash_writable(mode_) && flash_.program(addr, data, len);
+        }
+        const uint8_t* read(size_t addr) const override { return flash_.read(addr); }
+
+    private:
+        Flash& flash_;
+        const msg::Mode& mode_;
+    };
+
     template <typename F>
     void with_pipeline(F&& f) {
         if (hidden_ == 32) f(p32_);
@@ -88,8 +133,12 @@ private:
     bool bind_weights(const uint8_t* blob, size_t len);
     void survey_weight_slots(int running, const bool rejected[2]);
     void apply_params();
+    // the newest stored parameter record, a version 2 one read as version 3; false when none is usable
+    bool load_stored_params(Params* out) const;
     void reset_pipeline(const int32_t setpoint[kInputs]);
     void enter(msg::Mode mode);
+    int32_t ramp_step_nm() const;
+    void update_servo_state();
     void latch_fault(uint16_t fault);
     void handle_frame();
     msg::Status handle_set_params(const msg::SetParams& m);
@@ -100,6 +149,7 @@ private:
     void send_telemetry();
 
     BoardIo& io_;
+    GuardedFlash flash_;  // before storage_, which keeps a reference to it
     Storage storage_;
     AppConfig config_;
     Params params_;
@@ -113,6 +163,8 @@ private:
     Calibration cal_ = {};
 
     msg::Mode mode_ = msg::Mode::idle;
+    bool homed_ = false;  // a home pose is stored or was set since power-on: until then no servo pulses
+    msg::Servo servo_ = msg::Servo::off;
     uint16_t faults_ = 0;
     uint32_t tick_ = 0;
     int32_t setpoint_[kInputs] = {};
@@ -128,7 +180,9 @@ private:
     uint16_t inject_[kQueueTicks][kInputs] = {};
     int inject_head_ = 0, injected_ = 0, inject_sample_ = 0;
     int samples_per_tick_ = 1;
-    int railed_[kInputs] = {};
+    // consecutive railed raw samples per cable, each end, counted up to kRailedSamples
+    int railed_low_[kInputs] = {};
+    int railed_high_[kInputs] = {};
     uint32_t slack_ticks_[kInputs] = {};
     Tare tare_;
     bool taring_ = false;

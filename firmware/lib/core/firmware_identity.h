@@ -11,4 +11,4 @@
 #include "default_weights.h"
 #endif
 
-constexpr uint32_t kFirmwareVersion = (0u << 16) | (5u << 8) | 0u;  // 0.5.0
+constexpr uint32_t kFirmwareVersion = (0u << 16) | (6u << 8) | 0u;  // 0.6.0

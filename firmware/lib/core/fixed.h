@@ -3,8 +3,10 @@
 
 #include <stdint.h>
 
+// The Cortex-M4 paths use inline assembly, never <arm_acle.h>: its saturation intrinsics (__ssat) are missing
+// from older GCC releases' header, whose C++ side is broken besides (GCC PR 81497), so the code compiles the
+// same with any arm-none-eabi-gcc that knows the instructions.
 #if defined(__ARM_FEATURE_DSP) && !defined(TC_PORTABLE_ONLY)
-#include <arm_acle.h>
 #define TC_DSP 1
 #endif
 
@@ -40,13 +42,17 @@ inline int32_t round_shift_to32(int64_t v, int s) {
     return int32_t((uint32_t(t) >> s) | (uint32_t(t >> 32) << (32 - s)));
 }
 
-// an int32 saturated to int16 (one SSAT on the Cortex-M4)
+// an int32 saturated to int16 (one SSAT on the Cortex-M4); a value known at compile time takes the portable
+// expression, which the compiler folds, where the assembly would hide the constant from it
 inline int16_t sat16_32(int32_t v) {
 #ifdef TC_DSP
-    return int16_t(__ssat(v, 16));
-#else
-    return int16_t(v < INT16_MIN ? INT16_MIN : v > INT16_MAX ? INT16_MAX : v);
+    if (!__builtin_constant_p(v)) {
+        int32_t r;
+        asm("ssat %0, #16, %1" : "=r"(r) : "r"(v));  // not volatile: no side effect but the Q flag, never read
+        return int16_t(r);
+    }
 #endif
+    return int16_t(v < INT16_MIN ? INT16_MIN : v > INT16_MAX ? INT16_MAX : v);
 }
 inline int64_t clamp64(int64_t v, int64_t lo, int64_t hi) { return v < lo ? lo : v > hi ? hi : v; }
 

@@ -69,6 +69,7 @@ public:
     }
 
     Calibration& calibration() { return cal_; }
+    int32_t filtered_q16(int ch) const { return filter_.state(ch); }  // the filtered raw reading, counts Q16
     DeadbandParams& control() { return control_; }
     const TensionModel<H>& model() const { return model_; }
 

@@ -154,6 +154,11 @@ bool Storage::load_params(uint8_t* out, size_t len) const {
     return true;
 }
 
+size_t Storage::params_length() const {
+    const int s = newest(false);
+    return s < 0 ? 0 : read_header(param_addr(s)).length;
+}
+
 bool Storage::save_params(const uint8_t* data, size_t len) {
     if (len == 0 || len > param_capacity()) return false;
     const int s = newest(false);

@@ -102,6 +102,7 @@ public:
 
     // parameters: a fixed-size record, newest valid copy wins
     bool load_params(uint8_t* out, size_t len) const;
+    size_t params_length() const;  // the newest valid record's length, 0 when none (an older layout is shorter)
     bool save_params(const uint8_t* data, size_t len);
 
 private:

@@ -5,7 +5,8 @@
 // sensor level; the rest is the serial stream. Each input starts from the same freshly booted App on erased
 // flash: booted once, then its bytes (and the flash, when written) are restored, so an input costs its own work. Checked after every
 // tick: a valid mode, commands inside the travel the parameters allow, faulted means home, every frame the
-// firmware sends decodes, the bad-frame count never falls. At the end a valid hello must still be answered:
+// firmware sends decodes, the bad-frame count never falls, pulses only with a home pose (and without, only idle
+// or fault); after every byte: no flash write while compliant, collect or hold ran. At the end a valid hello must still be answered:
 // whatever came before, the parser has not stalled.
 #include <new>
 #include <stddef.h>
@@ -25,7 +26,9 @@ class FuzzIo : public tc::BoardIo {
 public:
     void write_servos(const int32_t command_nm[tc::kInputs]) override {
         for (int k = 0; k < tc::kInputs; ++k) command_[k] = command_nm[k];
+        pulses_ = true;
     }
+    void servos_off() override { pulses_ = false; }
     void serial_write(const uint8_t* data, size_t len) override {
         bool whole = false;
         for (size_t k = 0; k < len; ++k) {
@@ -38,6 +41,7 @@ public:
     uint32_t cycle_count() override { return 0; }
 
     int32_t command_[tc::kInputs] = {};
+    bool pulses_ = false;
     int hello_replies_ = 0;
     tc::Deframer deframer_;
 };
@@ -53,6 +57,9 @@ void run_tick(tc::App& app, FuzzIo& io, uint16_t level, uint32_t* last_bad) {
     app.tick();
     CHECK(uint8_t(app.mode()) <= uint8_t(tc::msg::Mode::fault));
     for (int k = 0; k < tc::kInputs; ++k) CHECK(io.command_[k] >= 0 && io.command_[k] <= 1000000000);
+    // the servos get pulses exactly when the firmware says they are on; off, only idle (or a fault) runs
+    CHECK(io.pulses_ == (app.servo() != tc::msg::Servo::off));
+    CHECK(io.pulses_ || app.mode() == tc::msg::Mode::idle || app.mode() == tc::msg::Mode::fault);
     CHECK(app.bad_frames() >= *last_bad);
     *last_bad = app.bad_frames();
 }
@@ -89,7 +96,11 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     FuzzIo& io = *reinterpret_cast<FuzzIo*>(g_io_mem);
     uint32_t last_bad = 0;
     for (size_t k = 2; k < size; ++k) {
+        // no flash write (erase or program) is ever handled in compliant, collect or hold mode
+        const tc::msg::Mode mode = app.mode();
+        const uint32_t writes = g_flash.writes();
         app.receive(data[k]);
+        CHECK(tc::App::flash_writable(mode) || g_flash.writes() == writes);
         if ((k - 2) % per_tick == per_tick - 1) run_tick(app, io, level, &last_bad);
     }
     run_tick(app, io, level, &last_bad);

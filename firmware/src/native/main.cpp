@@ -6,6 +6,7 @@
 //   program sitl --serial-fd FD [--rate HZ] [--flash FILE]   software-in-the-loop (sitl.cpp)
 //   program powercut BLOB_A BLOB_B [--torn]   a power cut at every flash write of an upload (powercut.cpp)
 //   program slots BLOB_A BLOB_B         the boot's weight-slot report for a refused and a damaged slot
+//   program powercut-params [--torn]    a power cut at every flash write of a parameter save (powercut.cpp)
 //   program tables IN OUT               the LSTM's table lookups: every int16 gate input, IN's cell inputs
 //
 // Errors are one line on stderr and a non-zero exit. This file may use the C library's file I/O and a heap-free
@@ -201,6 +202,7 @@ int main(int argc, char** argv) {
     if (argc >= 2 && strcmp(argv[1], "sitl") == 0) return run_sitl(argc, argv);
     if (argc >= 2 && strcmp(argv[1], "powercut") == 0) return run_powercut(argc, argv);
     if (argc >= 2 && strcmp(argv[1], "slots") == 0) return run_slots(argc, argv);
+    if (argc >= 2 && strcmp(argv[1], "powercut-params") == 0) return run_powercut_params(argc, argv);
     if (argc == 4 && strcmp(argv[1], "tables") == 0) return cmd_tables(argv[2], argv[3]);
     fprintf(stderr,
             "usage: %s info | check BLOB | replay BLOB|default IN OUT | tables IN OUT | sitl ... | powercut | slots\n",

@@ -9,6 +9,12 @@
 // `program slots BLOB_A BLOB_B`: a board with A uploaded gets B written into its other slot through the storage
 // alone (no model check, as a firmware with another blob format would have left it), boots ("stored"); then one
 // byte of B's data flips and it boots again ("flipped"). One line each: "<case> <model id> <hidden> <s0> <s1>".
+//
+// `program powercut-params [--torn]`: a power cut at every flash write of a parameter save. For n = 0, 1, ...: a
+// fresh board stores record A (set_params of both groups, save), then gets a gauge calibration B alone (set_params
+// of the gauge group, save: A's motion settings with B's gauges) with the power failing after n flash writes, and
+// boots again with power restored. One line per n: "n <writes done> <gain_q16 of cable 1> <home_nm of cable 1>
+// <has_home> <rail_low of cable 1>" of the parameters it booted with; it ends at the first n the save completes.
 #include <new>
 #include <stdio.h>
 #include <string.h>
@@ -22,6 +28,7 @@ namespace {
 class QuietIo : public tc::BoardIo {
 public:
     void write_servos(const int32_t*) override {}
+    void servos_off() override {}
     void serial_write(const uint8_t*, size_t) override {}
     uint32_t cycle_count() override { return 0; }
 };
@@ -113,6 +120,53 @@ int run_powercut(int argc, char** argv) {
         print_boot(app);
         if (done < n || (torn && done <= n - 1)) break;  // the upload needed fewer writes: it completed
         if (n > 100000) return 2;
+    }
+    return 0;
+}
+
+namespace {
+
+tc::msg::SetParams params_record(bool motion, int32_t gain_q16, int32_t home_nm, uint16_t rail_low) {
+    tc::msg::SetParams m;
+    const tc::Params d = tc::default_params(100, 4095);
+    m.groups = uint8_t((motion ? uint8_t(tc::msg::ParamGroup::motion) : 0) | uint8_t(tc::msg::ParamGroup::gauges));
+    m.beta_gain_q16 = d.beta_gain_q16;
+    m.max_step_nm = d.max_step_nm;
+    m.q_min_nm = d.q_min_nm;
+    m.q_max_nm = d.q_max_nm;
+    m.max_tension_mN = d.max_tension_mN;
+    m.deadline_ticks = d.deadline_ticks;
+    m.telemetry_divider = d.telemetry_divider;
+    m.overrun_limit = d.overrun_limit;
+    m.slack_mN = d.slack_mN;
+    m.save = 1;
+    for (int k = 0; k < tc::kInputs; ++k) {
+        m.home_nm[k] = home_nm;
+        m.gauge_gain_q16[k] = gain_q16;
+        m.gauge_offset_q16[k] = d.offset_q16[k];
+        m.rail_low_counts[k] = rail_low;
+        m.rail_high_counts[k] = d.rail_high_counts[k];
+    }
+    return m;
+}
+
+}  // namespace
+
+int run_powercut_params(int argc, char** argv) {
+    const bool torn = argc > 2 && strcmp(argv[2], "--torn") == 0;
+    for (uint32_t n = torn ? 1 : 0;; ++n) {
+        new (&g_flash) BoardFlash();
+        send(boot(), params_record(true, 20 << 16, 20000000, 50), 0);
+        const uint32_t before = g_flash.writes();
+        g_flash.cut_power_after(n, torn);
+        send(boot(), params_record(false, 25 << 16, 0, 90), 0);
+        const uint32_t done = g_flash.writes() - before;
+        g_flash.restore_power();
+        const tc::Params& p = boot().params();
+        printf("%u %u %d %d %u %u\n", unsigned(n), unsigned(done), int(p.gain_q16[0]), int(p.home_nm[0]),
+               unsigned(p.has_home), unsigned(p.rail_low_counts[0]));
+        if (done < n || (torn && done <= n - 1)) break;  // the save needed fewer writes: it completed
+        if (n > 1000) return 2;
     }
     return 0;
 }

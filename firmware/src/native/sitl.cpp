@@ -2,13 +2,14 @@
 //
 // Hardware channel (stdin/stdout, binary, little-endian): per control tick the simulator sends a uint32
 // "serial bytes expected" (0xFFFFFFFF: whatever has arrived) and samples_per_tick x 3 uint16 raw ADC samples;
-// the firmware answers with 3 int32 servo commands (nm), the mode (u8) and the fault flags (u16). With a byte
+// the firmware answers with 3 int32 servo commands (nm; INT32_MIN: no pulse), the mode (u8) and the fault flags (u16). With a byte
 // count the firmware first reads the serial port up to that many bytes in total, so every host message is
 // handled in the tick the simulator says: paced runs are deterministic to the bit. The serial protocol runs on the file descriptor --serial-fd (a pty the
 // simulator side created). Flash is a SimFlash image kept in --flash FILE across runs.
 #include "sitl.h"
 
 #include <fcntl.h>
+#include <stdint.h>
 #include <poll.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -30,6 +31,10 @@ public:
     explicit SitlIo(int fd) : fd_(fd) {}
     void write_servos(const int32_t command_nm[tc::kInputs]) override {
         for (int k = 0; k < tc::kInputs; ++k) command_[k] = command_nm[k];
+    }
+    // INT32_MIN in the reply: no pulse this tick (host/sitl.py leaves the simulated servo where it is)
+    void servos_off() override {
+        for (int k = 0; k < tc::kInputs; ++k) command_[k] = INT32_MIN;
     }
     void serial_write(const uint8_t* data, size_t len) override {
         // Like a UART with a reader that keeps up: wait briefly for a slow reader (lock-step with the host), but

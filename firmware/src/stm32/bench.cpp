@@ -14,6 +14,7 @@ namespace {
 class BenchIo : public tc::BoardIo {
 public:
     void write_servos(const int32_t*) override {}
+    void servos_off() override {}
     void serial_write(const uint8_t* data, size_t len) override {  // the frame is built; the bytes go nowhere
         sink_ += len ? data[len - 1] : 0;
     }
@@ -56,8 +57,9 @@ TC_BENCH_ENTRY int tc_bench_init(const uint8_t* blob, uint32_t len, uint32_t con
                                  const int32_t* pipeline) {
     tc::BlobInfo info;
     if (tc::check_blob(blob, len, &info) != tc::BlobStatus::ok) return 0;
-    tc::Params params = tc::default_params(uint16_t(control_rate_hz));
+    tc::Params params = tc::default_params(uint16_t(control_rate_hz), 4095);
     params.boot_mode = uint8_t(tc::msg::Mode::compliant);
+    params.has_home = 1;  // as a set_params with a home would have stored it
     tc::Storage(g_bench_flash, kBenchLayout).save_params(reinterpret_cast<const uint8_t*>(&params), sizeof(params));
     const tc::AppConfig config = {uint16_t(control_rate_hz), 20000, kFirmwareVersion, blob, len, 4095};
     g_app = new (g_bench_app) tc::App(g_bench_io, g_bench_flash, kBenchLayout, config);

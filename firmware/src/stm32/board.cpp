@@ -13,7 +13,7 @@ namespace {
         volatile uint32_t& afr = at(p.port + (p.pin < 8 ? reg::kGpioAfrl : reg::kGpioAfrh));
         const int shift = 4 * (p.pin % 8);
         afr = (afr & ~(0xFu << shift)) | (uint32_t(p.af) << shift);
-        at(p.port + reg::kGpioOspeedr) |= 2u << (2 * p.pin);  // fast edges for 921600 baud
+        at(p.port + reg::kGpioOspeedr) |= 2u << (2 * p.pin);  // fast edges for the link (kBaud, near 1 Mbaud)
     }
 }
 
@@ -65,7 +65,9 @@ void init_servos() {
         const int shift = 8 * (ch % 2);
         at(ccmr) = (at(ccmr) & ~(0xFFu << shift)) | ((6u << 4 | 1u << 3) << shift);  // PWM mode 1, preload
         at(t + reg::kTimCcer) |= 1u << (4 * ch);
-        at(t + reg::kTimCcr1 + 4 * ch) = (kServoMinUs + kServoMaxUs) / 2;
+        // compare 0: the output stays low, no pulse. A mid-range first pulse (1500 us) drove every servo to 31 mm
+        // of take-up at full speed at power-on, before the application had read the stored home
+        at(t + reg::kTimCcr1 + 4 * ch) = 0;
         at(t + reg::kTimCr1) = 1u << 7;  // buffered period
         at(t + reg::kTimEgr) = 1u;      // load the prescaler and period now
         at(t + reg::kTimCr1) |= 1u;
@@ -77,6 +79,11 @@ void set_servo_nm(int servo, int32_t command_nm) {
     us = us < kServoMinUs ? kServoMinUs : us > kServoMaxUs ? kServoMaxUs : us;
     const ServoChannel& s = kConfig.servo[servo];
     at(s.timer + reg::kTimCcr1 + 4 * (s.channel - 1)) = uint32_t(us);  // takes effect at the next 20 ms frame
+}
+
+void servo_off(int servo) {
+    const ServoChannel& s = kConfig.servo[servo];
+    at(s.timer + reg::kTimCcr1 + 4 * (s.channel - 1)) = 0;  // PWM mode 1 with compare 0: never high
 }
 
 void start_sampling() {

@@ -12,8 +12,9 @@ namespace board {
 
 void init_clocks();          // HSE -> PLL -> 168 MHz, buses at /4 and /2, flash wait states
 void init_pins();            // analog inputs, timer and USART alternate functions
-void init_servos();          // 50 Hz PWM, 1 us resolution, every channel at its first pulse
+void init_servos();          // 50 Hz PWM, 1 us resolution, every output low (no pulse) until set_servo_nm
 void set_servo_nm(int servo, int32_t command_nm);
+void servo_off(int servo);   // no pulse from the next 20 ms frame on: the servo stops driving
 void start_sampling();       // TIM2 update (20 kHz) triggers ADC1's injected group of 3; JEOC interrupt
 void read_samples(uint16_t out[3]);  // from inside the ADC interrupt
 void init_cycle_counter();

@@ -4,6 +4,7 @@
 
 #include <stdint.h>
 
+#include "generated/protocol.h"
 #include "registers.h"
 
 namespace board {
@@ -63,7 +64,15 @@ constexpr Config kConfig = {
 
 constexpr uint32_t kSysclkHz = 168000000;
 constexpr uint32_t kApb1Hz = kSysclkHz / 4, kApb2Hz = kSysclkHz / 2, kApb1TimerHz = 2 * kApb1Hz;
-constexpr uint32_t kBaud = 921600;  // 1 kHz telemetry is ~90 kB/s
+// the protocol's line rate from firmware/protocol/messages.toml (link_baud), the host's default too: 1 kHz
+// telemetry is ~90 kB/s. The divider the UART gets must land within 2 % of it on either bus clock.
+constexpr uint32_t kBaud = tc::msg::kLinkBaud;
+constexpr bool baud_reachable(uint32_t clock) {
+    const uint32_t brr = (clock + kBaud / 2) / kBaud;  // as SerialPort::init rounds it (16x oversampling)
+    const uint64_t actual = clock / brr, error = actual > kBaud ? actual - kBaud : kBaud - actual;
+    return brr >= 16 && error * 50 <= kBaud;
+}
+static_assert(baud_reachable(kApb1Hz) && baud_reachable(kApb2Hz), "link_baud is beyond 2 % of what the UART makes");
 constexpr uint32_t kSampleRateHz = 20000;
 constexpr uint16_t kControlRateHz = 1000;
 

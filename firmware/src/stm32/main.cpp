@@ -31,6 +31,14 @@ public:
 #endif
         }
     }
+    void servos_off() override {
+        for (int k = 0; k < tc::kInputs; ++k) {
+            command_[k] = INT32_MIN;  // the QEMU image's reply: no pulse (as the native SITL's)
+#ifndef TC_BOARD_QEMU
+            board::servo_off(k);
+#endif
+        }
+    }
     void serial_write(const uint8_t* data, size_t len) override { g_serial.write(data, len); }
     uint32_t cycle_count() override { return board::cycles(); }
     int32_t command_[tc::kInputs] = {};

@@ -9,8 +9,9 @@
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 4;
-inline constexpr uint32_t kSchemaHash = 0x278f65e4u;
+inline constexpr uint16_t kProtocolVersion = 5;
+inline constexpr uint32_t kSchemaHash = 0xe3820401u;
+inline constexpr uint32_t kLinkBaud = 921600;  // the protocol UART's line rate, 8N1
 inline constexpr size_t kMaxPayload = 245;
 
 enum class Mode : uint8_t {
@@ -46,6 +47,19 @@ enum class Status : uint8_t {
     bad_upload = 3,
     storage = 4,
     unknown = 5,
+    busy = 6,
+    no_home = 7,
+};
+
+enum class ParamGroup : uint8_t {
+    motion = 1,
+    gauges = 2,
+};
+
+enum class Servo : uint8_t {
+    off = 0,
+    ramp = 1,
+    on = 2,
 };
 
 // host -> firmware
@@ -61,7 +75,7 @@ struct Hello {
 struct HelloReply {
     static constexpr uint8_t kId = 2;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 93;
+    static constexpr size_t kMaxPayload = 132;
     uint16_t protocol_version = {};
     uint32_t schema_hash = {};
     uint32_t firmware_version = {};
@@ -73,6 +87,12 @@ struct HelloReply {
     uint8_t weight_slots[2] = {};
     int32_t region_lo_nm[7] = {};
     int32_t region_hi_nm[7] = {};
+    uint8_t servo = {};
+    uint16_t adc_max = {};
+    int32_t gauge_gain_q16[3] = {};
+    int32_t gauge_offset_q16[3] = {};
+    uint16_t rail_low_counts[3] = {};
+    uint16_t rail_high_counts[3] = {};
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(protocol_version);
@@ -86,6 +106,12 @@ struct HelloReply {
         w.put(weight_slots, 2);
         w.put(region_lo_nm, 7);
         w.put(region_hi_nm, 7);
+        w.put(servo);
+        w.put(adc_max);
+        w.put(gauge_gain_q16, 3);
+        w.put(gauge_offset_q16, 3);
+        w.put(rail_low_counts, 3);
+        w.put(rail_high_counts, 3);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -101,6 +127,12 @@ struct HelloReply {
         r.get(weight_slots, 2);
         r.get(region_lo_nm, 7);
         r.get(region_hi_nm, 7);
+        r.get(&servo);
+        r.get(&adc_max);
+        r.get(gauge_gain_q16, 3);
+        r.get(gauge_offset_q16, 3);
+        r.get(rail_low_counts, 3);
+        r.get(rail_high_counts, 3);
         return r.ok() && r.at_end();
     }
 };
@@ -160,7 +192,7 @@ struct ClearFault {
 struct SetParams {
     static constexpr uint8_t kId = 6;
     static constexpr bool kReliable = true;
-    static constexpr size_t kMaxPayload = 56;
+    static constexpr size_t kMaxPayload = 93;
     int32_t lambda_mN[3] = {};
     int32_t beta_gain_q16 = {};
     int32_t max_step_nm = {};
@@ -174,6 +206,11 @@ struct SetParams {
     uint8_t save = {};
     uint16_t overrun_limit = {};
     int32_t slack_mN = {};
+    uint8_t groups = {};
+    int32_t gauge_gain_q16[3] = {};
+    int32_t gauge_offset_q16[3] = {};
+    uint16_t rail_low_counts[3] = {};
+    uint16_t rail_high_counts[3] = {};
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(lambda_mN, 3);
@@ -189,6 +226,11 @@ struct SetParams {
         w.put(save);
         w.put(overrun_limit);
         w.put(slack_mN);
+        w.put(groups);
+        w.put(gauge_gain_q16, 3);
+        w.put(gauge_offset_q16, 3);
+        w.put(rail_low_counts, 3);
+        w.put(rail_high_counts, 3);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -206,6 +248,11 @@ struct SetParams {
         r.get(&save);
         r.get(&overrun_limit);
         r.get(&slack_mN);
+        r.get(&groups);
+        r.get(gauge_gain_q16, 3);
+        r.get(gauge_offset_q16, 3);
+        r.get(rail_low_counts, 3);
+        r.get(rail_high_counts, 3);
         return r.ok() && r.at_end();
     }
 };
@@ -236,7 +283,7 @@ struct Setpoints {
 struct Telemetry {
     static constexpr uint8_t kId = 8;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 77;
+    static constexpr size_t kMaxPayload = 84;
     uint32_t tick = {};
     uint8_t mode = {};
     uint16_t faults = {};
@@ -249,6 +296,8 @@ struct Telemetry {
     uint16_t overruns = {};
     uint16_t bad_frames = {};
     uint16_t queued = {};
+    uint8_t servo = {};
+    uint16_t gauge_q2[3] = {};
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(tick);
@@ -263,6 +312,8 @@ struct Telemetry {
         w.put(overruns);
         w.put(bad_frames);
         w.put(queued);
+        w.put(servo);
+        w.put(gauge_q2, 3);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -279,6 +330,8 @@ struct Telemetry {
         r.get(&overruns);
         r.get(&bad_frames);
         r.get(&queued);
+        r.get(&servo);
+        r.get(gauge_q2, 3);
         return r.ok() && r.at_end();
     }
 };

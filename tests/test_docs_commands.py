@@ -1,0 +1,44 @@
+"""Every `host …` command the robot owner's guide and the README's short path give parses with today's CLI."""
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from host.cli import build_parser
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "docs" / "hardware.md", ROOT / "README.md"]
+
+
+def host_commands(text: str) -> list[str]:
+    """`host …` lines of sh blocks, and inline spans that are whole examples (they name a device), comments cut and
+    placeholders filled; inline spans that only name a command are left alone."""
+    lines = []
+    for block in re.findall(r"```(?:sh|bash)\n(.*?)```", text, flags=re.S):
+        lines += [ln.split(" #")[0].strip() for ln in block.splitlines()]
+    lines += [span for span in re.findall(r"`(host [^`\n]+)`", text) if "/dev/" in span]
+    return [ln.replace("A,B,C", "14,14.5,13.8") for ln in lines if ln.startswith("host ") and "…" not in ln]
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_documented_commands_parse(doc):
+    commands = host_commands(doc.read_text())
+    assert len(commands) >= 10, f"{doc.name}: too few host commands found, the extraction is broken"
+    parser = build_parser()
+    bad = []
+    for line in commands:
+        try:
+            parser.parse_args(shlex.split(line)[1:])
+        except SystemExit:
+            bad.append(line)
+    assert not bad, f"{doc.name}: these commands do not parse: {bad}"
+
+
+def test_the_readme_links_the_guide_and_gives_its_short_path():
+    readme = (ROOT / "README.md").read_text()
+    assert "(docs/hardware.md)" in readme
+    section = readme.split("## On a real robot", 1)[1].split("\n## ", 1)[0]
+    steps = re.findall(r"^(\d+)\. ", section, flags=re.M)
+    assert steps == [str(i) for i in range(1, len(steps) + 1)] and len(steps) >= 8
