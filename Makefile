@@ -8,7 +8,7 @@ export PLATFORMIO_SETTING_ENABLE_TELEMETRY := No
 
 .PHONY: setup demo test bench clean
 
-$(STAMP): pyproject.toml tools/setup.sh
+$(STAMP): pyproject.toml setup.py tools/setup.sh
 	bash tools/setup.sh
 
 setup: $(STAMP)
@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(VENV)/bin/host sim sweep --out $(OUT)/sweep
 	$(VENV)/bin/host collect --out $(OUT)/recording --minutes 20 --overwrite
 	$(VENV)/bin/host data info $(OUT)/recording
-	$(VENV)/bin/host train --data $(OUT)/recording --out $(OUT)/models/lstm64 --threads 1
+	$(VENV)/bin/host train --data $(OUT)/recording --out $(OUT)/models/lstm64 --threads 1 --overwrite
 	$(VENV)/bin/host export-weights $(OUT)/models/lstm64.pt --out $(OUT)/weights --data $(OUT)/recording
 	$(VENV)/bin/pio run -e native -s
 	.pio/build/native/program check $(OUT)/weights/weights.bin

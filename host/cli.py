@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -22,6 +23,41 @@ def _writable_dir(path: Path) -> Path:
         raise UserError(f"cannot create output directory '{path}': {exc.strerror}") from None
     if not os.access(path, os.W_OK):
         raise UserError(f"output directory '{path}' is not writable")
+    return path
+
+
+@contextlib.contextmanager
+def _output_dir(path: Path, create: bool = True):
+    """`path` for a command's outputs, created unless `create` is false (the command makes it itself); if the
+    command then fails, the directories missing before and still empty are removed again, so a refused command
+    leaves nothing behind. A directory holding anything stays."""
+    missing = []
+    here = path.absolute()
+    while not here.exists() and here != here.parent:
+        missing.append(here)
+        here = here.parent
+    if create:
+        _writable_dir(path)
+    try:
+        yield path
+    except BaseException:
+        for directory in missing:  # the deepest first; rmdir refuses a directory that holds data
+            try:
+                directory.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _probe_file(path: Path, flag: str) -> Path:
+    """Checks up front that a file can be made at `path` (its directory exists), so a long job does not fail at its
+    end; the probe file is removed again."""
+    probe = (path.parent if str(path.parent) else Path(".")) / f".{path.name}.{os.getpid()}.probe"
+    try:
+        probe.open("x").close()
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"{flag} '{path}' cannot be written: {exc.strerror}") from None
     return path
 
 
@@ -113,6 +149,20 @@ DEFAULT_TRAVEL = (0.0, 60.0)  # mm, params_message's
 DEFAULT_SPEED = 20.0  # mm/s
 
 
+SAMPLE_RATE_HZ = 20_000  # the gauges' sample rate (host.sitl's, the firmware's): a control rate divides it
+
+
+def _control_rate(text: str) -> int:
+    """--rate of the firmware's control loop: a whole number of Hz dividing the 20 kHz sample rate."""
+    try:
+        rate = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of Hz, not '{text}'") from None
+    if rate < 1 or SAMPLE_RATE_HZ % rate:
+        raise argparse.ArgumentTypeError(f"must divide {SAMPLE_RATE_HZ} Hz (e.g. 100, 500, 1000), not {text}")
+    return rate
+
+
 def _at_least(minimum, kind=int):
     def parse(text: str):
         try:
@@ -130,10 +180,12 @@ def cmd_sim_sweep(args) -> int:
     from host.sim import SimulatedRobot
     from host.sim.sweep import phenomena, run_sweep, write_outputs
 
+    named = _named_plant(args, "--robot-config", "--sensor")
     cfg = _robot_config(args)
     out = _writable_dir(Path(args.out))
-    runs = run_sweep(lambda: SimulatedRobot(cfg, seed=args.seed, sensor=args.sensor), speeds=args.speeds,
-                     amplitude=args.amplitude)
+    make = ((lambda: _make_plant(named, args.seed)) if named else
+            (lambda: SimulatedRobot(cfg, seed=args.seed, sensor=args.sensor)))
+    runs = run_sweep(make, speeds=args.speeds, amplitude=args.amplitude)
     metrics = phenomena(runs, amplitude=args.amplitude)
     paths = write_outputs(runs, metrics, out)
     print(f"{'speed [mm/s]':>12} {'hysteresis [N]':>15} {'dev. from q-s [N]':>18} {'overshoot rev. [N]':>19} {'overshoot stop [N]':>19}")
@@ -167,13 +219,18 @@ def cmd_bench_sim(args) -> int:
 
 
 def _band(text: str):
-    from host.surface import TensionBand
+    from host.surface import BandError, TensionBand
 
     try:
         low, high = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"band must be LOW,HIGH in newtons, not '{text}'") from None
-    return TensionBand(low, high)
+    band = TensionBand(low, high)
+    try:  # what the band says of itself; the robot's safe force is checked once the robot is known
+        band.validate(float("inf"))
+    except BandError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return band
 
 
 def simulator_factory(cfg, sensor: str = "fast"):
@@ -189,8 +246,49 @@ def simulator_factory(cfg, sensor: str = "fast"):
     return factory
 
 
+def _named_plant(args, *excluded: str):
+    """The plant class --plant names (host.plant.load_plant), or None; one line if it names nothing usable or comes
+    with options that configure another plant (`excluded`, as typed: "--robot-config", "--sensor", "--port")."""
+    spec = getattr(args, "plant", None)
+    if not spec:
+        return None
+    from host.plant import PlantSpecError, load_plant
+
+    for flag in excluded:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
+        if value not in (None, False) and not (flag == "--sensor" and value == "fast"):
+            raise UserError(f"--plant and {flag} do not go together: {flag} configures the built-in simulator"
+                            if flag != "--port" else "--plant and --port do not go together: give one robot")
+    try:
+        return load_plant(spec)
+    except PlantSpecError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _make_plant(named, seed: int):
+    from host.plant import PlantSpecError, make_plant
+
+    try:
+        return make_plant(named, seed)
+    except PlantSpecError as exc:
+        raise UserError(str(exc)) from None
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"--plant: the plant could not be made: {exc}") from None
+
+
 def plant_factory_for(args):
-    """The robot a command talks to: a serial port when --port is given, else the built-in simulator."""
+    """The robot a command talks to: a serial port when --port is given, a plant --plant names, else the built-in
+    simulator."""
+    named = _named_plant(args, "--port", "--robot-config")
+    if named is not None:
+        if _motion_given(args):
+            raise UserError("--home, --travel and --speed set a board's motion: they need --port (a board or 'sitl')")
+        import numpy as np
+
+        def factory(seed: int, run: int):  # each run its own derived seed, as for the built-in simulator
+            return _make_plant(named, int(np.random.SeedSequence([seed, run]).generate_state(1)[0]))
+
+        return factory
     if getattr(args, "port", None):
         from host.serial_plant import serial_plant_factory
 
@@ -208,8 +306,15 @@ def _warn(line: str) -> None:
 
 
 def _check_port(port: str) -> None:
-    if port != "sitl" and not port.startswith(("socket://", "rfc2217://")) and not os.path.exists(port):
-        raise UserError(f"serial port '{port}' does not exist")
+    """Refuses only a --port that names a filesystem path which is not there: 'sitl', pyserial URLs (loop://,
+    socket://, rfc2217://, spy://...) and bare device names such as Windows' COM3 go to pyserial, whose own error
+    is clearer than a guess of ours."""
+    if port == "sitl" or "://" in port:
+        return
+    looks_like_path = ("/" in port or "\\" in port) and not port.startswith("\\\\.\\")  # \\.\COM10: a device
+    if looks_like_path and not os.path.exists(port):
+        raise UserError(f"--port '{port}' does not exist (give a serial device, a pyserial URL such as "
+                        "socket://HOST:PORT, or 'sitl')")
 
 
 def _baud(args) -> int:
@@ -326,8 +431,7 @@ def cmd_flash(args) -> int:
 
     if args.env not in BOARD_ENVS:
         raise UserError(f"--env must be one of {', '.join(BOARD_ENVS)}, not '{args.env}'")
-    if not Path(args.model).is_file():
-        raise UserError(f"no model file '{args.model}'")
+    _model_file(args.model)
     weights = ROOT / ".pio" / "flash" / args.env / "weights"
     weights.mkdir(parents=True, exist_ok=True)
     summary = export(args.model, weights, args.data, evaluate=False, warn=_warn)
@@ -422,10 +526,8 @@ def cmd_bench_firmware(args) -> int:
 def cmd_upload_weights(args) -> int:
     from host.commands import upload_weights
 
-    path = Path(args.weights)
-    if not path.exists():
-        raise UserError(f"'{path}' does not exist")
-    blob = _blob_bytes(path)
+    _check_port(args.port)  # both checked before SITL starts or a board is touched
+    blob = _read_blob(args.weights, warn=_warn)
     with _connected(args.port, _baud(args)) as (link, _):
         info = upload_weights(link, blob)
     print(f"uploaded LSTM-{info.hidden} ({info.size} bytes, model {info.model_id.hex()}) and activated it")
@@ -475,7 +577,8 @@ def cmd_run(args) -> int:
         set_mode(link, args.mode)
         if args.seconds:
             tel = link.wait_telemetry(max(1, int(args.seconds * rate)), timeout=args.seconds * 10 + 10)[-1]
-            print(f"mode {tel.mode} after {args.seconds:g} s; F_ext {[round(v / 1000, 3) for v in tel.f_ext_mN]} N")
+            print(f"{pm.Mode(tel.mode).name.lower()} mode after {args.seconds:g} s; "
+                  f"F_ext {[round(v / 1000, 3) for v in tel.f_ext_mN]} N")
         if not send and off:
             print("note: the board has no home pose stored: its servos stay off (no pulses) until one is set with "
                   "--home", file=sys.stderr)
@@ -637,11 +740,18 @@ def cmd_collect(args) -> int:
     from host.surface import BandError
 
     seconds = args.hours * 3600.0 if args.hours is not None else args.minutes * 60.0
+    if getattr(args, "plant", None) is None:  # the simulator or a board of --robot-config: its safe force is known
+        try:  # now, before a progress bar is drawn or a directory made
+            args.band.validate(float(_robot_config(args).si("servo.max_safe_force")))
+        except BandError as exc:
+            raise UserError(f"--band: {exc}") from None
     factory = plant_factory_for(args)
     try:
-        result = collect(Path(args.out), factory, seconds, args.band, seed=args.seed, resume=args.resume,
-                         overwrite=args.overwrite, progress=not args.quiet, part_seconds=args.part_seconds,
-                         recipe=args.recipe)
+        # a collection refused before its first row leaves no empty directory behind
+        with _output_dir(Path(args.out), create=False):
+            result = collect(Path(args.out), factory, seconds, args.band, seed=args.seed, resume=args.resume,
+                             overwrite=args.overwrite, progress=not args.quiet, part_seconds=args.part_seconds,
+                             recipe=args.recipe)
     except (RecordingError, BandError) as exc:
         raise UserError(str(exc)) from None
     except CollectionError as exc:
@@ -693,16 +803,29 @@ def cmd_train(args) -> int:
                       deadband=args.deadband, state_noise=args.state_noise)
     if args.ema is not None and not 0.0 <= args.ema < 1.0:
         raise UserError(f"--ema must be in [0, 1), got {args.ema}")
-    out = Path(args.out)
-    _writable_dir(out.parent if str(out.parent) else Path("."))
-    try:
-        data = load_dataset(args.data)
-        for w in data.warnings:
-            print(f"host: warning: {w}", file=sys.stderr)
-        independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
-        file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent)
-    except DataError as exc:
-        raise UserError(str(exc)) from None
+    out = _model_out(args.out)
+    ckpt = out.with_suffix(".ckpt")  # where train() checkpoints every epoch
+    if args.resume and args.overwrite:
+        raise UserError("give --resume or --overwrite, not both")
+    if args.resume and not ckpt.exists():
+        raise UserError(f"--resume: there is no checkpoint '{ckpt}' to continue from (one is written every epoch "
+                        "and removed when training finishes)")
+    if not args.resume and not args.overwrite:  # hours of training are not replaced by accident
+        if out.exists():
+            raise UserError(f"--out: model file '{out}' exists; give --overwrite to replace it, or another --out")
+        if ckpt.exists():
+            raise UserError(f"--out: '{ckpt}' holds an unfinished run; give --resume to continue it, or --overwrite "
+                            "to start afresh")
+    with _output_dir(out.parent if str(out.parent) else Path(".")):
+        _probe_file(out, "--out")  # before an epoch is spent
+        try:
+            data = load_dataset(args.data)
+            for w in data.warnings:
+                print(f"host: warning: {w}", file=sys.stderr)
+            independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
+            file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent)
+        except DataError as exc:
+            raise UserError(str(exc)) from None
     v = file["validation"]
     print(f"{cfg.arch}-{cfg.hidden} seq {cfg.seq}: validation MAE streaming {v['streaming']['mae_N']:.3f} N "
           f"({v['streaming']['mae_kg']:.4f} kg), windowed {v['windowed']['mae_N']:.3f} N; "
@@ -711,13 +834,40 @@ def cmd_train(args) -> int:
     for other in file["independent_validation"]:
         print(f"independent recording {other['recording']['path']}: streaming MAE {other['mae_N']:.3f} N "
               f"({other['mae_N'] / v['streaming']['mae_N']:.2f}x the validation block)")
-    print(f"wrote {out.with_suffix('.pt')}")
+    print(f"wrote {out}")
     return 0
+
+
+def _model_out(text: str) -> Path:
+    """host train's --out: '.pt' appended unless the name already ends in it, so a dotted name such as
+    lstm64-lr1.5e-3 keeps every dot."""
+    path = Path(text)
+    if text.endswith(("/", os.sep)) or path.is_dir():
+        raise UserError(f"--out '{text}' is a directory: give a model file name, e.g. {path / 'lstm64'}")
+    return path if path.suffix == ".pt" else path.with_name(path.name + ".pt")
+
+
+def _model_file(text: str) -> str:
+    """A model argument checked before anything is created or loaded: a file, and not the weight blob exported
+    from one (the two are easy to mix up: upload-weights and experiment take either)."""
+    from host.weights_blob import MAGIC
+
+    path = Path(text)
+    if path.is_dir():
+        raise UserError(f"'{text}' is a directory, not a model file (host train writes NAME.pt)")
+    if not path.exists():
+        raise UserError(f"no model file '{text}': it does not exist")
+    with path.open("rb") as fh:
+        if fh.read(len(MAGIC)) == MAGIC:
+            raise UserError(f"'{text}' is a weight blob (host export-weights' weights.bin), not a model file: give "
+                            "the .pt model it was exported from")
+    return text
 
 
 def _load_model_for(model_path, rec_path):
     from host.train import check_same_robot, load_dataset, load_model
 
+    _model_file(model_path)
     model, file = load_model(model_path)
     data = load_dataset(rec_path) if rec_path else None
     if data is not None:
@@ -728,9 +878,13 @@ def _load_model_for(model_path, rec_path):
 def cmd_compare(args) -> int:
     import tempfile
 
-    from host.compare import markdown_table, run_compare, write_outputs
+    from host.compare import ROWS, markdown_table, run_compare, selects, write_outputs
     from host.train import DataError, load_dataset
 
+    for word in args.only or ():  # a typo would otherwise train nothing, or everything
+        if not any(selects(word, row) for row in ROWS):
+            names = dict.fromkeys([r.name for r in ROWS] + [r.arch for r in ROWS])
+            raise UserError(f"--only '{word}' names no row; rows are named {', '.join(map(repr, names))}")
     _writable_file(Path(args.json))
     try:
         data = load_dataset(args.data)
@@ -779,13 +933,14 @@ def cmd_export_onnx(args) -> int:
 
 
 def cmd_export_weights(args) -> int:
-    from host.export_weights import export
+    from host.export_weights import DEFAULT_OUT, export
 
-    _writable_dir(Path(args.out))
-    summary = export(args.model, args.out, args.data, evaluate=not args.no_eval, region_from=args.region_from,
-                     deadband=args.deadband,
-                     warn=_warn)
-    print(f"LSTM-{summary['hidden']} -> {args.out}: weights.bin ({summary['blob_bytes']} bytes, sha256 "
+    _model_file(args.model)
+    out = DEFAULT_OUT if args.firmware else Path(args.out)
+    with _output_dir(out):
+        summary = export(args.model, out, args.data, evaluate=not args.no_eval, region_from=args.region_from,
+                         deadband=args.deadband, warn=_warn)
+    print(f"LSTM-{summary['hidden']} -> {out}: weights.bin ({summary['blob_bytes']} bytes, sha256 "
           f"{summary['blob_sha256']}), default_weights.h, weights.json; cell Q{31 - summary['cell_frac']}."
           f"{summary['cell_frac']}, deadband {summary['deadband_mN']} mN")
     qr = summary.get("quantization")
@@ -811,15 +966,17 @@ def _blob_bytes(path: Path, warn=_warn) -> bytes:
         return (Path(tmp) / "weights.bin").read_bytes()
 
 
-def _read_blob(weights: str) -> bytes:
+def _read_blob(weights: str, warn=None) -> bytes:
     """A weight blob from weights.bin, or exported from a .pt model file; checked, one line if it is bad."""
     from host.weights_blob import BlobError, check
 
     path = Path(weights)
+    if path.is_dir():
+        raise UserError(f"cannot read weights '{weights}': it is a directory (give weights.bin or a .pt model file)")
     if not path.is_file():
-        raise UserError(f"cannot read weights '{weights}': no such file")
+        raise UserError(f"cannot read weights '{weights}': it does not exist")
     try:
-        blob = _blob_bytes(path, warn=None)
+        blob = _blob_bytes(path, warn=warn)
         check(blob)
     except OSError as exc:
         raise UserError(f"cannot read weights '{weights}': {exc.strerror}") from None
@@ -832,26 +989,26 @@ def cmd_experiment(args) -> int:
     from host import experiments as E
 
     out = Path(args.out)
-    _writable_dir(out)
     _robot_config(args)  # a bad robot config is one line before anything runs
     blob = _read_blob(args.weights) if args.weights else None
     names = list(E.EXPERIMENTS) if args.name == "all" else [args.name]
     seeds = range(args.seed, args.seed + args.seeds)
     results = []
-    for name in names:
-        for rate in args.rate:
-            path = out / f"{name}-{rate}hz"
-            controller = {}  # the deadband law's settings, for the experiments that run it
-            if name in E.COMPLIANT_EXPERIMENTS:
-                controller = {k: v for k, v in (("beta", args.beta), ("lambda_N", args.deadband)) if v is not None}
-            try:
-                r = E.run(name, path, seeds, rate_hz=rate, blob=blob, robot_config=args.robot_config,
-                          weights=args.weights, **controller)
-            except RuntimeError as exc:
-                raise UserError(str(exc).splitlines()[0]) from None
-            results.append(r)
-            print(E.table(r))
-            print(f"wrote {path}.png and {path}.json\n", flush=True)
+    with _output_dir(out):  # one refused at its start (a rate the robot cannot run) leaves no empty directory
+        for name in names:
+            for rate in args.rate:
+                path = out / f"{name}-{rate}hz"
+                controller = {}  # the deadband law's settings, for the experiments that run it
+                if name in E.COMPLIANT_EXPERIMENTS:
+                    controller = {k: v for k, v in (("beta", args.beta), ("lambda_N", args.deadband)) if v is not None}
+                try:
+                    r = E.run(name, path, seeds, rate_hz=rate, blob=blob, robot_config=args.robot_config,
+                              weights=args.weights, **controller)
+                except RuntimeError as exc:
+                    raise UserError(str(exc).splitlines()[0]) from None
+                results.append(r)
+                print(E.table(r))
+                print(f"wrote {path}.png and {path}.json\n", flush=True)
     print("summary (ours; the paper's after the semicolon):")
     for r in results:
         print("  " + E.summary_line(r))
@@ -945,6 +1102,10 @@ def cmd_evaluate(args) -> int:
         raise UserError("give one or more recordings to score the model on, or --suite")
     if args.robot_config and not args.suite:
         raise UserError("--robot-config applies to --suite only; a recording carries its own robot configuration")
+    if args.plant and not args.suite:
+        raise UserError("--plant applies to --suite only; a recording carries its own robot")
+    named = _named_plant(args, "--robot-config")
+    _model_file(args.model)
     for out in (args.json, args.png):
         if out:
             _writable_file(Path(out))
@@ -952,9 +1113,15 @@ def cmd_evaluate(args) -> int:
     started = time.perf_counter()
     if args.suite:
         override = _robot_config(args) if args.robot_config else None
-        result = E.run_suite(args.model, seeds=args.seeds, robot_config=override)
+        try:
+            result = E.run_suite(args.model, seeds=args.seeds, robot_config=override,
+                                 plant=(lambda seed: _make_plant(named, seed)) if named else None)
+        except ValueError as exc:  # a plant that refuses the suite's commands
+            raise UserError(f"--plant: {exc}") from None
         numbers = result.numbers
-        if not numbers["robot"]["matches_model"]:
+        if named and not numbers["robot"]["matches_model"]:
+            print("note: the plant is not the robot the model was trained on", file=sys.stderr)
+        elif not numbers["robot"]["matches_model"]:
             print("note: the simulated robot differs from the model's training robot (sections: "
                   f"{', '.join(numbers['robot']['sections_differing'])})", file=sys.stderr)
         print(E.suite_table(numbers))
@@ -980,9 +1147,50 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Every option's default in its help, unless the help already says it or there is none to say (no default, a
+    switch, an empty list)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if (re.search(r"\bdefault\b(?!_)", text) or not action.option_strings or default is None or default is False
+                or default == argparse.SUPPRESS or default == []):
+            return text
+        shown = ",".join(map(_default_text, default)) if isinstance(default, (tuple, list)) else _default_text(default)
+        return f"{text} (default: {shown.replace('%', '%%')})"
+
+
+def _default_text(value) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    """_HelpFormatter for `parser` and every subcommand under it, also those added later by a one-line edit."""
+    parser.formatter_class = _HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _show_defaults(child)
+
+
+def _version_text() -> str:
+    from host import __version__
+    from host.protocol_messages import PROTOCOL_VERSION
+
+    return f"host {__version__} (serial protocol {PROTOCOL_VERSION})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="host", description="Model-less active compliance for tendon-driven continuum robots")
+    parser.add_argument("--version", action="version", version=_version_text(),
+                        help="print the package's version and the serial protocol's, and exit")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    def plant_arg(p, what="the robot"):
+        p.add_argument("--plant", metavar="MODULE:CLASS", help=f"{what}: any host.plant.Plant, as package.module:Class "
+                       "or the name of an installed tendon_compliance.plants entry point, made as Class(seed=...) "
+                       "(default: the built-in simulator)")
 
     def robot_config_arg(p):
         p.add_argument("--robot-config", metavar="FILE", help="TOML file overriding simulator parameters (see host/sim/robot.toml)")
@@ -1007,10 +1215,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", required=True, help="output directory for sweep.png, sweep.csv, sweep.json")
     sweep.add_argument("--speeds", type=_speeds, default=(1.0, 2.5, 10.0), help="cable speeds in mm/s (default 1,2.5,10)")
     sweep.add_argument("--amplitude", type=_positive(float), default=6.0, help="stroke of the pulled cable in mm")
-    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
     sweep.add_argument("--sensor", choices=("fast", "exact"), default="fast",
                        help="sensor chain: per-sample at 20 kHz (exact) or its per-tick equivalent (fast)")
     robot_config_arg(sweep)
+    plant_arg(sweep)
     sweep.set_defaults(func=cmd_sim_sweep)
     params = sim.add_parser("params", help="list every simulator parameter with its unit and source")
     robot_config_arg(params)
@@ -1022,7 +1231,8 @@ def build_parser() -> argparse.ArgumentParser:
     length.add_argument("--hours", type=_positive(float), help="total robot time to record")
     length.add_argument("--minutes", type=_positive(float), help="total robot time to record")
     col.add_argument("--band", type=_band, default="5,40", help="tension band LOW,HIGH in N (default 5,40)")
-    col.add_argument("--seed", type=int, default=0)
+    col.add_argument("--seed", type=int, default=0, help="seed of the motion and of the simulated robot (a resume "
+                     "keeps the recording's own)")
     col.add_argument("--recipe", choices=("coverage", "paper"), default="coverage",
                      help="coverage (default): the paper's motion plus moves off its surface, rests and power cycles; "
                           "paper: the paper's Sec. V-C surface only (a resume keeps the recording's own)")
@@ -1035,20 +1245,23 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--part-seconds", type=_positive(float), default=600.0, help="robot seconds per Parquet part")
     col.add_argument("--quiet", action="store_true", help="no progress bar")
     robot_config_arg(col)
+    plant_arg(col)
     col.set_defaults(func=cmd_collect)
 
     tr = sub.add_parser("train", help="train a tension predictor on a recording")
     tr.add_argument("--data", required=True, help="recording directory")
-    tr.add_argument("--arch", choices=("lstm", "gru", "cnn", "mlp", "window-mlp"), default="lstm")
+    tr.add_argument("--arch", choices=("lstm", "gru", "cnn", "mlp", "window-mlp"), default="lstm",
+                    help="model architecture; the firmware runs lstm")
     tr.add_argument("--hidden", type=_positive(int), default=64, help="LSTM/GRU units, or CNN kernel size")
     tr.add_argument("--seq", type=_positive(int), default=200, help="TBPTT chunk / window length in ticks")
-    tr.add_argument("--epochs", type=_positive(int), default=120)
+    tr.add_argument("--epochs", type=_positive(int), default=120, help="passes over the training block")
     tr.add_argument("--batch", type=_positive(int), default=16, help="parallel streams")
     tr.add_argument("--optimizer", choices=("adam", "sgd"), default="adam",
                     help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
-    tr.add_argument("--lr", type=_positive(float), default=None)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    tr.add_argument("--lr", type=_positive(float), default=None,
+                    help="learning rate (default: 3e-3 with adam, 0.005 with sgd)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the initial weights and of the training streams")
+    tr.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own choice")
     tr.add_argument("--ema", type=float, default=None, help="keep an exponential moving average of the weights with "
                     "this decay per update and save it; 0: off (default 0.999 with adam, off with sgd)")
     tr.add_argument("--deadband", choices=("rest", "paper"), default="rest",
@@ -1060,40 +1273,46 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--independent", action="append", default=[], metavar="REC",
                     help="another recording of the same robot (e.g. another seed), scored whole beside the "
                          "validation block; repeatable")
-    tr.add_argument("--resume", action="store_true", help="continue from OUT.ckpt")
-    tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added)")
-    tr.add_argument("--quiet", action="store_true")
+    tr.add_argument("--resume", action="store_true", help="continue the unfinished run checkpointed in OUT.ckpt")
+    tr.add_argument("--overwrite", action="store_true", help="replace an existing model file OUT.pt (and start "
+                    "afresh over an unfinished run's OUT.ckpt)")
+    tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added unless the name "
+                    "ends in it)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 
     cmp_ = sub.add_parser("compare", help="the paper's Table I on a recording, with baselines and the noise floor")
-    cmp_.add_argument("--data", required=True)
+    cmp_.add_argument("--data", required=True, help="recording directory")
     cmp_.add_argument("--json", required=True, metavar="PATH", help="results as JSON (a bar chart .png beside it)")
     cmp_.add_argument("--epochs-scale", type=_positive(float), default=1.0, help="scale every row's epochs")
-    cmp_.add_argument("--only", nargs="*", help="rows whose label contains one of these words")
-    cmp_.add_argument("--seed", type=int, default=0)
-    cmp_.add_argument("--threads", type=int, default=1)
-    cmp_.add_argument("--quiet", action="store_true")
+    cmp_.add_argument("--only", nargs="*", metavar="ROW", help="train only these rows, each matched whole: a "
+                      "label ('LSTM-64 (seq 200)'), a name ('LSTM-64': both seqs) or an architecture ('mlp', "
+                      "'window-mlp'); default: every row")
+    cmp_.add_argument("--seed", type=int, default=0, help="training seed of every row")
+    cmp_.add_argument("--threads", type=int, default=1, help="torch threads; 0: torch's own choice")
+    cmp_.add_argument("--quiet", action="store_true", help="no progress bars")
     cmp_.set_defaults(func=cmd_compare)
 
     plot = sub.add_parser("plot", help="figures").add_subparsers(dest="plot_command", required=True)
     pp = plot.add_parser("predictions", help="recorded and predicted tension over time (paper Fig. 3)")
-    pp.add_argument("model")
-    pp.add_argument("recording")
+    pp.add_argument("model", help="a model file (.pt, from host train)")
+    pp.add_argument("recording", help="recording directory; its validation block is plotted")
     pp.add_argument("--out", required=True, help="PNG path (numbers go to the .json beside it)")
-    pp.add_argument("--seconds", type=_positive(float), default=60.0)
+    pp.add_argument("--seconds", type=_positive(float), default=60.0, help="span to plot, in seconds")
     pp.add_argument("--start", type=float, default=0.0, help="seconds into the validation block")
     pp.set_defaults(func=cmd_plot_predictions)
 
     ex = sub.add_parser("export-onnx", help="export the float model to ONNX and check it against PyTorch")
-    ex.add_argument("model")
-    ex.add_argument("--out", required=True)
+    ex.add_argument("model", help="a model file (.pt, from host train)")
+    ex.add_argument("--out", required=True, help="the .onnx file to write")
     ex.add_argument("--data", help="recording whose validation block is used for the parity check")
-    ex.add_argument("--check-ticks", type=_positive(int), default=2000)
+    ex.add_argument("--check-ticks", type=_positive(int), default=2000, help="validation ticks the parity check "
+                    "runs over")
     ex.set_defaults(func=cmd_export_onnx)
 
     st = sub.add_parser("sitl", help="run the firmware natively against the simulator; serial protocol on a pty")
-    st.add_argument("--rate", type=int, default=100, help="control rate in Hz (divides 20000)")
-    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--rate", type=_control_rate, default=100, help="control rate in Hz, dividing 20000")
+    st.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
     st.add_argument("--flash", help="file that keeps the firmware's flash (weights, parameters) across runs")
     st.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
     robot_config_arg(st)
@@ -1101,15 +1320,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     qm = sub.add_parser("qemu", help="run the STM32F405 image under qemu-system-arm against the simulator; "
                         "protocol on a socket:// URL")
-    qm.add_argument("--rate", type=int, default=100, help="control rate in Hz (divides 20000)")
-    qm.add_argument("--seed", type=int, default=0)
+    qm.add_argument("--rate", type=_control_rate, default=100, help="control rate in Hz, dividing 20000")
+    qm.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
     qm.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
     robot_config_arg(qm)
     qm.set_defaults(func=cmd_qemu)
 
     xb = sub.add_parser("xbuild", help="cross-build the STM32 envs of platformio.ini with arm-none-eabi-gcc; sizes")
     xb.add_argument("--env", action="append", help="env to build (repeatable; default: all STM32 envs)")
-    xb.add_argument("--json", metavar="PATH")
+    xb.add_argument("--json", metavar="PATH", help="also write the sizes to PATH")
     xb.set_defaults(func=cmd_xbuild)
 
     fl = sub.add_parser("flash", help="compile a model's weights into a board image and `pio run -t upload` it")
@@ -1132,8 +1351,10 @@ def build_parser() -> argparse.ArgumentParser:
     baud_arg(uw)
     uw.set_defaults(func=cmd_upload_weights)
 
-    rn = sub.add_parser("run", help="put the firmware in a mode: idle, collect, compliant, hold")
-    rn.add_argument("mode", choices=("idle", "compliant", "hold"))
+    rn = sub.add_parser("run", help="put the firmware in a mode: idle, compliant or hold")
+    rn.add_argument("mode", choices=("idle", "compliant", "hold"), help="idle holds home, compliant runs the "
+                    "deadband law on the model's F_ext, hold keeps the last command (collect mode is host "
+                    "collect --port's own)")
     rn.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
     baud_arg(rn)
     rn.add_argument("--beta", type=_positive(float), help="controller gain in mm/s per N (default 5)")
@@ -1148,7 +1369,7 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl'")
     baud_arg(mo)
     mo.add_argument("--seconds", type=_positive(float), help="stop after this many seconds")
-    mo.add_argument("--interval", type=_positive(float), default=0.2)
+    mo.add_argument("--interval", type=_positive(float), default=0.2, help="seconds between lines")
     mo.set_defaults(func=cmd_monitor)
 
     dr = sub.add_parser("doctor", help="wiring and sanity check of a board in idle mode: each servo moves a little "
@@ -1207,11 +1428,13 @@ def build_parser() -> argparse.ArgumentParser:
     cg.set_defaults(func=cmd_calibrate_gauges)
 
     exp = sub.add_parser("experiment", help="the paper's experiments through the firmware in SITL (PNG + JSON)")
-    exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration", "all"))
+    exp.add_argument("name", choices=("impulse", "insertion", "tip-calibration", "all"), help="the experiment, "
+                     "or all three")
     exp.add_argument("--weights", help="weights.bin (or a .pt model) to upload into the firmware first (default: its "
                      "compiled-in model)")
     exp.add_argument("--out", default="out/experiments", help="directory for NAME-RATEhz.png/.json")
-    exp.add_argument("--rate", type=int, nargs="+", default=[100], help="control rate(s) in Hz, e.g. 100 1000")
+    exp.add_argument("--rate", type=_positive(int), nargs="+", default=[100],
+                     help="control rate(s) in Hz, e.g. 100 1000")
     exp.add_argument("--seed", type=int, default=0, help="first seed")
     exp.add_argument("--seeds", type=_positive(int), default=5, help="seeds to run, from --seed on (default 5): "
                      "mean, standard deviation, min and max of every figure")
@@ -1223,10 +1446,13 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=cmd_experiment)
 
     ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
-    ew.add_argument("model")
-    ew.add_argument("--out", default=str(Path("firmware") / "weights"),
-                    help="directory for weights.bin, default_weights.h, weights.json (default: the compiled-in "
-                         "firmware/weights)")
+    ew.add_argument("model", help="a trained LSTM model file (.pt, from host train)")
+    where = ew.add_mutually_exclusive_group()
+    # outside the tracked tree by default: a trial export must not change the firmware's compiled-in model
+    where.add_argument("--out", default=str(Path("out") / "weights"),
+                       help="directory for weights.bin, default_weights.h, weights.json")
+    where.add_argument("--firmware", action="store_true", help="write into the checkout's firmware/weights/ "
+                       "instead: the tracked, compiled-in default weights (regenerate them on purpose only)")
     ew.add_argument("--data", help="recording to calibrate on and to measure the quantization cost with")
     ew.add_argument("--region-from", metavar="REC", help="recording whose commands bound the region the firmware's "
                     "controller stays in (default: the model file's own region; without one, unbounded)")
@@ -1238,7 +1464,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="score a model on recordings (independent ones whole), or on a built-in "
                         "suite of open-loop scenarios on the simulator")
-    ev.add_argument("model")
+    ev.add_argument("model", help="a model file (.pt, from host train)")
     ev.add_argument("recordings", nargs="*", metavar="REC", help="recordings to score on (not with --suite)")
     ev.add_argument("--suite", action="store_true", help="Fig. 2 ramps, steps, chirps, common-mode and two-cable "
                     "moves, rests, inside the model's training region, on the simulated robot")
@@ -1246,11 +1472,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     ev.add_argument("--png", metavar="PATH", help="also draw the ratios to the validation MAE and the worst case")
     robot_config_arg(ev)
+    plant_arg(ev, "the robot --suite runs on")
     ev.set_defaults(func=cmd_evaluate)
 
     data = sub.add_parser("data", help="inspect recordings").add_subparsers(dest="data_command", required=True)
     info = data.add_parser("info", help="summarise a recording: duration, ranges, band violations, parts, damage")
-    info.add_argument("recording")
+    info.add_argument("recording", help="recording directory")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.set_defaults(func=cmd_data_info)
 
@@ -1259,7 +1486,7 @@ def build_parser() -> argparse.ArgumentParser:
     bsim.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     bsim.add_argument("--hours", type=_positive(float), default=1.0, help="robot hours per repeat (default 1)")
     bsim.add_argument("--repeat", type=_positive(int), default=3, help="repeats; the median is reported")
-    bsim.add_argument("--seed", type=int, default=0)
+    bsim.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
     robot_config_arg(bsim)
     bsim.set_defaults(func=cmd_bench_sim)
     bcol = bench.add_parser("collect", help="collection speed: hours of simulated recording, wall time")
@@ -1270,14 +1497,14 @@ def build_parser() -> argparse.ArgumentParser:
     bcol.set_defaults(func=cmd_bench_collect)
     bfw = bench.add_parser("firmware", help="instructions per 20 kHz sample and per control tick on a Cortex-M4, "
                            "image sizes")
-    bfw.add_argument("--json", metavar="PATH")
+    bfw.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     bfw.set_defaults(func=cmd_bench_firmware)
     bsk = bench.add_parser("soak", help="SITL for hours of robot time with telemetry every tick: frames lost, "
                            "memory growth")
-    bsk.add_argument("--hours", type=_positive(float), default=1.0)
+    bsk.add_argument("--hours", type=_positive(float), default=1.0, help="robot hours to run")
     bsk.add_argument("--rate", type=int, default=1000, help="control and telemetry rate in Hz")
-    bsk.add_argument("--seed", type=int, default=0)
-    bsk.add_argument("--json", metavar="PATH")
+    bsk.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
+    bsk.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     bsk.set_defaults(func=cmd_bench_soak)
     brs = bench.add_parser("rest", help="compliant from power-on with nothing touching: how far each cable walks "
                            "(criterion: 0.5 mm, no travel limit)")
@@ -1290,37 +1517,54 @@ def build_parser() -> argparse.ArgumentParser:
     brs.add_argument("--rate", type=int, default=100, help="control rate in Hz (default 100)")
     brs.add_argument("--jobs", type=_positive(int), default=1, help="SITL runs at a time, one process and about "
                      "one core each (default 1)")
-    brs.add_argument("--json", metavar="PATH")
+    brs.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     robot_config_arg(brs)
     brs.set_defaults(func=cmd_bench_rest)
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")
     btr.add_argument("--reference", required=True, help="model file of the long run (>= 1 h) of the same model")
-    btr.add_argument("--epochs", type=_positive(int), default=120)
+    btr.add_argument("--epochs", type=_positive(int), default=120, help="epochs of the candidate run")
     btr.add_argument("--candidate", help="an already trained default-recipe model file instead of training one")
-    btr.add_argument("--threads", type=int, default=0)
-    btr.add_argument("--json", metavar="PATH")
+    btr.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own choice")
+    btr.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     btr.set_defaults(func=cmd_bench_train)
+    _show_defaults(parser)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    from host.sim.config import ConfigError
-    from host.train import DataError
+def _user_errors() -> tuple[type, ...]:
+    """The library's exceptions that mean bad input. Only those of modules already imported: a DataError can come
+    only from host.train once a command has loaded it, so main needs no torch (and no pint) of its own."""
+    kinds = [UserError]
+    for module, name in (("host.sim.config", "ConfigError"), ("host.train", "DataError")):
+        if module in sys.modules:
+            kinds.append(getattr(sys.modules[module], name))
+    return tuple(kinds)
 
+
+def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (UserError, ConfigError, DataError) as exc:
-        print(f"host: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
         print("host: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader of our output went away (`host ... | head`): not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Exception as exc:
+        from host._extras import command_words, explain
+
+        missing = explain(exc)  # an extra not installed, or no firmware sources here: which, in one line
+        if missing is not None:
+            command = command_words(parser, sys.argv[1:] if argv is None else argv)
+            print(f"host: error: {missing.said_for(command)}", file=sys.stderr)
+            return EXIT_USAGE
+        if not isinstance(exc, _user_errors()):
+            raise
+        print(f"host: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

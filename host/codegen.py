@@ -1,7 +1,8 @@
 """Generates the firmware's C++ headers of number formats, activation tables and blob layout from the Python spec.
 
-`python -m host.codegen` rewrites firmware/lib/core/generated/; tests/test_codegen.py fails when the committed files
-differ from what this module makes, so the C++ cannot drift from host.fixedpoint and host.weights_blob.
+`python -m host.codegen` rewrites firmware/lib/core/generated/, host/protocol_messages.py and docs/protocol.md;
+tests/test_fixedpoint.py fails when the committed files differ from what this module makes, so the C++ cannot drift
+from host.fixedpoint and host.weights_blob, nor the protocol's code and page from firmware/protocol/messages.toml.
 """
 
 from __future__ import annotations
@@ -90,6 +91,12 @@ def _camel(name: str) -> str:
     return "".join(part.capitalize() for part in name.split("_"))
 
 
+def _comment(f, lead: str) -> str:
+    """A field's unit, enum and description as a trailing comment (documentation only)."""
+    parts = [p for p in (f.unit, f"enum {f.enum}" if f.enum else "", f.doc) if p]
+    return f"{lead} {'; '.join(parts)}" if parts else ""
+
+
 def protocol_header() -> str:
     from host import protocol_schema as ps
 
@@ -108,17 +115,17 @@ def protocol_header() -> str:
             lines += [f"    {k} = {v}," for k, v in values.items()] + ["};", ""]
     for m in sc.messages:
         lines += [f"// {m.sender} -> {'firmware' if m.sender == 'host' else 'host'}"
-                  + (", reliable (acknowledged)" if m.reliable else ""),
+                  + (", reliable (acknowledged)" if m.reliable else "") + (f": {m.doc}" if m.doc else ""),
                   f"struct {m.class_name} {{",
                   f"    static constexpr uint8_t kId = {m.id};",
                   f"    static constexpr bool kReliable = {'true' if m.reliable else 'false'};",
                   f"    static constexpr size_t kMaxPayload = {m.max_payload};"]
         for f in m.fields:
             if f.is_bytes:
-                lines += [f"    uint8_t {f.name}_len = 0;", f"    uint8_t {f.name}[{f.max}] = {{}};"]
+                lines += [f"    uint8_t {f.name}_len = 0;", f"    uint8_t {f.name}[{f.max}] = {{}};{_comment(f, '  //')}"]
             else:
                 ctype = ps.TYPES[f.type][1]
-                lines.append(f"    {ctype} {f.name}{f'[{f.count}]' if f.count > 1 else ''} = {{}};")
+                lines.append(f"    {ctype} {f.name}{f'[{f.count}]' if f.count > 1 else ''} = {{}};{_comment(f, '  //')}")
         enc = ["    size_t encode(uint8_t* out) const {", "        Writer w(out);"]
         dec = ["    bool decode(const uint8_t* in, size_t len) {", "        Reader r(in, len);"]
         for f in m.fields:
@@ -160,15 +167,15 @@ def protocol_python() -> str:
         tail = [f for f in m.fields if f.is_bytes]
         lines += ["", "@dataclass", f"class {m.class_name}:",
                   f'    """{m.sender} -> {"firmware" if m.sender == "host" else "host"}'
-                  + (', reliable (acknowledged)' if m.reliable else '') + '"""', "",
+                  + (', reliable (acknowledged)' if m.reliable else '') + (f": {m.doc}" if m.doc else "") + '"""', "",
                   f"    ID: ClassVar[int] = {m.id}", f"    RELIABLE: ClassVar[bool] = {m.reliable}",
                   f"    SENDER: ClassVar[str] = {m.sender!r}", f"    MAX_PAYLOAD: ClassVar[int] = {m.max_payload}",
                   f"    _FIXED: ClassVar[struct.Struct] = struct.Struct({m.fixed_format!r})"]
         for f in fixed:
             default = f"field(default_factory=lambda: ({', '.join(['0'] * f.count)},))" if f.count > 1 else "0"
-            lines.append(f"    {f.name}: {'tuple' if f.count > 1 else 'int'} = {default}")
+            lines.append(f"    {f.name}: {'tuple' if f.count > 1 else 'int'} = {default}{_comment(f, '  #')}")
         for f in tail:
-            lines.append(f'    {f.name}: bytes = b""')
+            lines.append(f'    {f.name}: bytes = b""{_comment(f, "  #")}')
         args = ", ".join((f"*self.{f.name}" if f.count > 1 else f"self.{f.name}") for f in fixed)
         lines += ["", "    def pack(self) -> bytes:"]
         body = f"self._FIXED.pack({args})"
@@ -202,13 +209,80 @@ def protocol_python() -> str:
     return "\n".join(lines)
 
 
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def protocol_docs() -> str:
+    """docs/protocol.md: the protocol reference page, every message, field and enum of messages.toml."""
+    from host import protocol_schema as ps
+
+    sc = ps.load()
+    out = ["# The serial protocol", "",
+           "Every message between the host and the firmware, with its fields, units and enums. This page is generated "
+           "by `host/codegen.py` from `firmware/protocol/messages.toml`, the one definition of the protocol, which "
+           "also gives `firmware/lib/core/generated/protocol.h` and `host/protocol_messages.py`: edit the TOML and run "
+           "`python -m host.codegen`; a test fails when any of the three is stale.", "",
+           f"Protocol version **{sc.version}**, schema hash `0x{sc.hash:08x}` (a CRC-32 of the TOML file, comments "
+           f"included), line rate **{sc.link_baud} baud** 8N1, largest payload {max(m.max_payload for m in sc.messages)} "
+           "bytes.", "",
+           "## Frames", "",
+           "- Each frame is COBS-encoded and ends with a 0x00 byte. Decoded, it is type (u8), sequence number (u8), "
+           "payload, then a CRC-16/CCITT-FALSE (u16) over type to payload.",
+           "- All integers are little-endian. A fixed array of `count` values is packed in order; a `bytes` field is a "
+           "u8 length followed by at most `max` bytes, always last.",
+           "- Messages marked reliable are answered with `ack` carrying their sequence number and a status, and the "
+           "host retries them until acknowledged; a repeated sequence number is answered again, not executed twice. "
+           "Telemetry, setpoints and inject are not acknowledged.",
+           "- The handshake (`hello`, `hello_reply`) compares the protocol version and the schema hash; a mismatch is "
+           "one line naming both sides.",
+           "- Units: cable positions in nanometres (nm), tensions in millinewtons (mN), readings in ADC counts; "
+           "Qn means n fractional bits.",
+           "- On the host, `cobs` from PyPI and `binascii` do the framing (`host/framing.py`); on the firmware our own "
+           "code (`firmware/lib/core/framing.cpp`).", "",
+           "## Versions", "", "| version | what changed |", "|---|---|"]
+    out += [f"| {v} | {_cell(text)} |" for v, text in sorted(sc.history.items())]
+    out += ["", "## Messages", "", "| id | message | from | reliable | max payload (bytes) | purpose |",
+            "|---|---|---|---|---|---|"]
+    out += [f"| {m.id} | [`{m.name}`](#{m.name}) | {m.sender} | {'yes' if m.reliable else 'no'} | {m.max_payload} | "
+            f"{_cell(m.doc)} |" for m in sc.messages]
+    for m in sc.messages:
+        to = "firmware" if m.sender == "host" else "host"
+        out += ["", f"### {m.name}", "",
+                f"Id {m.id}, {m.sender} → {to}, {'reliable (acknowledged)' if m.reliable else 'not acknowledged'}. "
+                + (m.doc[0].upper() + m.doc[1:] + "." if m.doc else ""), ""]
+        if not m.fields:
+            out.append("No payload.")
+            continue
+        out += ["| field | type | unit | description |", "|---|---|---|---|"]
+        for f in m.fields:
+            kind = f"bytes, at most {f.max}" if f.is_bytes else f.type + (f" × {f.count}" if f.count > 1 else "")
+            desc = _cell(f.doc) + (f" (enum [`{f.enum}`](#{f.enum}-enum))" if f.enum else "")
+            out.append(f"| `{f.name}` | {kind} | {_cell(f.unit) or '—'} | {desc} |")
+    out += ["", "## Enums"]
+    for name, values in sc.enums.items():
+        docs = sc.enum_docs.get(name, {})
+        out += ["", f"### {name} (enum)", ""] + ([docs[""][0].upper() + docs[""][1:] + ".", ""] if docs.get("") else [])
+        out += ["| name | value | meaning |", "|---|---|---|"]
+        out += [f"| `{k}` | {v} | {_cell(docs.get(k, ''))} |" for k, v in values.items()]
+    return "\n".join(out) + "\n"
+
+
 def files() -> dict[Path, str]:
     return {GENERATED / "formats.h": formats_header(), GENERATED / "blob_layout.h": layout_header(),
             GENERATED / "replay_format.h": replay_header(), GENERATED / "protocol.h": protocol_header(),
-            ROOT / "host" / "protocol_messages.py": protocol_python()}
+            ROOT / "host" / "protocol_messages.py": protocol_python(), ROOT / "docs" / "protocol.md": protocol_docs()}
 
 
 def main() -> int:
+    from host._extras import Unavailable
+    from host.firmware import checkout
+
+    try:
+        checkout("rewrites generated files among the firmware's sources")
+    except Unavailable as exc:
+        print(f"python -m host.codegen: error: {exc.said_for('python -m host.codegen')}", file=sys.stderr)
+        return 2
     GENERATED.mkdir(parents=True, exist_ok=True)  # host/protocol_messages.py is generated too
     for path, text in files().items():
         path.write_text(text)

@@ -175,10 +175,11 @@ class Collector:
         self.last_command = self.home.copy()
         self.stats = CollectStats()
         self.recent_outside: list[float] = []
-        self.travel = None
-        robot = plant.describe().get("robot_config")
-        if robot:
-            self.travel = float(robot["servo"]["travel"]["value"])
+        limits = plant.limits
+        if limits is None:
+            raise CollectionError(no_limits(plant))
+        self.travel = tuple(float(v) for v in limits.travel_mm)
+        self.floor: dict[int, np.ndarray] = {}  # per run: sum |tension - tension_clean| (3), its square (3), count
         self.chunk = max(1, int(round(CHUNK_SECONDS * plant.rate_hz)))
         self._last_event_t = -math.inf
 
@@ -256,9 +257,9 @@ class Collector:
     # ----------------------------------------------------------------- segments
     def _send(self, cmd: np.ndarray, sleeping: np.ndarray) -> np.ndarray:
         """Send, record and check a block of commands; returns which ticks were outside the band."""
-        if self.travel is not None:
-            cmd = np.clip(cmd, 0.0, self.travel)
+        cmd = np.clip(cmd, *self.travel)
         s = self.plant.step(cmd)
+        self._measure_floor(s)
         for event in getattr(self.plant, "take_events", list)():  # a plant that lost and regained its link
             self.writer.log_event({"run": self.run_index, **event, "t_lost": self.t0 + event["t_lost"],
                                    "t_resumed": self.t0 + event["t_resumed"], "t": self.t0 + event["t_resumed"]})
@@ -379,6 +380,28 @@ class Collector:
         self.stats.ticks += n
         self.stats.outside_ticks += int(outside.sum())
 
+    def _measure_floor(self, s: PlantSamples) -> None:
+        """What the gauge reading carries that no command history can predict, where the plant can say."""
+        if s.tension_clean is None:
+            return
+        diff = s.tension - s.tension_clean
+        ok = np.all(np.isfinite(diff), axis=1)
+        if not ok.any():
+            return
+        acc = self.floor.setdefault(self.run_index, np.zeros(7))
+        acc[:3] += np.abs(diff[ok]).sum(0)
+        acc[3:6] += (diff[ok] ** 2).sum(0)
+        acc[6] += ok.sum()
+
+    def noise_floors(self) -> dict[int, dict]:
+        """Per run: the error of a perfect predictor of tension_clean (mean |.| and rms, per cable and overall)."""
+        out = {}
+        for run, acc in self.floor.items():
+            n = acc[6]
+            out[run] = {"mae_N_per_cable": (acc[:3] / n).tolist(), "mae_N": float(acc[:3].sum() / (3 * n)),
+                        "rmse_N": float(np.sqrt(acc[3:6].sum() / (3 * n))), "ticks": int(n)}
+        return out
+
     def _watchdog(self, outside: np.ndarray) -> None:
         self.recent_outside.append(float(outside.mean()))
         window = max(1, int(10.0 / CHUNK_SECONDS))
@@ -423,6 +446,11 @@ class CollectResult:
     explored_points: int
 
 
+def no_limits(plant: Plant) -> str:
+    return (f"the plant {type(plant).__name__} states no limits (travel and safe tension): give it a `limits` "
+            "property (host.plant.PlantLimits); the collector clips commands and checks the band with them")
+
+
 def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: float, band: TensionBand, seed: int = 0,
             resume: bool = False, overwrite: bool = False, progress: bool = True,
             part_seconds: float = 600.0, explore_step: float = 1.5, recipe: str = "coverage") -> CollectResult:
@@ -464,8 +492,9 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
     try:
         if not resume:
             info = plant.describe()
-            if "robot_config" in info:
-                band.validate(float(info["robot_config"]["servo"]["max_safe_force"]["value"]))
+            if plant.limits is None:
+                raise CollectionError(no_limits(plant))
+            band.validate(float(plant.limits.max_safe_tension_N))
             surface = Explorer(plant, band, step_mm=explore_step).run()
             explored = len(surface.points)
             meta = {"format": FORMAT, "software_version": software_version(),
@@ -492,7 +521,10 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
 
         collector = Collector(plant, surface, band, writer, rng, run, t0, segment0, recipe=recipe,
                               on_new_run=new_run)
-        stats = collector.run(remaining, progress=bar.update)
+        try:
+            stats = collector.run(remaining, progress=bar.update)
+        finally:
+            floors = collector.noise_floors()
     finally:
         writer.close()
         bar.close()
@@ -502,5 +534,9 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
     if rows:
         meta = dict(rec.meta)
         meta["region"] = region_from_commands(rec.cable_array("command"))
+        # each run's measured noise floor sits with its calibration in "runs", which the fingerprint leaves out
+        for entry in meta["runs"]:
+            if entry["run"] in floors:
+                entry["noise_floor"] = floors[entry["run"]]
         RecordingWriter.write_meta_to(out, meta)
     return CollectResult(out, rows / plant.rate_hz, rows, stats, time.perf_counter() - start_wall, explored)

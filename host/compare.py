@@ -16,11 +16,14 @@ class Row:
     arch: str
     hidden: int
     seq: int
-    epochs: int  # chosen so each row trains in a few minutes on one core with 6 h of data
+    epochs: int  # on REFERENCE_SECONDS of data; chosen so each row trains in a few minutes on one core
     source: str  # "paper" or "added"
 
 
 COMPARE_BATCH = 64  # streams per batch; the README's table was made with it
+# the recording length the rows' epochs were chosen for: on another length each row keeps its number of weight
+# updates (epochs x length), not its number of epochs, so a 1 h recording is not trained six times less
+REFERENCE_SECONDS = 6 * 3600.0
 
 ROWS = (
     Row("LSTM-32", "lstm", 32, 100, 40, "paper"), Row("LSTM-32", "lstm", 32, 200, 40, "paper"),
@@ -33,26 +36,55 @@ ROWS = (
 )
 
 
-def noise_floor(data: Dataset) -> dict | None:
-    """The perfect predictor's error from the simulator's sensor model, when the recording came from it."""
-    if data.robot_config is None:
-        return None
-    from host.sim import SimulatedRobot
-    from host.sim.config import config_from_document
+def epochs_for(row: Row, data: Dataset, epochs_scale: float = 1.0) -> int:
+    """The row's epochs for this recording: as many weight updates as its recipe gets on REFERENCE_SECONDS."""
+    seconds = data.identity["rows"] / data.identity["rate_hz"]
+    return max(1, round(row.epochs * epochs_scale * REFERENCE_SECONDS / max(seconds, 1.0)))
 
-    floor = SimulatedRobot(config_from_document(data.robot_config)).noise_floor()
-    return {"name": "noise floor (perfect internal-tension predictor)", "mae_N": floor["mae_N"],
-            "mae_kg": floor["mae_N"] / KG, "rmse_N": floor["rmse_N"], "source": "physical limit"}
+
+def noise_floor(data: Dataset) -> dict | None:
+    """The error of a perfect predictor: what the plant measured while collecting (each run's mean
+    |tension - tension_clean|, see host.plant), weighted by its ticks; None when the plant could not say.
+
+    Recordings of the built-in simulator made before the collector measured it get the simulator's analytic floor
+    from its own configuration; no other plant is ever rebuilt as the simulator."""
+    measured = [r["noise_floor"] for r in data.meta.get("runs", []) if r.get("noise_floor", {}).get("ticks")]
+    if measured:
+        ticks = sum(m["ticks"] for m in measured)
+        mae = sum(m["mae_N"] * m["ticks"] for m in measured) / ticks
+        rmse = (sum(m["rmse_N"] ** 2 * m["ticks"] for m in measured) / ticks) ** 0.5
+        source = "measured by the plant"
+    elif (data.meta.get("plant") or {}).get("plant") == "simulator" and data.robot_config is not None:
+        from host.sim import SimulatedRobot
+        from host.sim.config import config_from_document
+
+        floor = SimulatedRobot(config_from_document(data.robot_config)).noise_floor()
+        mae, rmse, source = floor["mae_N"], floor["rmse_N"], "the simulator's sensor model"
+    else:
+        return None
+    return {"name": "noise floor (perfect internal-tension predictor)", "mae_N": mae, "mae_kg": mae / KG,
+            "rmse_N": rmse, "source": source}
+
+
+def row_label(row: Row) -> str:
+    return f"{row.name} (seq {row.seq})" if row.arch != "mlp" else row.name
+
+
+def selects(word: str, row: Row) -> bool:
+    """Whether `host compare --only WORD` picks `row`: WORD is, ignoring case, the row's label ("LSTM-64 (seq 200)"),
+    its name ("LSTM-64": both seqs) or its architecture ("mlp", "window-mlp", "lstm"); whole, never a part of one,
+    so MLP is not also the history-window MLP."""
+    return word.strip().lower() in {row_label(row).lower(), row.name.lower(), row.arch}
 
 
 def run_compare(data: Dataset, workdir: Path, epochs_scale: float = 1.0, only: list[str] | None = None,
                 seed: int = 0, threads: int = 1, progress: bool = True) -> dict:
     rows = []
     for row in ROWS:
-        label = f"{row.name} (seq {row.seq})" if row.arch != "mlp" else row.name
-        if only and not any(o.lower() in label.lower() for o in only):
+        label = row_label(row)
+        if only and not any(selects(o, row) for o in only):
             continue
-        cfg = TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=max(1, round(row.epochs * epochs_scale)),
+        cfg = TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=epochs_for(row, data, epochs_scale),
                           batch=COMPARE_BATCH, seed=seed, threads=threads, ema=0.0,
                           state_noise=0.0)  # Table I was measured without EMA or state noise
         started = time.perf_counter()

@@ -354,19 +354,31 @@ class SuiteResult:
     traces: dict[str, Trace]  # the worst seed's first-worst run per scenario, for the figure
 
 
-def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS) -> SuiteResult:
+def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS, plant=None) -> SuiteResult:
     """Every scenario from a reset of the simulated robot, open loop, per seed.
 
     `numbers` holds: "model", "validation_mae_N", "seeds", "robot" (its configuration matches the model's or not),
     "geometry" (home, base pose, region, whether home is inside it), "scenarios" (per name: "runs", "seconds_scored"
     and, per seed and as median/min/max over seeds, MAE, max |error|, RMSE, bias per cable, ratio to the validation
     MAE) and "rest_error" (see rest_error_quantiles).
+
+    plant: a function seed -> Plant that makes the robot for each run instead of the simulated training robot (a
+    fresh one per run, as the simulator's reset gives); robot_config is then not used.
     """
+    from host.plant import plant_identity
     from host.sim import SimulatedRobot
+    from host.train import model_robot
 
     model, file = load_model(model_path)
-    cfg = robot_config_for(file, robot_config)
-    robot = SimulatedRobot(cfg, seed=0)
+    if plant is None:
+        cfg = robot_config_for(file, robot_config)
+        robot = SimulatedRobot(cfg, seed=0)
+
+        def fresh(seed):
+            robot.reset(seed)
+            return robot
+    else:
+        cfg, robot, fresh = None, plant(0), plant
     model_rate = float(file["data"]["rate_hz"])
     if abs(robot.rate_hz - model_rate) > 1e-9:
         raise DataError(f"the robot runs at {robot.rate_hz:g} Hz but the model was trained at {model_rate:g} Hz")
@@ -387,8 +399,7 @@ def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS
         pooled: dict[str, list] = {s: [] for s in scenarios}
         pooled_true: dict[str, list] = {s: [] for s in scenarios}
         for k, run in enumerate(runs):
-            robot.reset(_seed_for(seed, k))
-            samples = robot.step(run.commands)
+            samples = fresh(_seed_for(seed, k)).step(run.commands)
             pred = predict(run.commands)
             err = pred - samples.tension
             pooled[run.scenario].append(err[run.scored])
@@ -411,12 +422,18 @@ def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS
         rows = per_seed[s]
         table[s] = {"runs": runs_meta[s], "seconds_scored": seconds[s], "per_seed": rows,
                     **{key: _spread([r[key] for r in rows]) for key in SPREAD_KEYS if key in rows[0]}}
-    robot_doc = cfg.as_document()
+    if cfg is not None:
+        robot_doc = cfg.as_document()
+        robot_numbers = {"matches_model": file.get("robot_config") in (None, robot_doc),
+                         "sections_differing": sorted(k for k in robot_doc if file.get("robot_config")
+                                                      and file["robot_config"].get(k) != robot_doc.get(k))}
+    else:
+        mine, theirs = model_robot(file), plant_identity(robot.describe())
+        robot_numbers = {"matches_model": mine is None or theirs is None or mine == theirs, "sections_differing": [],
+                         "plant": robot.describe().get("plant")}
     numbers = {"model": str(model_path), "arch": f"{file['arch']}-{file['hidden']}", "validation_mae_N": reference,
                "seeds": seeds, "warmup_ticks": WARMUP, "rate_hz": robot.rate_hz,
-               "robot": {"matches_model": file.get("robot_config") in (None, robot_doc),
-                         "sections_differing": sorted(k for k in robot_doc if file.get("robot_config")
-                                                      and file["robot_config"].get(k) != robot_doc.get(k))},
+               "robot": robot_numbers,
                "geometry": geo.describe(), "scenarios": table}
     if all(rest_err[s] for s in REST_SCENARIOS):
         numbers["rest_error"] = _rest_summary(rest_err, warmup_err, file)

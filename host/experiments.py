@@ -122,15 +122,19 @@ class Insertions(Scripted):
 
 def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = BETA_MM_S_N,
          obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0), config=None,
-         lambda_N=None) -> dict:
+         lambda_N=None, plant=None) -> dict:
     """Run one scripted disturbance through paced SITL from power-on; returns per-tick arrays of ground truth and
     telemetry.
 
     mode: "compliant"; "hold", the baseline (the cables frozen at the power-on pose); or "idle" at the home pose
     plus home_offset_mm (controller off, F_ext still computed). The scenario starts in the tick after the mode is
     set. blob: weights to upload over the protocol first (default: the firmware's compiled-in ones).
-    config: the robot (default: the default robot). lambda_N: a deadband per cable (N) instead of the model's."""
-    with Sitl(program, rate_hz=rate_hz, seed=seed, config=config, scenario=scenario, paced=True) as sitl:
+    config: the robot (default: the default robot). lambda_N: a deadband per cable (N) instead of the model's.
+    plant: a function seed -> Plant (a host.plant.AnalogGauges) behind the firmware instead of the simulated
+    robot of `config`; it must honour what the scenario does (obstacles, tip forces, the stage)."""
+    robot = plant(seed) if plant is not None else None
+    with Sitl(program, rate_hz=rate_hz, seed=seed, config=None if robot else config, scenario=scenario, paced=True,
+              plant=robot) as sitl:
         scenario.robot = sitl.robot
         if obstacles:
             sitl.robot.set_obstacles(list(obstacles))
@@ -165,7 +169,9 @@ def _model_lambda(blob: bytes | None) -> np.ndarray:
 
 
 def _default_blob() -> bytes:
-    return (Path(__file__).resolve().parent.parent / "firmware" / "weights" / "weights.bin").read_bytes()
+    from host.firmware import checkout  # the compiled-in model lives with the firmware's sources
+
+    return (checkout("runs the firmware's compiled-in model") / "firmware" / "weights" / "weights.bin").read_bytes()
 
 
 def _touched_pushes(run: dict, scenario: BlockPushes) -> list[int]:
@@ -215,21 +221,21 @@ def _impulse_figures(run: dict, scenario: BlockPushes, window_s: float = 2.0) ->
 
 
 def impulse(rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20, blob: bytes | None = None,
-            config=None, depth_range_mm=(2.0, 10.0), beta: float = BETA_MM_S_N, lambda_N=None) -> dict:
+            config=None, depth_range_mm=(2.0, 10.0), beta: float = BETA_MM_S_N, lambda_N=None, plant=None) -> dict:
     """One seed: `impulses` block pushes of depth_range_mm past first contact (a negative depth stops short of the
     tip), with the controller and with it off. beta, lambda_N: the controller's gain and deadband (None: the
     model's)."""
     cfg = config or load_config()
     from host.sim import SimulatedRobot
 
-    probe = SimulatedRobot(cfg, seed=seed, control_rate_hz=rate_hz)
+    probe = plant(seed) if plant is not None else SimulatedRobot(cfg, seed=seed, control_rate_hz=rate_hz)
     tip = probe.step(np.tile(probe.home_cables(), (int(rate_hz), 1))).tip[-1]
     depths = np.random.default_rng(seed).permutation(np.linspace(*depth_range_mm, impulses))  # varying intensity
     runs = {}
     for name, mode in RUNS:
         sc = BlockPushes(depths, tip, rate_hz)
         runs[name] = _impulse_figures(_run(sc, rate_hz, mode, program, seed, blob=blob, config=cfg, beta=beta,
-                                           lambda_N=lambda_N), sc)
+                                           lambda_N=lambda_N, plant=plant), sc)
     return {"experiment": "impulse", "seed": seed, "rate_hz": rate_hz, "impulses": impulses,
             "depths_mm": [float(d) for d in depths], "runs": runs}
 
@@ -239,7 +245,7 @@ TOUCHING_TUBE_N = 0.5  # contact force above which the robot counts as touching 
 
 
 def insertion(rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10, blob: bytes | None = None,
-              config=None, beta: float = BETA_MM_S_N, lambda_N=None) -> dict:
+              config=None, beta: float = BETA_MM_S_N, lambda_N=None, plant=None) -> dict:
     """One seed: `cycles` insertions into the curved tube, with the controller and with it off. beta, lambda_N: the
     controller's gain and deadband (None: the model's)."""
     cfg = config or load_config()
@@ -248,7 +254,7 @@ def insertion(rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10,
     for name, mode in RUNS:
         sc = Insertions(rate_hz, cycles=cycles)
         run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob, config=cfg, beta=beta,
-                   lambda_N=lambda_N)
+                   lambda_N=lambda_N, plant=plant)
         f = run["contact_N"]
         t = run["t"]
         dt = 1.0 / rate_hz
@@ -298,7 +304,7 @@ class CoinLoads(Scripted):
 
 
 def tip_calibration(rate_hz: int = 100, program=None, seed: int = 0, poses: int = 4, directions: int = 6,
-                    blob: bytes | None = None, config=None) -> dict:
+                    blob: bytes | None = None, config=None, plant=None) -> dict:
     """One seed of paper Sec. IV-C: known tip loads at several poses; fit alpha in F_tip = alpha/2 M T_ext (eq. 10).
 
     The controller is off (idle at each pose, reached from power-on); T_ext is the firmware's F_ext averaged over
@@ -311,7 +317,7 @@ def tip_calibration(rate_hz: int = 100, program=None, seed: int = 0, poses: int 
     true_f, est_f, labels = [], [], []
     for pose_name, delta in poses.items():
         sc = CoinLoads(rate_hz, directions=directions)
-        run = _run(sc, rate_hz, "idle", program, seed, blob=blob, home_offset_mm=delta, config=cfg)
+        run = _run(sc, rate_hz, "idle", program, seed, blob=blob, home_offset_mm=delta, config=cfg, plant=plant)
         for k, (f, angle) in enumerate(sc.loads):
             t0 = k * sc.period
             on = (run["t"] >= t0 + sc.period - 1.0) & (run["t"] < t0 + sc.period)  # the last second of the load

@@ -15,7 +15,7 @@ from host import weights_blob as wb
 from host.region import FACE_NAMES as REGION_FACE_NAMES
 from host.train import DataError, load_dataset, load_model
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "firmware" / "weights"
+DEFAULT_OUT = Path(__file__).resolve().parent.parent / "firmware" / "weights"  # only in a checkout: see export()
 BLOB_NAME, HEADER_NAME, SUMMARY_NAME = "weights.bin", "default_weights.h", "weights.json"
 
 
@@ -69,6 +69,10 @@ def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path:
            evaluate: bool = True, region_from: str | None = None, warn=None, deadband: str = "model") -> dict:
     """warn: called with one line when the model has no region (and none is given); silent when None.
     deadband: "model" (the model file's lambda) or "paper" (deadband_for)."""
+    if Path(out_dir).resolve() == DEFAULT_OUT:  # the checkout's firmware/weights/; an installed package has none
+        from host.firmware import checkout
+
+        checkout("writes the firmware's compiled-in weights")
     model, file = load_model(model_path)
     if file["arch"] != "lstm":
         raise DataError(f"only LSTM models run on the firmware; '{model_path}' is a {file['arch']} model")

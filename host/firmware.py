@@ -7,20 +7,36 @@ without it they only add delay.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from host._extras import MissingExtra, NeedsCheckout
+
+ROOT = Path(__file__).resolve().parent.parent  # the repository, when host/ runs from a checkout
 
 
 class BuildError(RuntimeError):
     """PlatformIO could not build; the message ends with the compiler's last lines."""
 
 
+def checkout(doing: str = "builds firmware from its sources") -> Path:
+    """ROOT when the firmware's sources lie beside host/ (a clone, or an editable install of one); NeedsCheckout from
+    an installed wheel, whose ROOT is site-packages. `doing` says what the caller wanted the sources for."""
+    if (ROOT / "platformio.ini").is_file() and (ROOT / "firmware" / "lib").is_dir():
+        return ROOT
+    raise NeedsCheckout(doing=doing)
+
+
 def pio_executable() -> str:
+    """PlatformIO's `pio` beside this Python (the firmware extra), else one on PATH."""
     beside = Path(sys.executable).with_name("pio")
-    return str(beside) if beside.exists() else "pio"
+    if beside.exists():
+        return str(beside)
+    if shutil.which("pio") is None:
+        raise MissingExtra("platformio", "firmware")
+    return "pio"
 
 
 def pio_env(extra: dict | None = None) -> dict:
@@ -32,12 +48,13 @@ def pio_env(extra: dict | None = None) -> dict:
 
 def build(env_name: str = "native", build_dir: str | Path | None = None, defines: dict | None = None) -> Path:
     """`pio run -e ENV`; returns the built program. `defines` become -D flags, `build_dir` keeps such builds apart."""
+    root = checkout()
     extra = {}
     if build_dir is not None:
         extra["PLATFORMIO_BUILD_DIR"] = str(Path(build_dir).resolve())
     if defines:
         extra["PLATFORMIO_BUILD_FLAGS"] = " ".join(f"-D{k}={v}" for k, v in defines.items())
-    result = subprocess.run([pio_executable(), "run", "-e", env_name], cwd=ROOT, env=pio_env(extra),
+    result = subprocess.run([pio_executable(), "run", "-e", env_name], cwd=root, env=pio_env(extra),
                             capture_output=True, text=True)
     if result.returncode != 0:
         tail = "\n".join((result.stdout + result.stderr).strip().splitlines()[-15:])

@@ -1,6 +1,8 @@
 """The firmware's integer arithmetic, specified in NumPy: filter, calibration, LSTM step, FC head, deadband law.
 
-This module is the specification: the C++ core in firmware/lib/core matches it bit for bit (tests/test_firmware_parity.py).
+This module is the specification: the C++ core in firmware/lib/core matches it bit for bit (tests/test_firmware.py replays
+recordings through the native build; tests/test_fixedpoint.py checks its look-up tables; tests/test_stm32.py the
+Cortex-M4 image under QEMU).
 Every function works on int64 NumPy arrays whose values stay inside the C++ types named in the comments; the LSTM
 runs a batch of independent streams along axis 0, which the firmware never does, but which makes the reference cheap
 to evaluate on a whole validation block.

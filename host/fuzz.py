@@ -16,7 +16,7 @@ from pathlib import Path
 
 from host import framing
 from host import protocol_messages as pm
-from host.firmware import ROOT
+from host.firmware import ROOT, checkout
 
 TARGET = ROOT / "firmware" / "src" / "fuzz" / "fuzz_protocol.cpp"
 CORPUS = ROOT / "firmware" / "fuzz" / "corpus"
@@ -43,6 +43,7 @@ def clang_missing() -> str | None:
 
 
 def build(out_dir: Path | None = None) -> Path:
+    checkout()  # the fuzz target is built from the firmware's sources
     missing = clang_missing()
     if missing:
         raise FuzzError(missing)

@@ -10,7 +10,7 @@ from enum import IntEnum, IntFlag
 from typing import ClassVar
 
 PROTOCOL_VERSION = 5
-SCHEMA_HASH = 0xe3820401
+SCHEMA_HASH = 0x6c0b2dc9
 MAX_PAYLOAD = 245
 LINK_BAUD = 921600  # the board images' serial line rate, the default for a port
 
@@ -71,7 +71,7 @@ class Servo(IntEnum):
 
 @dataclass
 class Hello:
-    """host -> firmware"""
+    """host -> firmware: opens the handshake; the firmware answers with hello_reply"""
 
     ID: ClassVar[int] = 1
     RELIABLE: ClassVar[bool] = False
@@ -92,30 +92,30 @@ class Hello:
 
 @dataclass
 class HelloReply:
-    """firmware -> host"""
+    """firmware -> host: the handshake: versions, the running model, rates, weight slots, servo state and gauge calibration"""
 
     ID: ClassVar[int] = 2
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
     MAX_PAYLOAD: ClassVar[int] = 132
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B7i7iBH3i3i3H3H')
-    protocol_version: int = 0
-    schema_hash: int = 0
-    firmware_version: int = 0
-    model_id: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,))
-    hidden: int = 0
-    control_rate_hz: int = 0
-    sample_rate_hz: int = 0
-    mode: int = 0
-    weight_slots: tuple = field(default_factory=lambda: (0, 0,))
-    region_lo_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))
-    region_hi_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))
-    servo: int = 0
-    adc_max: int = 0
-    gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
-    gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
-    rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
-    rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
+    protocol_version: int = 0  # protocol_version of the firmware's schema
+    schema_hash: int = 0  # CRC-32 of the firmware's messages.toml; a mismatch is refused
+    firmware_version: int = 0  # major << 16 | minor << 8 | patch
+    model_id: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,))  # the running model's id
+    hidden: int = 0  # LSTM units of the active model, 0 when none
+    control_rate_hz: int = 0  # Hz; control loop rate
+    sample_rate_hz: int = 0  # Hz; gauge sampling rate
+    mode: int = 0  # enum mode; the current mode
+    weight_slots: tuple = field(default_factory=lambda: (0, 0,))  # enum slot; each of the two weight slots
+    region_lo_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))  # nm; the running model's training region, lower bound per face (host/region.py); INT32_MIN: unbounded
+    region_hi_nm: tuple = field(default_factory=lambda: (0, 0, 0, 0, 0, 0, 0,))  # nm; its upper bound per face; INT32_MAX: unbounded
+    servo: int = 0  # enum servo; the servo outputs
+    adc_max: int = 0  # counts; the converter's full scale
+    gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN/count, Q16; the gauges as the board reads them (set_params' gauge group, in force)
+    gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts, Q16; each gauge's zero, in force
+    rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts; railed-low threshold per cable, in force
+    rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts; railed-high threshold per cable, in force
 
     def pack(self) -> bytes:
         return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots, *self.region_lo_nm, *self.region_hi_nm, self.servo, self.adc_max, *self.gauge_gain_q16, *self.gauge_offset_q16, *self.rail_low_counts, *self.rail_high_counts)
@@ -131,16 +131,16 @@ class HelloReply:
 
 @dataclass
 class Ack:
-    """firmware -> host"""
+    """firmware -> host: answers a reliable message; a repeated sequence number is answered again, not executed twice"""
 
     ID: ClassVar[int] = 3
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
     MAX_PAYLOAD: ClassVar[int] = 3
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<BBB')
-    acked_type: int = 0
-    acked_seq: int = 0
-    status: int = 0
+    acked_type: int = 0  # the message type acknowledged
+    acked_seq: int = 0  # its sequence number
+    status: int = 0  # enum status; the outcome
 
     def pack(self) -> bytes:
         return self._FIXED.pack(self.acked_type, self.acked_seq, self.status)
@@ -156,14 +156,14 @@ class Ack:
 
 @dataclass
 class SetMode:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): switches the mode"""
 
     ID: ClassVar[int] = 4
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 1
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<B')
-    mode: int = 0
+    mode: int = 0  # enum mode; the mode to enter
 
     def pack(self) -> bytes:
         return self._FIXED.pack(self.mode)
@@ -179,7 +179,7 @@ class SetMode:
 
 @dataclass
 class ClearFault:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): leaves a latched fault; the only way out of it"""
 
     ID: ClassVar[int] = 5
     RELIABLE: ClassVar[bool] = True
@@ -200,31 +200,31 @@ class ClearFault:
 
 @dataclass
 class SetParams:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): sets the motion group, the gauge group or both (groups); with save, stores the groups sent"""
 
     ID: ClassVar[int] = 6
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 93
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<3iiiii3iiHHBBHiB3i3i3H3H')
-    lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))
-    beta_gain_q16: int = 0
-    max_step_nm: int = 0
-    q_min_nm: int = 0
-    q_max_nm: int = 0
-    home_nm: tuple = field(default_factory=lambda: (0, 0, 0,))
-    max_tension_mN: int = 0
-    deadline_ticks: int = 0
-    telemetry_divider: int = 0
-    boot_mode: int = 0
-    save: int = 0
-    overrun_limit: int = 0
-    slack_mN: int = 0
-    groups: int = 0
-    gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
-    gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))
-    rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
-    rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))
+    lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; deadband per cable; 0 keeps the model's
+    beta_gain_q16: int = 0  # nm per tick per mN, Q16; the deadband law's gain
+    max_step_nm: int = 0  # nm; rate limit per tick
+    q_min_nm: int = 0  # nm; lower end of the travel
+    q_max_nm: int = 0  # nm; upper end of the travel
+    home_nm: tuple = field(default_factory=lambda: (0, 0, 0,))  # nm; pose of idle, fault and the compliant setpoint
+    max_tension_mN: int = 0  # mN; safe limit: above it, release and latch a fault
+    deadline_ticks: int = 0  # ticks; host-driven modes hold after this many ticks without a command
+    telemetry_divider: int = 0  # ticks; one telemetry frame every N ticks, 0 for none
+    boot_mode: int = 0  # enum mode; mode entered at power-up
+    save: int = 0  # 1: also store in flash
+    overrun_limit: int = 0  # fault after this many control overruns; 0 never
+    slack_mN: int = 0  # mN; below it for 50 ms a cable is slack; 0 never
+    groups: int = 0  # enum param_group; which groups this message sets; the others keep their values in force and, with save, their stored ones (save stores the groups set here into the stored record, or into the defaults)
+    gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN/count, Q16; tension (mN) = gain x (filtered reading - offset) per cable; gain > 0 (50 counts per N is 20 mN per count: 20 << 16)
+    gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts, Q16; the filtered reading at zero tension
+    rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts; a raw sample below it (0: never) is railed; 10 ms of it latches the sensor fault, only in collect and compliant (the modes whose motion follows the gauges: a gauge at 0 V and a dead one look the same, and idle lets an amplifier whose zero is 0 V be calibrated); default 1 (a reading of 0)
+    rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts; a raw sample at or above it is railed, in any mode; default adc_max - (adc_max + 1) / 64 (4031 of 4095, ~50 mV below a 3.3 V rail)
 
     def pack(self) -> bytes:
         return self._FIXED.pack(*self.lambda_mN, self.beta_gain_q16, self.max_step_nm, self.q_min_nm, self.q_max_nm, *self.home_nm, self.max_tension_mN, self.deadline_ticks, self.telemetry_divider, self.boot_mode, self.save, self.overrun_limit, self.slack_mN, self.groups, *self.gauge_gain_q16, *self.gauge_offset_q16, *self.rail_low_counts, *self.rail_high_counts)
@@ -240,15 +240,15 @@ class SetParams:
 
 @dataclass
 class Setpoints:
-    """host -> firmware"""
+    """host -> firmware: queued and consumed one per tick in collect mode; each frame also restarts the command deadline"""
 
     ID: ClassVar[int] = 7
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 245
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<I')
-    first_tick: int = 0
-    q_nm: bytes = b""
+    first_tick: int = 0  # ticks; tick the first setpoint is for (for the host's bookkeeping)
+    q_nm: bytes = b""  # nm; up to 20 ticks x 3 cables x i32
 
     def pack(self) -> bytes:
         if len(self.q_nm) > 240:
@@ -266,27 +266,27 @@ class Setpoints:
 
 @dataclass
 class Telemetry:
-    """firmware -> host"""
+    """firmware -> host: one frame every telemetry_divider ticks"""
 
     ID: ClassVar[int] = 8
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
     MAX_PAYLOAD: ClassVar[int] = 84
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<IBH3i3i3i3i3iIHHHB3H')
-    tick: int = 0
-    mode: int = 0
-    faults: int = 0
-    command_nm: tuple = field(default_factory=lambda: (0, 0, 0,))
-    position_nm: tuple = field(default_factory=lambda: (0, 0, 0,))
-    tension_mN: tuple = field(default_factory=lambda: (0, 0, 0,))
-    f_int_mN: tuple = field(default_factory=lambda: (0, 0, 0,))
-    f_ext_mN: tuple = field(default_factory=lambda: (0, 0, 0,))
-    loop_cycles: int = 0
-    overruns: int = 0
-    bad_frames: int = 0
-    queued: int = 0
-    servo: int = 0
-    gauge_q2: tuple = field(default_factory=lambda: (0, 0, 0,))
+    tick: int = 0  # ticks; control tick since boot
+    mode: int = 0  # enum mode; the current mode
+    faults: int = 0  # enum fault; fault bits, reported until clear_fault
+    command_nm: tuple = field(default_factory=lambda: (0, 0, 0,))  # nm; commanded cable position
+    position_nm: tuple = field(default_factory=lambda: (0, 0, 0,))  # nm; measured when the board has position sensing, else commanded
+    tension_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; measured tension
+    f_int_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; predicted internal tension
+    f_ext_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; external tension, measured - predicted
+    loop_cycles: int = 0  # cycles (native: ns); work of the last tick
+    overruns: int = 0  # control overruns counted
+    bad_frames: int = 0  # malformed frames received
+    queued: int = 0  # setpoints waiting
+    servo: int = 0  # enum servo; the servo outputs
+    gauge_q2: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts x 4 (Q2); each cable's filtered gauge reading before calibration: what the host calibrates from, and a recording's raw column
 
     def pack(self) -> bytes:
         return self._FIXED.pack(self.tick, self.mode, self.faults, *self.command_nm, *self.position_nm, *self.tension_mN, *self.f_int_mN, *self.f_ext_mN, self.loop_cycles, self.overruns, self.bad_frames, self.queued, self.servo, *self.gauge_q2)
@@ -302,15 +302,15 @@ class Telemetry:
 
 @dataclass
 class UploadBegin:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): starts a weight upload into the inactive slot"""
 
     ID: ClassVar[int] = 9
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 8
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<II')
-    size: int = 0
-    crc32: int = 0
+    size: int = 0  # bytes; the blob's size
+    crc32: int = 0  # CRC-32 of the whole blob
 
     def pack(self) -> bytes:
         return self._FIXED.pack(self.size, self.crc32)
@@ -326,15 +326,15 @@ class UploadBegin:
 
 @dataclass
 class UploadChunk:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): one piece of the blob"""
 
     ID: ClassVar[int] = 10
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 205
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<I')
-    offset: int = 0
-    data: bytes = b""
+    offset: int = 0  # bytes; where the chunk goes in the blob
+    data: bytes = b""  # the chunk
 
     def pack(self) -> bytes:
         if len(self.data) > 200:
@@ -352,7 +352,7 @@ class UploadChunk:
 
 @dataclass
 class UploadCommit:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): checks the whole blob (CRC, shape) and writes it to the inactive flash slot, keeping the old one"""
 
     ID: ClassVar[int] = 11
     RELIABLE: ClassVar[bool] = True
@@ -373,7 +373,7 @@ class UploadCommit:
 
 @dataclass
 class UploadActivate:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): switches to the committed slot and resets the model state"""
 
     ID: ClassVar[int] = 12
     RELIABLE: ClassVar[bool] = True
@@ -394,15 +394,15 @@ class UploadActivate:
 
 @dataclass
 class Inject:
-    """host -> firmware"""
+    """host -> firmware: hardware-in-the-loop: converter readings to use instead of the ADC, one level per tick and cable, queued and consumed one tick at a time; sample s of S in a tick reads (level + 16 s / S) >> 4, a fixed dither whose mean over the tick is level / 16"""
 
     ID: ClassVar[int] = 13
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 245
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<I')
-    first_tick: int = 0
-    adc_q4: bytes = b""
+    first_tick: int = 0  # ticks; tick the first level is for
+    adc_q4: bytes = b""  # counts x 16; up to 40 ticks x 3 cables x u16
 
     def pack(self) -> bytes:
         if len(self.adc_q4) > 240:
@@ -420,14 +420,14 @@ class Inject:
 
 @dataclass
 class Tare:
-    """host -> firmware, reliable (acknowledged)"""
+    """host -> firmware, reliable (acknowledged): sets each cable's gauge offset (in force, not stored) to the mean of its next 2^log2_samples raw samples (cables unloaded); refused (bad_state) in collect and compliant, whose motion follows the gauges"""
 
     ID: ClassVar[int] = 14
     RELIABLE: ClassVar[bool] = True
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 1
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<B')
-    log2_samples: int = 0
+    log2_samples: int = 0  # log2 of the number of raw samples averaged
 
     def pack(self) -> bytes:
         return self._FIXED.pack(self.log2_samples)

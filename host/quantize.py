@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from host import fixedpoint as fx
-from host.train import WARMUP, DataError, Dataset, errors
+from host.dataset import WARMUP, DataError, Dataset, errors
 
 MAX_WEIGHT_FRAC = 24  # beyond this a row's weights are so small that more bits buy nothing
 # headroom over the calibrated maxima, for data that reach further than the calibration set: the int32 cell has

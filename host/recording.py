@@ -138,10 +138,12 @@ def prepare_directory(root: Path, resume: bool, overwrite: bool) -> None:
         if not is_recording(root):
             raise RecordingError(f"'{root}' is not a recording, nothing to resume")
     elif existing:
+        if not is_recording(root):  # first: neither --resume nor --overwrite can help here
+            raise RecordingError(f"'{root}' holds other files and is not a recording; refusing to touch it: give "
+                                 "--out a new or empty directory")
         if not overwrite:
-            raise RecordingError(f"'{root}' already holds data; use --resume to continue it or --overwrite to replace it")
-        if not is_recording(root):
-            raise RecordingError(f"'{root}' is not a recording; refusing to overwrite it")
+            raise RecordingError(f"'{root}' already holds a recording; use --resume to continue it or --overwrite to "
+                                 "replace it")
         shutil.rmtree(root)
     try:
         root.mkdir(parents=True, exist_ok=True)

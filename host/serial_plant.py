@@ -21,7 +21,7 @@ from host import protocol_messages as pm
 from host.commands import board_home, params_message, request, set_mode, wait_at_home
 from host.gauges import board_calibration
 from host.link import Link, LinkError, slot_states
-from host.plant import Plant, PlantSamples
+from host.plant import Plant, PlantLimits, PlantSamples
 
 BATCH = 20  # setpoints per frame (the schema's maximum)
 AHEAD = 60  # ticks queued ahead of the firmware (its queue holds 128)
@@ -33,16 +33,18 @@ class LinkLost(LinkError):
 
 class SerialPlant(Plant):
     def __init__(self, port: str, home_mm=None, sitl=None, reconnect_s: float = 30.0, baudrate: int = pm.LINK_BAUD, q_range_mm=(0.0, 60.0),
-                 max_speed_mm_s: float = 20.0):
+                 max_speed_mm_s: float = 20.0, max_safe_tension_N: float = 65.0):
         """sitl: the software-in-the-loop firmware behind `port`, if this plant started it (closed with it);
         baudrate: the line rate set on a serial device. home_mm (per cable), q_range_mm (travel) and max_speed_mm_s
-        go to the board's parameters (not stored); without home_mm the board's own: the pose it holds in idle."""
+        go to the board's parameters (not stored); without home_mm the board's own: the pose it holds in idle.
+        max_safe_tension_N: the robot's, for the collector's band check (the board does not know it)."""
         self.sitl = sitl
         self.port_name = port
         self.baudrate = baudrate
         self.reconnect_s = reconnect_s
         self._home = None if home_mm is None else np.asarray(home_mm, float)
         self.q_range_mm, self.max_speed_mm_s = tuple(q_range_mm), float(max_speed_mm_s)
+        self._limits = PlantLimits(self.q_range_mm, float(max_safe_tension_N))
         self.link = self._connect()
         self.rate_hz = float(self.hello.control_rate_hz)
         self._ticks = 0
@@ -101,6 +103,10 @@ class SerialPlant(Plant):
 
     def home_cables(self) -> np.ndarray:
         return self._home.copy()
+
+    @property
+    def limits(self) -> PlantLimits:
+        return self._limits
 
     def describe(self) -> dict:
         out = {"plant": "serial", "port": self.link.name, "rate_hz": self.rate_hz,
@@ -188,12 +194,16 @@ def serial_plant_factory(port: str, config=None, baudrate: int = pm.LINK_BAUD, h
                          max_speed_mm_s: float = 20.0):
     """plant_factory(seed, run) for `host collect --port`: the same robot for every run. home_mm: per cable (default:
     SITL's simulated robot's, or the board's own)."""
+    from host.sim import load_config
+
+    safe = float((config or load_config()).as_document()["servo"]["max_safe_force"]["value"])
+
     def factory(seed: int, run: int):
         name, sitl = open_port(port, seed=seed, config=config)
         home = home_mm if home_mm is not None else sitl.robot.home_cables() if sitl else None
         try:
             return SerialPlant(name, home_mm=home, sitl=sitl, baudrate=baudrate, q_range_mm=q_range_mm,
-                               max_speed_mm_s=max_speed_mm_s)
+                               max_speed_mm_s=max_speed_mm_s, max_safe_tension_N=safe)
         except LinkError:
             if sitl:
                 sitl.close()

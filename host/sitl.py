@@ -1,6 +1,8 @@
-"""Software in the loop: the native firmware build runs the application against the simulator, lock-stepped.
+"""Software in the loop: the native firmware build runs the application against a plant, lock-stepped.
 
-Each control tick the simulator's analogue gauge signal becomes 20 kHz raw ADC samples (interpolated across the
+The plant is the built-in simulator unless another is given: any Plant that is also a host.plant.AnalogGauges
+(it says what analogue level its gauges give, in ADC counts). Each control tick the plant's analogue gauge signal
+becomes 20 kHz raw ADC samples (interpolated across the
 tick, white noise of the configured rms, rounded and clamped to 12 bits) that go to the firmware; its servo command
 comes back and drives the next tick. The firmware's serial protocol is on a pseudo-terminal (native build) or a
 TCP port (the STM32 image under QEMU, host/qemu.py), so host commands connect with pyserial exactly as to a
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from host.plant import AnalogGauges
 from host.sim import SimulatedRobot, load_config
 from host.sim.sensor import raw_samples
 
@@ -117,7 +120,7 @@ class Trace(Scenario):
 
 
 class Sitl:
-    """Start with `with Sitl() as s:`; connect a Link to `s.port`.
+    """Start with `with Sitl() as s:`; connect a Link to `s.port`. `s.robot` is the plant.
 
     Free-running by default: the simulation goes as fast as it can and host messages take effect at whatever
     tick they arrive. Paced (`paced=True`, then `attach(link)`): it runs only the ticks `advance` grants, and
@@ -127,19 +130,30 @@ class Sitl:
 
     def __init__(self, program: str | Path | None = None, rate_hz: int = 100, seed: int = 0, config=None,
                  flash: str | Path | None = None, scenario: Scenario | None = None, wait_ms: int = 2000,
-                 paced: bool = False, qemu: bool = False):
+                 paced: bool = False, qemu: bool = False, plant=None):
         """qemu: run the STM32F405 image (`program` is its ELF, default the cross-built QEMU env) under
-        qemu-system-arm instead of the native build; its protocol port is then a `socket://` URL."""
+        qemu-system-arm instead of the native build; its protocol port is then a `socket://` URL.
+        plant: the robot behind the firmware (default: the built-in simulator with `config` and `seed`), a Plant
+        that is a host.plant.AnalogGauges, running at `rate_hz`; wired as labelled unless it is the simulator."""
         if SAMPLE_RATE_HZ % rate_hz:
             raise SitlError(f"the control rate must divide {SAMPLE_RATE_HZ} Hz, got {rate_hz}")
         self.rate_hz = rate_hz
         self.per_tick = SAMPLE_RATE_HZ // rate_hz
-        self.robot = SimulatedRobot(config or load_config(), seed=seed, control_rate_hz=rate_hz)
+        if plant is None:
+            plant = SimulatedRobot(config or load_config(), seed=seed, control_rate_hz=rate_hz)
+        elif config is not None:
+            raise SitlError("give SITL a plant or a simulator configuration, not both")
+        if not isinstance(plant, AnalogGauges):
+            raise SitlError(f"{type(plant).__name__} cannot run in SITL: it does not give its gauges' analogue "
+                            "level (host.plant.AnalogGauges: gauge_counts, gauge_noise_counts, adc_bits)")
+        if abs(plant.rate_hz - rate_hz) > 1e-9:
+            raise SitlError(f"the plant runs at {plant.rate_hz:g} Hz, SITL at {rate_hz} Hz")
+        self.robot = plant
         self.scenario = scenario or Scenario()
         self.rng = np.random.default_rng([seed, 7])
-        self.noise_counts = float(self.robot.config.si("sensor.noise"))
-        self.adc_max = 2 ** int(self.robot.config.si("sensor.adc_bits")) - 1
-        self.wiring = Wiring.from_config(self.robot.config)
+        self.noise_counts = float(plant.gauge_noise_counts)
+        self.adc_max = 2 ** int(plant.adc_bits) - 1
+        self.wiring = Wiring.from_config(plant.config) if isinstance(plant, SimulatedRobot) else Wiring()
         if qemu:
             if flash is not None:
                 raise SitlError("the QEMU image keeps its flash in RAM: --flash is for the native build")
@@ -165,9 +179,7 @@ class Sitl:
         self._thread.start()
 
     def _analog_now(self, samples) -> np.ndarray:
-        r = self.robot
-        tension = self.scenario.gauge_tension(self.tick, samples.tension_true[0])
-        return r.gain_true * tension + r.offset_true + r.drift
+        return self.robot.gauge_counts(self.scenario.gauge_tension(self.tick, samples.tension_true[0]))
 
     def _raw(self, analog: np.ndarray) -> np.ndarray:
         raw = raw_samples(self._analog, analog, self.per_tick, self.noise_counts, self.rng, self.adc_max)[0]

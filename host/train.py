@@ -8,11 +8,9 @@ inputs of their receptive field before each chunk as context.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -20,21 +18,14 @@ import numpy as np
 import torch
 
 from host import models as Mdl
-from host.data import split_blocks
-from host.recording import RecordingError, open_recording
-from host.region import from_commands as region_from_commands
+from host.dataset import (  # noqa: F401  (re-exported: the dataset layer callers know from here)
+    KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, errors, load_dataset, prefix_fingerprint)
 
-KG = 9.80665  # N per kg-force: the paper reports errors in kg
 MODEL_FORMAT = "tendon-compliance-model/1"
-WARMUP = 200  # steps after a stream starts whose predictions are not scored
 DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
 DEADBAND_METHODS = ("rest", "paper")
 DEADBAND_QUANTILE = 0.999  # "rest": lambda covers this fraction of the error while the robot stands still
 REST_AFTER_S = 0.1  # a tick counts as rest once the command has not moved for this long
-
-
-class DataError(ValueError):
-    """A recording that cannot be trained or evaluated on."""
 
 
 @dataclass
@@ -64,119 +55,7 @@ class TrainConfig:
         return 0.005 if self.optimizer == "sgd" else 3e-3
 
 
-# --------------------------------------------------------------------------- data
-@dataclass
-class Dataset:
-    commands: np.ndarray  # (n, 3) mm
-    tension: np.ndarray  # (n, 3) N, measured
-    runs: np.ndarray  # (n,)
-    train: list[tuple[int, int]]
-    validation: list[tuple[int, int]]
-    identity: dict
-    robot_config: dict | None
-    meta: dict
-    internal: np.ndarray | None = None  # ground truth, when the recording comes from the simulator
-    norm: dict = field(default_factory=dict)
-    warnings: list = field(default_factory=list)  # what was skipped, for the user
-    region: dict | None = None  # the cable-space region the commands covered (host.region)
-
-    def normalise(self):
-        return self.normalise_with(self.norm)
-
-    def normalise_with(self, norm: dict):
-        """Inputs and targets in a model's normalisation (its own training statistics, not this recording's)."""
-        x = (self.commands - np.array(norm["command_mean"])) / np.array(norm["command_std"])
-        y = (self.tension - np.array(norm["tension_mean"])) / np.array(norm["tension_std"])
-        return x.astype(np.float32), y.astype(np.float32)
-
-
-def _stable_meta(meta: dict) -> dict:
-    """What identifies a recording's content: everything in meta.json but when and by which build it was made, so the
-    documented collection command reproduces the fingerprint a committed model was trained on."""
-    volatile = {"created", "software_version", "runs"}
-    stable = {k: v for k, v in meta.items() if k not in volatile}
-    stable["run_starts"] = [r.get("t_start") for r in meta.get("runs", [])]
-    return stable
-
-
-PREFIX_SECONDS = 600.0  # the fingerprint of a recording's first minutes: what a short collection must reproduce
-
-
-def prefix_fingerprint(commands: np.ndarray, tension: np.ndarray, rate_hz: float) -> str:
-    """A digest of the first PREFIX_SECONDS of commands and tensions (rounded to 1 nm and 1 uN). The collector draws
-    nothing from the recording's length until its very end, so a 10-minute collection with the same seed and
-    robot reproduces it: a quick check that the documented long collection still makes the data a reference model
-    was trained on."""
-    rows = int(round(PREFIX_SECONDS * rate_hz))
-    if len(commands) < rows:
-        return ""
-    digest = hashlib.sha256(np.round(commands[:rows], 6).tobytes())
-    digest.update(np.round(tension[:rows], 6).tobytes())
-    return digest.hexdigest()[:16]
-
-
-def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: float = 30.0) -> Dataset:
-    try:
-        rec = open_recording(path)
-        table = rec.table()
-    except RecordingError as exc:
-        raise DataError(str(exc)) from None
-    names = set(table.column_names)
-    for field_name in ("command", "tension"):
-        missing = [f"{field_name}_{i}" for i in (1, 2, 3) if f"{field_name}_{i}" not in names]
-        if missing:
-            raise DataError(f"recording '{path}' lacks channels {', '.join(missing)}; a 3-cable recording is needed")
-    n = table.num_rows
-    rate = float(rec.meta.get("rate_hz", 100.0))
-    if n == 0:
-        raise DataError(f"recording '{path}' is empty")
-    if n < min_seconds * rate:
-        raise DataError(f"recording '{path}' holds {n / rate:.1f} s; at least {min_seconds:g} s are needed")
-    commands = rec.cable_array("command").astype(np.float64)
-    tension = rec.cable_array("tension").astype(np.float64)
-    for name, arr in (("command", commands), ("tension", tension)):
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            raise DataError(f"recording '{path}' has {int(bad.sum())} NaN or infinite {name} values "
-                            f"(first at row {int(np.argwhere(bad)[0][0])})")
-    # a part that could not be read leaves a hole in time: no training stream or validation block may cross
-    # it, so the rows on either side become separate stretches (like two runs)
-    skipped = [d for d in rec.damage if "unreadable" in d]
-    t = table.column("t").to_numpy()
-    recorded_runs = table.column("run").to_numpy()
-    boundary = np.concatenate([[False], (np.diff(recorded_runs) != 0) | (np.diff(t) > 1.5 / rate)])
-    runs = np.cumsum(boundary).astype(np.int64)
-    internal = rec.cable_array("tension_internal").astype(np.float64)
-    if not np.all(np.isfinite(internal)):
-        internal = None
-    split = split_blocks(n, train_fraction, blocks=1, gap=WARMUP, run_ids=runs)
-    digest = hashlib.sha256(json.dumps(_stable_meta(rec.meta), sort_keys=True).encode())
-    digest.update(np.ascontiguousarray(commands[:: max(1, n // 10000)]).tobytes())
-    digest.update(str(n).encode())
-    identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": digest.hexdigest()[:16],
-                "prefix_sha256": prefix_fingerprint(commands, tension, rate),
-                "t_range": [float(table.column("t")[0].as_py()), float(table.column("t")[-1].as_py())]}
-    data = Dataset(commands, tension, runs, split.train, split.validation, identity,
-                   rec.meta.get("plant", {}).get("robot_config"), rec.meta, internal,
-                   warnings=[f"skipped: {d}" for d in skipped])
-    data.region = rec.meta.get("region") or region_from_commands(commands)
-    train_rows = np.concatenate([np.arange(a, b) for a, b in split.train])
-    data.norm = {"command_mean": commands[train_rows].mean(0).tolist(),
-                 "command_std": np.maximum(commands[train_rows].std(0), 1e-6).tolist(),
-                 "tension_mean": tension[train_rows].mean(0).tolist(),
-                 "tension_std": np.maximum(tension[train_rows].std(0), 1e-6).tolist()}
-    return data
-
-
 # --------------------------------------------------------------------------- evaluation
-def errors(pred: np.ndarray, target: np.ndarray) -> dict:
-    """Mean absolute error (N and kg, per cable and overall) and RMSE (N)."""
-    diff = pred - target
-    mae = np.abs(diff).mean(0)
-    return {"mae_N": float(mae.mean()), "mae_kg": float(mae.mean() / KG), "mae_N_per_cable": mae.tolist(),
-            "rmse_N": float(np.sqrt((diff ** 2).mean())), "points": int(len(diff))}
-
-
 @torch.no_grad()
 def predict_streaming(model, x: np.ndarray, chunk: int = 20000) -> np.ndarray:
     """Normalised predictions over one contiguous stretch, from zero state, as the firmware runs it."""
@@ -286,8 +165,9 @@ def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarr
             rest |= ~np.logical_or.accumulate(moved)
         rest[:skip] = False
         out.append((pred - data.tension[a:b])[rest])
-    if not out:
-        raise DataError("the validation block holds no rest long enough to size the deadband")
+    if not sum(len(o) for o in out):  # no range long enough, or ranges without a rest in them
+        raise DataError("the validation block holds no rest long enough to size the deadband; record longer, or "
+                        "give --deadband paper")
     return np.concatenate(out)
 
 
@@ -425,8 +305,8 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     from tqdm import tqdm
 
     out = Path(out)
-    if out.suffix != ".pt":
-        out = out.with_suffix(".pt")
+    if out.suffix != ".pt":  # appended, not substituted: lstm64-lr1.5e-3 keeps its dots
+        out = out.with_name(out.name + ".pt")
     ckpt_path = out.with_suffix(".ckpt")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -505,7 +385,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     result = evaluate(model, data, window)
     others = []
     for other in independent:
-        check_same_robot({"robot_config": data.robot_config}, other)
+        check_same_robot({"robot_config": data.robot_config, "robot": data.robot}, other)
         others.append(score_recording(model, data.norm, other))
     rest = rest_errors(model, data, data.validation) if cfg.deadband == "rest" else None
     deadband = choose_deadband(cfg.deadband, result, rest)
@@ -513,7 +393,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     file = {
         "format": MODEL_FORMAT, "arch": cfg.arch, "hidden": cfg.hidden, "seq": cfg.seq,
         "state_dict": model.state_dict(), "norm": data.norm, "config": asdict(cfg), "data": data.identity,
-        "robot_config": data.robot_config, "validation": result, "deadband_N": lam, "deadband": deadband,
+        "robot_config": data.robot_config, "robot": data.robot, "validation": result, "deadband_N": lam, "deadband": deadband,
         "region": data.region, "independent_validation": others,
         "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history,
     }
@@ -544,11 +424,29 @@ def load_model(path: str | Path):
     return model, file
 
 
+def model_robot(file: dict) -> dict | None:
+    """The identity of the robot a model was trained on (models from before identities: its robot_config)."""
+    if file.get("robot") is not None:
+        return file["robot"]
+    return {"robot_config": file["robot_config"]} if file.get("robot_config") is not None else None
+
+
 def check_same_robot(file: dict, data: Dataset) -> None:
-    """Refuse to use a model on a recording of a robot configured differently from the one it learned."""
-    mine, theirs = file.get("robot_config"), data.robot_config
-    if mine is None or theirs is None or mine == theirs:
+    """Refuse to use a model on a recording of another robot, or of one configured differently from the one it
+    learned (identities as host.plant.plant_identity gives them; either unknown: no check)."""
+    mine_id, theirs_id = model_robot(file), data.robot
+    if mine_id is None or theirs_id is None or mine_id == theirs_id:
         return
+    mine, theirs = mine_id.get("robot_config"), theirs_id.get("robot_config")
+    if mine is None or theirs is None:
+        raise DataError(f"the model was trained on another robot ({_robot_name(mine_id)}; this recording is of "
+                        f"{_robot_name(theirs_id)}); retrain it on this robot's data")
     sections = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
     raise DataError(f"the model was trained for another robot configuration (sections differ: {', '.join(sections)}); "
                     "retrain it on this robot's data")
+
+
+def _robot_name(identity: dict) -> str:
+    if "robot_config" in identity:
+        return "the built-in simulator"
+    return ", ".join(f"{k} {v}" for k, v in sorted(identity.items()) if isinstance(v, (str, int, float))) or "a plant"

@@ -20,7 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from host.firmware import ROOT
+from host.firmware import ROOT, checkout
 
 PREFIX = "arm-none-eabi-"
 STM32_ENVS = ("nucleo_f446re", "adafruit_feather_f405", "qemu_netduinoplus2")
@@ -147,6 +147,7 @@ def build(env: str, out_dir: Path | None = None, defines: dict | None = None, jo
           extra_flags: tuple[str, ...] = ()) -> Image:
     """Compile and link one env; returns the image with its section sizes. extra_flags: e.g. ("-g",) for
     line-level profiles (keep such builds apart with out_dir)."""
+    checkout()  # the sources and platformio.ini: from an installed wheel, one line saying to use a clone
     missing = toolchain_missing()
     if missing:
         raise XbuildError(missing)

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import pytest
 
 from host.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CASES = [
     (["collect", "--out", "/proc/forbidden/x", "--minutes", "1"], "cannot write"),
@@ -41,6 +46,34 @@ CASES = [
     (["bench", "firmware", "--json", "/proc/forbidden/x.json"], "cannot create output directory"),
     (["xbuild", "--json", "/proc/forbidden/x.json"], "cannot create output directory"),
     (["flash", "JUNK", "--env", "nucleo_f446re"], "is not a model file"),
+    # issue 16's CLI surprises; BLOB is a weight blob, DIR a directory holding a file
+    (["sitl", "--rate", "0"], "argument --rate: must divide 20000 Hz"),
+    (["sitl", "--rate", "-5"], "argument --rate: must divide 20000 Hz"),
+    (["sitl", "--rate", "fast"], "argument --rate: must be a whole number of Hz"),
+    (["qemu", "--rate", "0"], "argument --rate: must divide 20000 Hz"),
+    (["bench", "rest", "--rate", "0"], "--rate must divide 20000 Hz, not 0"),
+    (["experiment", "impulse", "--rate", "0"], "argument --rate: must be positive"),
+    (["upload-weights", "DIR", "--port", "sitl"], "'DIR': it is a directory"),
+    (["upload-weights", "BLOB", "--port", "/nonexistent"], "--port '/nonexistent' does not exist"),
+    (["train", "--data", "/nonexistent", "--out", "/proc/m"], "--out '/proc/m.pt' cannot be written"),
+    (["train", "--data", "/nonexistent", "--out", "m", "--resume"], "--resume: there is no checkpoint 'm.ckpt'"),
+    (["train", "--data", "/nonexistent", "--out", "DIR"], "--out 'DIR' is a directory"),
+    (["train", "--data", "/nonexistent", "--out", "m", "--resume", "--overwrite"], "--resume or --overwrite"),
+    (["collect", "--out", "r", "--minutes", "1", "--band", "40,5"], "argument --band: tension band low end 40 N"),
+    (["collect", "--out", "r", "--minutes", "1", "--band", "5,80"], "--band: tension band high end 80 N exceeds"),
+    (["collect", "--out", "a/r", "--minutes", "1", "--port", "socket://127.0.0.1:1"], "cannot open port"),
+    (["collect", "--out", "DIR", "--minutes", "1"], "holds other files and is not a recording"),
+    (["collect", "--out", "DIR", "--minutes", "1", "--overwrite"], "holds other files and is not a recording"),
+    (["export-weights", "BLOB"], "'BLOB' is a weight blob"),
+    (["export-weights", "BLOB", "--out", "w"], "'BLOB' is a weight blob"),
+    (["export-weights", "nope.pt"], "no model file 'nope.pt': it does not exist"),
+    (["export-weights", "nope.pt", "--out", "w", "--firmware"], "not allowed with argument"),
+    (["export-onnx", "BLOB", "--out", "m.onnx"], "'BLOB' is a weight blob"),
+    (["flash", "BLOB", "--env", "nucleo_f446re"], "'BLOB' is a weight blob"),
+    (["evaluate", "BLOB", "--suite"], "'BLOB' is a weight blob"),
+    (["compare", "--data", "/nonexistent", "--json", "c.json", "--only", "XYZ"], "--only 'XYZ' names no row"),
+    (["run", "collect", "--port", "sitl"], "invalid choice: 'collect'"),
+    (["experiment", "impulse", "--weights", "DIR"], "'DIR': it is a directory"),
 ]
 
 
@@ -48,12 +81,22 @@ CASES = [
 def test_bad_input_gives_one_line_and_a_nonzero_exit(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "JUNK").write_bytes(b"junk\n")
+    shutil.copy(ROOT / "firmware" / "weights" / "weights.bin", tmp_path / "BLOB")
+    (tmp_path / "DIR").mkdir()
+    (tmp_path / "DIR" / "cat.jpg").write_bytes(b"a photo, not a recording")
+    before = sorted(tmp_path.rglob("*"))
+    parsed = True
     try:
         code = main(argv)
     except SystemExit as exc:  # argparse's own errors: usage, then one error line
-        code = exc.code
+        code, parsed = exc.code, False
     err = capsys.readouterr().err
     lines = [row for row in err.splitlines() if "error" in row]
     assert code != 0 and code is not None
     assert len(lines) == 1 and message in lines[0], err
     assert "Traceback" not in err
+    if parsed:  # past argparse: the error is all there is (no progress bar drawn first)
+        assert err.strip() == lines[0], err
+    # a refused command leaves nothing behind (no empty output directory) and touches no file that was there
+    assert sorted(tmp_path.rglob("*")) == before
+    assert (tmp_path / "DIR" / "cat.jpg").read_bytes() == b"a photo, not a recording"

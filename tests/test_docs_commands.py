@@ -1,4 +1,4 @@
-"""Every `host …` command the robot owner's guide and the README's short path give parses with today's CLI."""
+"""Every `host …` command the README and the docs pages give (the robot owner's guide among them) parses with today's CLI."""
 
 import re
 import shlex
@@ -9,7 +9,9 @@ import pytest
 from host.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "docs" / "hardware.md", ROOT / "README.md"]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+# pages that are mostly commands: too few found there means the extraction broke
+MANY = {"README.md": 10, "hardware.md": 10, "application.md": 8, "stm32.md": 5}
 
 
 def host_commands(text: str) -> list[str]:
@@ -25,7 +27,7 @@ def host_commands(text: str) -> list[str]:
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
 def test_documented_commands_parse(doc):
     commands = host_commands(doc.read_text())
-    assert len(commands) >= 10, f"{doc.name}: too few host commands found, the extraction is broken"
+    assert len(commands) >= MANY.get(doc.name, 0), f"{doc.name}: too few host commands found, the extraction is broken"
     parser = build_parser()
     bad = []
     for line in commands:

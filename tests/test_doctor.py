@@ -55,7 +55,19 @@ def test_a_healthy_robot_passes(program, tmp_path, capsys):
     delta = np.array([s["delta_N"] for s in report["servos"]])  # row: the servo moved, column: the channel
     assert np.all(np.diag(delta) > 2.0)  # taking up a cable by 0.4 mm raises its own tension by ~4 N
     assert np.all(np.abs(delta[~np.eye(3, dtype=bool)]) < 1.0)  # and barely the others
-    assert all(0.0 < c["noise_N"] < 0.05 and not c["constant"] for c in report["rest"])
+    assert not any(c["constant"] for c in report["rest"])
+    # the gauges' noise as the sensor model makes it (host/sim/robot.toml [sensor]): 6 counts rms per 20 kHz sample
+    # through the firmware's 255/256 filter, sd 0.27 counts = 5.3 mN at 50 counts/N; the doctor's estimate, from
+    # second differences 20 ms (400 samples, correlation rho = a^400 = 0.21) apart, sees sqrt((6 - 8 rho + 2 rho^2)
+    # / 6) = 0.86 of it: 4.6 mN (measured: 4.2-4.8 mN). +-50 %: the median of ~100 second differences of a 1 mN
+    # telemetry has a relative sd of ~15 %; outside it, a forgotten sqrt(6) (11 mN) or the unfiltered noise.
+    cfg = load_config()
+    a = 1 - 2.0 ** -cfg.si("sensor.filter_shift")
+    sd = np.sqrt((cfg.si("sensor.noise") ** 2 + 1 / 12) * (1 - a) / (1 + a)) / cfg.si("sensor.gain")
+    rho = a ** round(0.020 * cfg.si("sensor.sample_rate"))
+    expected = sd * np.sqrt((6 - 8 * rho + 2 * rho ** 2) / 6)
+    assert expected == pytest.approx(0.0046, abs=1e-4)
+    assert all(c["noise_N"] == pytest.approx(expected, rel=0.5) for c in report["rest"]), report["rest"]
     assert report["loop"]["overruns"] == 0 and report["mode"] == "idle" and report["servo"] == "on"
 
 

@@ -6,6 +6,7 @@ import json
 import pytest
 
 from host import experiments as E
+from host.sim import load_config
 
 SEEDS = range(2)
 
@@ -42,10 +43,24 @@ def test_insertion_keeps_contact_forces_low(program, tmp_path):
 
 def test_tip_calibration_recovers_a_consistent_alpha(program, tmp_path):
     r = E.run("tip-calibration", tmp_path / "tip", SEEDS, program=program, poses=1, directions=3)
-    alpha = r["figures"]["idle"]["alpha"]
-    assert 0.3 < alpha["min"] and alpha["max"] < 1.0 and r["figures"]["idle"]["r2"]["min"] > 0.8
-    assert _mean(r, "idle", "median_direction_error_deg") < 15
-    assert r["figures"]["idle"]["rms_error_N"]["n"] == 2
+    fig = r["figures"]["idle"]
+    alpha = fig["alpha"]
+    # The robot's geometry bounds alpha from below: were the cables rigid, the backbone's total bend could not
+    # change, so the cables would carry the tip force's moment averaged over the length, r |M T| = F L / 2, i.e.
+    # alpha = 4 r / L, 0.40 for tendons at r = 10 mm over L = 99 mm. Stretchy cables (15 N/mm in series) beside a
+    # bending backbone take up less of it, so alpha is larger. Measured on the straight pose with 3 directions:
+    # 0.5694-0.5707 over seeds 0-7 (sd 0.0005); the band, +-3 %, leaves room for other default weights (the model's
+    # F_ext gain), and fails on loads applied 10 % off what is recorded (0.50) or a factor in eq. (10) 10 % off (0.52).
+    cfg = load_config()
+    length = (cfg.si("geometry.disk_count") - 1) * cfg.si("geometry.disk_spacing")
+    rigid = 4 * cfg.si("geometry.tendon_offset") / length
+    assert rigid == pytest.approx(0.404, abs=1e-3) and rigid < alpha["min"]
+    assert alpha["n"] == 2 and 0.553 < alpha["min"] and alpha["max"] < 0.587 and alpha["std"] < 0.005
+    assert fig["one_over_alpha"]["mean"] == pytest.approx(1 / alpha["mean"], rel=1e-3)
+    # the fit is good and the direction right (measured: R^2 0.979-0.980, 0.9-1.3 deg, 0.081-0.083 N rms)
+    assert fig["r2"]["min"] > 0.95 and fig["rms_error_N"]["max"] < 0.11
+    assert _mean(r, "idle", "median_direction_error_deg") < 3
+    assert fig["rms_error_N"]["n"] == 2 and fig["loads"]["min"] == 15  # 5 stacks x 3 directions, 1 pose
 
 
 def test_a_run_that_never_touches_the_block_is_one_line_and_recorded(program, tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -29,17 +30,29 @@ def test_seed_corpus_holds_a_valid_frame_of_every_host_message():
     assert ids == {cls.ID for cls in pm.MESSAGES.values() if cls.SENDER == "host"}
 
 
+# line noise: raw bytes, and stretches that are valid COBS but whose last two bytes are no CRC of the rest
+NOISE = st.lists(st.one_of(st.binary(max_size=64), st.binary(min_size=2, max_size=64).map(
+    lambda b: cobs.encode(b) + b"\x00")), max_size=12).map(b"".join)
+
+
 @settings(max_examples=400, deadline=None)
-@given(st.binary(max_size=600), st.lists(st.integers(1, 64), min_size=1, max_size=20))
+@given(NOISE, st.lists(st.integers(1, 64), min_size=1, max_size=20))
 def test_deframer_survives_any_bytes_and_recovers(noise, cuts):
     d = framing.Deframer()
-    pos, k = 0, 0
+    pos, k, got = 0, 0, []
     while pos < len(noise):  # arbitrary chunking, as a serial read returns it
         step = cuts[k % len(cuts)]
-        for f in d.feed(noise[pos:pos + step]):
-            assert framing.crc16(bytes([f.type, f.seq]) + f.payload) is not None
+        got += d.feed(noise[pos:pos + step])
         pos += step
         k += 1
+    # whatever the chunking, each complete stretch between delimiters is a frame or counted as dropped (unless a
+    # stretch outgrew the buffer, 2 x MAX_FRAME, which is dropped in pieces); a frame is only ever one that is
+    # really in the bytes (random bytes pass COBS and the CRC about once in 65536 stretches)
+    stretches = [c for c in noise.split(b"\x00")[:-1] if c]
+    if max(map(len, noise.split(b"\x00"))) <= 2 * framing.MAX_FRAME:
+        assert len(got) + d.bad_frames == len(stretches)
+    for f in got:
+        assert framing.encode(f.type, f.seq, f.payload)[:-1] in stretches
     good = framing.encode(pm.Hello.ID, 7, b"")
     frames = d.feed(b"\x00" + good)
     assert frames and frames[-1].type == pm.Hello.ID and frames[-1].seq == 7

@@ -126,13 +126,23 @@ def test_a_slack_cable_is_reported_within_50_ms_and_is_no_fault(program):
         link.request(pm.ClearFault())
         sitl.advance(2)
         cleared = link.telemetry_through(sitl.tick)[-1]
+        sitl.advance(8)  # still slack: 50 ms on it is reported again
+        after = [t for t in link.telemetry_through(sitl.tick) if t.tick > cleared.tick]
     low = [t for t in tel if t.tension_mN[0] < 500]
     assert low, "the cable never went slack"
     assert all(not t.faults & pm.Fault.SLACK for t in tel if t.tick < low[0].tick)
     flagged = [t for t in tel if t.faults & pm.Fault.SLACK]
     assert flagged and flagged[0].tick - low[0].tick <= 50 * rate // 1000  # 50 ms of near-zero tension
-    assert all(t.mode == pm.Mode.COLLECT for t in tel if t.tick > 10)  # reported, not a reason to stop or release
-    assert not cleared.faults & pm.Fault.SLACK or cleared.tension_mN[0] < 500  # clear_fault clears the report
+    # the report stays until clear_fault, and it is the only one: no fault, no other flag
+    assert all(t.faults == pm.Fault.SLACK for t in tel if t.tick >= flagged[0].tick)
+    # no fault: the collection goes on (no release to home, no take-up): the cable stays where the host put it
+    assert all(t.mode == pm.Mode.COLLECT for t in tel if t.tick > 10)
+    assert [t.command_nm[0] for t in tel if t.tick >= flagged[0].tick + 60][-40:] == [4_000_000] * 40
+    # clear_fault clears the report at once although the cable is still slack, and the collection still runs ...
+    assert cleared.tension_mN[0] < 500 and cleared.faults == 0 and cleared.mode == pm.Mode.COLLECT
+    # ... and the still-slack cable is reported afresh 50 ms later, not at once
+    again = next(t for t in after if t.faults & pm.Fault.SLACK)
+    assert 0 < again.tick - cleared.tick <= 50 * rate // 1000 and again.mode == pm.Mode.COLLECT
 
 
 @pytest.mark.parametrize("slack_N", [0.5, 0.0])

@@ -13,7 +13,7 @@ from host.commands import params_message, set_mode, upload_weights
 from host.firmware import ROOT
 from host.link import Link
 from host.sitl import Sitl, Trace
-from host.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, _flags, _get, build, env_flags, project_config, symbols
+from host.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, build, env_flags, symbols
 
 
 @pytest.fixture(scope="module")
@@ -37,19 +37,54 @@ def test_vector_table_starts_the_image_at_reset(images):
         assert reset == syms["reset_handler"][0] | 1, env  # a Thumb address
 
 
-def test_cross_build_uses_platformio_flags_and_fails_on_warnings(tmp_path):
-    config = project_config(ROOT / "platformio.ini")
-    common = _flags(_get(config, "env", "build_flags"))
-    flags = env_flags("nucleo_f446re")
-    for f in common + _flags(_get(config, "stm32", "custom_cpu_flags")):
-        if not f.startswith("-I"):
-            assert f in flags.compile, f
-    assert "-mfloat-abi=hard" in flags.link and "-DTC_BOARD_NUCLEO_F446RE" in flags.compile
+CPU = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]
+
+
+@pytest.mark.parametrize("env, define", [("nucleo_f446re", "-DTC_BOARD_NUCLEO_F446RE"),
+                                         ("adafruit_feather_f405", "-DTC_BOARD_FEATHER_F405"),
+                                         ("qemu_netduinoplus2", "-DTC_BOARD_QEMU")])
+def test_cross_build_uses_platformio_flags_and_fails_on_warnings(tmp_path, env, define):
+    # platformio.ini's flags written out by hand, not read back through a parser: [stm32]'s custom_cpu_flags, then
+    # build_flags (the env's own after [stm32]'s, after [env]'s, -I made absolute), then the library's include
+    flags = env_flags(env)
+    assert flags.compile == [*CPU, "-std=c++17", "-fno-exceptions", "-fno-rtti", "-fno-strict-aliasing", "-Wall",
+                             "-Wextra", "-Werror", "-O2", f"-I{ROOT / 'firmware' / 'weights'}", "-ffunction-sections",
+                             "-fdata-sections", "-fno-threadsafe-statics", define,
+                             f"-I{ROOT / 'firmware' / 'lib' / 'core'}"]
+    assert flags.link == [*CPU, "-nostartfiles", "-Wl,--gc-sections", "--specs=nano.specs", "--specs=nosys.specs"]
+    assert flags.ldscript == ROOT / "firmware" / "src" / "stm32" / "stm32f4.ld"
+    # +<stm32/> under src_dir, then the core library; never the native program
+    expected = sorted((ROOT / "firmware" / "src" / "stm32").rglob("*.cpp")) + sorted(
+        (ROOT / "firmware" / "lib" / "core").rglob("*.cpp"))
+    assert flags.sources == expected and any(p.name == "app.cpp" for p in expected)
     src = tmp_path / "warn.cpp"
     src.write_text("int f() { int unused = 1; return 0; }\n")
     r = subprocess.run([PREFIX + "g++", *flags.compile, "-c", str(src), "-o", str(tmp_path / "warn.o")],
                        capture_output=True, text=True)
     assert r.returncode != 0 and "unused" in r.stderr
+
+
+def test_cross_build_flags_come_from_the_project_file(tmp_path):
+    """Another project file, other flags: xbuild follows extends, [env]'s defaults and ${section.key} there too."""
+    (tmp_path / "src" / "board").mkdir(parents=True)
+    (tmp_path / "src" / "board" / "main.cpp").write_text("int main() { return 0; }\n")
+    (tmp_path / "src" / "other").mkdir()
+    (tmp_path / "src" / "other" / "skip.cpp").write_text("\n")
+    (tmp_path / "lib" / "util").mkdir(parents=True)
+    (tmp_path / "lib" / "util" / "u.cpp").write_text("\n")
+    (tmp_path / "platformio.ini").write_text(
+        "[platformio]\nsrc_dir = src\nlib_dir = lib\n\n"
+        "[env]\nbuild_flags = -std=c++20 -Os -Iinc\n\n"
+        "[base]\ncustom_cpu_flags = -mcpu=cortex-m0plus -mthumb\ncustom_link_flags = -Wl,--gc-sections\n"
+        "build_src_filter = +<board/>\nboard_build.ldscript = board.ld\n"
+        "build_flags =\n    ${env.build_flags}\n    -DBASE=1\n\n"
+        "[env:mine]\nextends = base\nbuild_flags = ${base.build_flags} -DMINE\n")
+    flags = env_flags("mine", tmp_path / "platformio.ini")
+    assert flags.compile == ["-mcpu=cortex-m0plus", "-mthumb", "-std=c++20", "-Os", f"-I{tmp_path / 'inc'}",
+                             "-DBASE=1", "-DMINE", f"-I{tmp_path / 'lib' / 'util'}"]
+    assert flags.link == ["-mcpu=cortex-m0plus", "-mthumb", "-Wl,--gc-sections"]
+    assert flags.sources == [tmp_path / "src" / "board" / "main.cpp", tmp_path / "lib" / "util" / "u.cpp"]
+    assert flags.ldscript == tmp_path / "board.ld"
 
 
 class Pushes(Trace):

@@ -15,7 +15,7 @@ from host.models import build
 from host.recording import FORMAT, SCHEMA, RecordingWriter, prepare_directory
 from host.sim import SimulatedRobot, load_config
 from host.surface import TensionBand
-from host.train import DEADBAND_FACTOR, DataError, TrainConfig, load_dataset, load_model, train
+from host.train import DEADBAND_FACTOR, WARMUP, DataError, TrainConfig, load_dataset, load_model, train
 
 TINY = dict(arch="lstm", hidden=8, seq=50, epochs=3, batch=8)
 
@@ -92,13 +92,37 @@ def test_model_file_is_self_describing(data, tmp_path):
     assert loaded["config"]["hidden"] == 8
 
 
-def test_training_reduces_error_and_is_deterministic(data, tmp_path):
-    a = train(TrainConfig(**TINY), data, tmp_path / "a", progress=False)
-    b = train(TrainConfig(**TINY), data, tmp_path / "b", progress=False)
+# TINY trains too few updates (3 epochs of 48) for its weight average (EMA 0.999) to leave the initial weights: 4.4 N,
+# the mean's error. This one learns in seconds: 10 epochs, no EMA, a larger step.
+LEARNS = {**TINY, "epochs": 10, "ema": 0.0, "lr": 1e-2}
+
+
+def test_training_learns_far_better_than_the_mean_and_is_deterministic(data, tmp_path):
+    a = train(TrainConfig(**LEARNS), data, tmp_path / "a", progress=False)
+    b = train(TrainConfig(**LEARNS), data, tmp_path / "b", progress=False)
     for k in a["state_dict"]:
         assert torch.equal(a["state_dict"][k], b["state_dict"][k])
     hist = [h["val_mae_N"] for h in a["history"]]
-    assert hist[-1] < hist[0]
+    assert hist[-1] < 0.7 * hist[0]  # 2.89 -> 1.62 N
+    # scored here, not by the trainer: the saved model streamed from zero state over each validation stretch, in
+    # its own normalisation, its first WARMUP ticks unscored; the baseline predicts the training rows' mean tension
+    model, file = load_model(tmp_path / "a.pt")
+    norm = file["norm"]
+    train_rows = np.concatenate([np.arange(lo, hi) for lo, hi in data.train])
+    mean = data.tension[train_rows].mean(0)
+    errors, baseline = [], []
+    for lo, hi in data.validation:
+        x = (data.commands[lo:hi] - np.array(norm["command_mean"])) / np.array(norm["command_std"])
+        with torch.no_grad():
+            y = model(torch.from_numpy(x[None].astype(np.float32)))[0][0].numpy()
+        pred = y * np.array(norm["tension_std"]) + np.array(norm["tension_mean"])
+        errors.append(np.abs(pred - data.tension[lo:hi])[WARMUP:])
+        baseline.append(np.abs(mean - data.tension[lo:hi])[WARMUP:])
+    mae, mae_mean = np.concatenate(errors).mean(), np.concatenate(baseline).mean()
+    assert mae == pytest.approx(a["validation"]["streaming"]["mae_N"], rel=1e-3)  # the trainer scores the same
+    # measured: 0.75 N against the mean's 4.54 N (0.17x; training seeds 1-3: 0.68-0.95 N). An untrained or
+    # barely trained model stays near the mean (TINY: 4.44 N).
+    assert mae_mean > 2.0 and mae < 0.25 * mae_mean  # tensions span the 5-40 N band: the mean is far off
 
 
 def test_resume_after_a_crash_matches_an_uninterrupted_run(data, tmp_path):
@@ -137,14 +161,34 @@ def test_onnx_matches_pytorch(data, tmp_path):
 
 
 def test_compare_writes_rows_and_the_noise_floor(data, tmp_path):
-    result = run_compare(data, tmp_path, epochs_scale=0.03, only=["current command", "LSTM-32 (seq 100)"],
+    result = run_compare(data, tmp_path, epochs_scale=0.03, only=["MLP, current command only", "LSTM-32 (seq 100)"],
                          progress=False)
     names = [r["name"] for r in result["rows"]]
     assert names == ["LSTM-32", "MLP, current command only"]
     for r in result["rows"]:
         assert r["mae_kg"] == pytest.approx(r["mae_N"] / 9.80665) and r["parameters"] > 0
     floor = result["noise_floor"]
-    assert 0 < floor["mae_N"] < 0.5
+    # the row is what the simulator measured while collecting, |tension - tension_clean| per run, over every tick
+    runs = [r["noise_floor"] for r in data.meta["runs"]]
+    ticks = sum(r["ticks"] for r in runs)
+    assert len(runs) >= 2 and ticks == data.identity["rows"]
+    assert floor["mae_N"] == pytest.approx(sum(r["mae_N"] * r["ticks"] for r in runs) / ticks, rel=1e-9)
+    assert floor["rmse_N"] == pytest.approx((sum(r["rmse_N"] ** 2 * r["ticks"] for r in runs) / ticks) ** 0.5,
+                                            rel=1e-9)
+    assert floor["mae_kg"] == pytest.approx(floor["mae_N"] / 9.80665)
+    # and it is the sensor model's floor (host/sim/robot.toml [sensor]): the slow drift, 8 counts rms, plus the
+    # 6-count white noise of each 20 kHz sample through the 255/256 filter (0.27 counts), at 50 counts/N:
+    # sd 0.160 N, a mean |.| of sd * sqrt(2/pi) = 0.128 N. Tolerance: the drift's 600 s time constant is longer
+    # than this 240 s recording, so each run and cable sees about one draw of it, ~7 tick-weighted half-normal
+    # draws here, whose mean has a relative sd of sqrt(pi/2 - 1)/sqrt(7) = 0.29; +-50 % is 1.7 of those (measured:
+    # 0.123 N with this seed, 0.112 and 0.160 N with seeds 3 and 4). Outside it: the drift left out (0.004 N), a
+    # floor in counts (6.4), the drift counted twice (0.18 N or more), the white noise unfiltered (0.14 N sd -> 0.17).
+    cfg = load_config()
+    a = 1 - 2.0 ** -cfg.si("sensor.filter_shift")
+    white = (cfg.si("sensor.noise") ** 2 + 1 / 12) * (1 - a) / (1 + a)  # variance of the filtered noise, counts^2
+    expected = np.sqrt(white + cfg.si("sensor.drift") ** 2) / cfg.si("sensor.gain") * np.sqrt(2 / np.pi)
+    assert expected == pytest.approx(0.1277, abs=1e-4)
+    assert floor["mae_N"] == pytest.approx(expected, rel=0.5)
 
 
 def test_noise_floor_matches_a_noise_free_twin(default_config):
@@ -239,7 +283,10 @@ def test_bench_train_reports_the_ratio_to_a_long_run(data, rec, tmp_path):
 def test_the_papers_sgd_recipe_is_available(data, tmp_path):
     file = train(TrainConfig(**{**TINY, "epochs": 1, "optimizer": "sgd"}), data, tmp_path / "sgd", progress=False)
     assert file["config"]["optimizer"] == "sgd" and TrainConfig(optimizer="sgd").learning_rate() == 0.005
-    assert np.isfinite(file["validation"]["streaming"]["mae_N"])
+    # its steps learn: one epoch against the same start left where it was (measured: 3.84 N against 4.68 N)
+    still = train(TrainConfig(**{**TINY, "epochs": 1, "optimizer": "sgd", "lr": 0.0}), data, tmp_path / "still",
+                  progress=False)
+    assert file["validation"]["streaming"]["mae_N"] < 0.9 * still["validation"]["streaming"]["mae_N"]
 
 
 def test_state_noise_perturbs_the_carried_state_reproducibly_and_is_off_at_zero():

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Installs everything `make demo` and `make test` need: Debian packages when missing, then .venv with pinned torch.
+# Installs everything `make demo` and `make test` need: Debian packages when missing, then .venv with pinned torch
+# (TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu for its CPU build off the project machines) and .[dev].
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,8 +26,17 @@ if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "" 2>/dev/null; then
     "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-# Exact pin: a loose torch requirement resolves to a multi-GB CUDA build; 2.13.0 is the CPU wheel.
-.venv/bin/python -m pip install -q "torch==2.13.0"
+# torch is pinned to one release, 2.13.0; the pin does not choose the build (CPU or CUDA), the index does. On the
+# project machines pip's configured find-links hold the CPU wheel of 2.13.0, so the pin resolves to it. Elsewhere
+# PyPI's Linux wheel of 2.13.0 is the CUDA build (several GB with its nvidia-* wheels), which a GPU machine may want;
+# TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu takes the CPU build from PyTorch's own index instead.
+TORCH_PIN="torch==2.13.0"
+if [ -n "${TORCH_INDEX_URL:-}" ]; then
+    .venv/bin/python -m pip install -q "$TORCH_PIN" --index-url "$TORCH_INDEX_URL"
+else
+    .venv/bin/python -m pip install -q "$TORCH_PIN"
+fi
+# dev = every extra (train, firmware, docs) and the test tools: all that `make demo` and `make test` run
 .venv/bin/python -m pip install -q -e ".[dev]"
 # PlatformIO's registry may be unreachable (it is on the project machines): seed what `pio run -e native` needs.
 .venv/bin/python tools/pio_offline.py

@@ -372,12 +372,15 @@ def run_block(
     noise,
     out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
     creep, creep_set, taut, waves, fric, mhy_seg,
+    y_clean, out_clean,
 ):
     """Advance `len(cables)` control ticks. clock = [tick, step, next_frame_time, prev_stage, loads_seen].
 
     creep (n_inst, 3) is each tendon's total creep elongation (m), creep_set its permanent part and taut the
     take-up at which the tendon goes taut, taut_position + creep (the creep costs nothing when off); fric (3,)
-    scales each tendon's guide friction and mhy_seg (ns,) is each sub-segment's hysteresis moment."""
+    scales each tendon's guide friction and mhy_seg (ns,) is each sub-segment's hysteresis moment. y_clean (3,)
+    is the same filter as y_det fed without drift and gauge temperature (and, in out_clean, without noise): the
+    reading a perfect predictor of the commands' effect could give, for the noise floor. It feeds nothing else."""
     ns = int(P[P_NS])
     h_rest = P[P_H]
     dt = P[P_DT]
@@ -583,6 +586,8 @@ def run_block(
                     y_exact[i] = yy
                 xc = min(max(x, 0.0), adc_max)
                 y_det[i] = a_step * y_det[i] + (1.0 - a_step) * xc
+                xk = min(max(gain_true[i] * tp_state[0, i] + offset_true[i], 0.0), adc_max)
+                y_clean[i] = a_step * y_clean[i] + (1.0 - a_step) * xk
             clock[1] += 1.0
         # --- end of tick: noise of the filtered reading, drift, outputs
         for i in range(3):
@@ -593,6 +598,7 @@ def run_block(
                 out_adc[t_local, i] = y_det[i] + w_noise[i]
             drift[i] = P[P_RHO_DRIFT] * drift[i] + P[P_SD_DRIFT] * noise[t_local, NOISE_DRIFT + i]
             out_tp[t_local, i] = tp_state[0, i]
+            out_clean[t_local, i] = y_clean[i]
             out_tp_int[t_local, i] = tp_state[n_inst - 1, i]
             out_wheel[t_local, i] = wheel[0, i]
         if bench and P[P_CREEP_J] > 0.0:

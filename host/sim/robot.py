@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from host.plant import Obstacle, Plane, Plant, PlantSamples, Tube
+from host.plant import Obstacle, Plane, Plant, PlantLimits, PlantSamples, Tube
 from host.sim import kernel as K
 from host.sim.config import RobotConfig, load_config
 from host.sim.sensor import filter_weight, filtered_noise_sd, stationary_noise_sd
@@ -193,6 +193,7 @@ class SimulatedRobot(Plant):
         x0 = self.gain_true * t0 + self.offset_true + self.drift
         self.w_noise = self.rng.normal(0.0, math.sqrt(stationary), 3)
         self.y_det = x0.copy()
+        self.y_clean = self.gain_true * t0 + self.offset_true  # the noise floor's reading: no drift, no noise
         self.y_exact = x0 + self.w_noise
         self._last_stage = 0.0
 
@@ -264,6 +265,27 @@ class SimulatedRobot(Plant):
     def home_cables(self) -> np.ndarray:
         return home_cables(self.config)
 
+    @property
+    def limits(self) -> PlantLimits:
+        # the file values as the collector has always read them (from the configuration document), so that the
+        # clipped commands stay bit for bit those of the committed recordings
+        servo = self.config.as_document()["servo"]
+        return PlantLimits((0.0, float(servo["travel"]["value"])), float(servo["max_safe_force"]["value"]))
+
+    # ----------------------------------------------------------------- SITL (host.plant.AnalogGauges)
+    @property
+    def adc_bits(self) -> int:
+        return int(self.config.si("sensor.adc_bits"))
+
+    @property
+    def gauge_noise_counts(self) -> float:
+        return float(self.config.si("sensor.noise"))
+
+    def gauge_counts(self, tension_N: np.ndarray) -> np.ndarray:
+        """The gauges' analogue level: true gain and offset, and this moment's slow drift (no temperature drift,
+        as SITL has always had it)."""
+        return self.gain_true * np.asarray(tension_N, float) + self.offset_true + self.drift
+
     def noise_floor(self) -> dict:
         """Error of a perfect predictor of the noise-free reading: the filtered white noise (plus ADC rounding),
         the slow drift and the gauges' temperature drift, which no command history can predict. Per cable, in N,
@@ -326,6 +348,7 @@ class SimulatedRobot(Plant):
         out_wheel = np.empty((n, 3))
         out_tip = np.empty((n, 3))
         out_contact = np.empty(n)
+        out_clean = np.empty((n, 3))
         K.run_block(
             self.P, self.dirs, self.inertia, self.damping, self.masses,
             np.ascontiguousarray(cables / 1000.0), np.ascontiguousarray(stage / 1000.0),
@@ -337,6 +360,7 @@ class SimulatedRobot(Plant):
             noise,
             out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
             self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg,
+            self.y_clean, out_clean,
         )
         return PlantSamples(
             time=(t_start + 1 + np.arange(n)) / self.rate_hz,
@@ -350,4 +374,5 @@ class SimulatedRobot(Plant):
             tip=out_tip * 1000.0,
             contact_force=out_contact,
             stage=np.array(stage, dtype=float),
+            tension_clean=(out_clean - self.offset_nominal) / self.gain_nominal,
         )

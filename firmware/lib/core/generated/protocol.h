@@ -10,7 +10,7 @@ namespace tc {
 namespace msg {
 
 inline constexpr uint16_t kProtocolVersion = 5;
-inline constexpr uint32_t kSchemaHash = 0xe3820401u;
+inline constexpr uint32_t kSchemaHash = 0x6c0b2dc9u;
 inline constexpr uint32_t kLinkBaud = 921600;  // the protocol UART's line rate, 8N1
 inline constexpr size_t kMaxPayload = 245;
 
@@ -62,7 +62,7 @@ enum class Servo : uint8_t {
     on = 2,
 };
 
-// host -> firmware
+// host -> firmware: opens the handshake; the firmware answers with hello_reply
 struct Hello {
     static constexpr uint8_t kId = 1;
     static constexpr bool kReliable = false;
@@ -71,28 +71,28 @@ struct Hello {
     bool decode(const uint8_t*, size_t len) { return len == 0; }
 };
 
-// firmware -> host
+// firmware -> host: the handshake: versions, the running model, rates, weight slots, servo state and gauge calibration
 struct HelloReply {
     static constexpr uint8_t kId = 2;
     static constexpr bool kReliable = false;
     static constexpr size_t kMaxPayload = 132;
-    uint16_t protocol_version = {};
-    uint32_t schema_hash = {};
-    uint32_t firmware_version = {};
-    uint8_t model_id[16] = {};
-    uint16_t hidden = {};
-    uint16_t control_rate_hz = {};
-    uint32_t sample_rate_hz = {};
-    uint8_t mode = {};
-    uint8_t weight_slots[2] = {};
-    int32_t region_lo_nm[7] = {};
-    int32_t region_hi_nm[7] = {};
-    uint8_t servo = {};
-    uint16_t adc_max = {};
-    int32_t gauge_gain_q16[3] = {};
-    int32_t gauge_offset_q16[3] = {};
-    uint16_t rail_low_counts[3] = {};
-    uint16_t rail_high_counts[3] = {};
+    uint16_t protocol_version = {};  // protocol_version of the firmware's schema
+    uint32_t schema_hash = {};  // CRC-32 of the firmware's messages.toml; a mismatch is refused
+    uint32_t firmware_version = {};  // major << 16 | minor << 8 | patch
+    uint8_t model_id[16] = {};  // the running model's id
+    uint16_t hidden = {};  // LSTM units of the active model, 0 when none
+    uint16_t control_rate_hz = {};  // Hz; control loop rate
+    uint32_t sample_rate_hz = {};  // Hz; gauge sampling rate
+    uint8_t mode = {};  // enum mode; the current mode
+    uint8_t weight_slots[2] = {};  // enum slot; each of the two weight slots
+    int32_t region_lo_nm[7] = {};  // nm; the running model's training region, lower bound per face (host/region.py); INT32_MIN: unbounded
+    int32_t region_hi_nm[7] = {};  // nm; its upper bound per face; INT32_MAX: unbounded
+    uint8_t servo = {};  // enum servo; the servo outputs
+    uint16_t adc_max = {};  // counts; the converter's full scale
+    int32_t gauge_gain_q16[3] = {};  // mN/count, Q16; the gauges as the board reads them (set_params' gauge group, in force)
+    int32_t gauge_offset_q16[3] = {};  // counts, Q16; each gauge's zero, in force
+    uint16_t rail_low_counts[3] = {};  // counts; railed-low threshold per cable, in force
+    uint16_t rail_high_counts[3] = {};  // counts; railed-high threshold per cable, in force
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(protocol_version);
@@ -137,14 +137,14 @@ struct HelloReply {
     }
 };
 
-// firmware -> host
+// firmware -> host: answers a reliable message; a repeated sequence number is answered again, not executed twice
 struct Ack {
     static constexpr uint8_t kId = 3;
     static constexpr bool kReliable = false;
     static constexpr size_t kMaxPayload = 3;
-    uint8_t acked_type = {};
-    uint8_t acked_seq = {};
-    uint8_t status = {};
+    uint8_t acked_type = {};  // the message type acknowledged
+    uint8_t acked_seq = {};  // its sequence number
+    uint8_t status = {};  // enum status; the outcome
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(acked_type);
@@ -161,12 +161,12 @@ struct Ack {
     }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): switches the mode
 struct SetMode {
     static constexpr uint8_t kId = 4;
     static constexpr bool kReliable = true;
     static constexpr size_t kMaxPayload = 1;
-    uint8_t mode = {};
+    uint8_t mode = {};  // enum mode; the mode to enter
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(mode);
@@ -179,7 +179,7 @@ struct SetMode {
     }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): leaves a latched fault; the only way out of it
 struct ClearFault {
     static constexpr uint8_t kId = 5;
     static constexpr bool kReliable = true;
@@ -188,29 +188,29 @@ struct ClearFault {
     bool decode(const uint8_t*, size_t len) { return len == 0; }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): sets the motion group, the gauge group or both (groups); with save, stores the groups sent
 struct SetParams {
     static constexpr uint8_t kId = 6;
     static constexpr bool kReliable = true;
     static constexpr size_t kMaxPayload = 93;
-    int32_t lambda_mN[3] = {};
-    int32_t beta_gain_q16 = {};
-    int32_t max_step_nm = {};
-    int32_t q_min_nm = {};
-    int32_t q_max_nm = {};
-    int32_t home_nm[3] = {};
-    int32_t max_tension_mN = {};
-    uint16_t deadline_ticks = {};
-    uint16_t telemetry_divider = {};
-    uint8_t boot_mode = {};
-    uint8_t save = {};
-    uint16_t overrun_limit = {};
-    int32_t slack_mN = {};
-    uint8_t groups = {};
-    int32_t gauge_gain_q16[3] = {};
-    int32_t gauge_offset_q16[3] = {};
-    uint16_t rail_low_counts[3] = {};
-    uint16_t rail_high_counts[3] = {};
+    int32_t lambda_mN[3] = {};  // mN; deadband per cable; 0 keeps the model's
+    int32_t beta_gain_q16 = {};  // nm per tick per mN, Q16; the deadband law's gain
+    int32_t max_step_nm = {};  // nm; rate limit per tick
+    int32_t q_min_nm = {};  // nm; lower end of the travel
+    int32_t q_max_nm = {};  // nm; upper end of the travel
+    int32_t home_nm[3] = {};  // nm; pose of idle, fault and the compliant setpoint
+    int32_t max_tension_mN = {};  // mN; safe limit: above it, release and latch a fault
+    uint16_t deadline_ticks = {};  // ticks; host-driven modes hold after this many ticks without a command
+    uint16_t telemetry_divider = {};  // ticks; one telemetry frame every N ticks, 0 for none
+    uint8_t boot_mode = {};  // enum mode; mode entered at power-up
+    uint8_t save = {};  // 1: also store in flash
+    uint16_t overrun_limit = {};  // fault after this many control overruns; 0 never
+    int32_t slack_mN = {};  // mN; below it for 50 ms a cable is slack; 0 never
+    uint8_t groups = {};  // enum param_group; which groups this message sets; the others keep their values in force and, with save, their stored ones (save stores the groups set here into the stored record, or into the defaults)
+    int32_t gauge_gain_q16[3] = {};  // mN/count, Q16; tension (mN) = gain x (filtered reading - offset) per cable; gain > 0 (50 counts per N is 20 mN per count: 20 << 16)
+    int32_t gauge_offset_q16[3] = {};  // counts, Q16; the filtered reading at zero tension
+    uint16_t rail_low_counts[3] = {};  // counts; a raw sample below it (0: never) is railed; 10 ms of it latches the sensor fault, only in collect and compliant (the modes whose motion follows the gauges: a gauge at 0 V and a dead one look the same, and idle lets an amplifier whose zero is 0 V be calibrated); default 1 (a reading of 0)
+    uint16_t rail_high_counts[3] = {};  // counts; a raw sample at or above it is railed, in any mode; default adc_max - (adc_max + 1) / 64 (4031 of 4095, ~50 mV below a 3.3 V rail)
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(lambda_mN, 3);
@@ -257,14 +257,14 @@ struct SetParams {
     }
 };
 
-// host -> firmware
+// host -> firmware: queued and consumed one per tick in collect mode; each frame also restarts the command deadline
 struct Setpoints {
     static constexpr uint8_t kId = 7;
     static constexpr bool kReliable = false;
     static constexpr size_t kMaxPayload = 245;
-    uint32_t first_tick = {};
+    uint32_t first_tick = {};  // ticks; tick the first setpoint is for (for the host's bookkeeping)
     uint8_t q_nm_len = 0;
-    uint8_t q_nm[240] = {};
+    uint8_t q_nm[240] = {};  // nm; up to 20 ticks x 3 cables x i32
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(first_tick);
@@ -279,25 +279,25 @@ struct Setpoints {
     }
 };
 
-// firmware -> host
+// firmware -> host: one frame every telemetry_divider ticks
 struct Telemetry {
     static constexpr uint8_t kId = 8;
     static constexpr bool kReliable = false;
     static constexpr size_t kMaxPayload = 84;
-    uint32_t tick = {};
-    uint8_t mode = {};
-    uint16_t faults = {};
-    int32_t command_nm[3] = {};
-    int32_t position_nm[3] = {};
-    int32_t tension_mN[3] = {};
-    int32_t f_int_mN[3] = {};
-    int32_t f_ext_mN[3] = {};
-    uint32_t loop_cycles = {};
-    uint16_t overruns = {};
-    uint16_t bad_frames = {};
-    uint16_t queued = {};
-    uint8_t servo = {};
-    uint16_t gauge_q2[3] = {};
+    uint32_t tick = {};  // ticks; control tick since boot
+    uint8_t mode = {};  // enum mode; the current mode
+    uint16_t faults = {};  // enum fault; fault bits, reported until clear_fault
+    int32_t command_nm[3] = {};  // nm; commanded cable position
+    int32_t position_nm[3] = {};  // nm; measured when the board has position sensing, else commanded
+    int32_t tension_mN[3] = {};  // mN; measured tension
+    int32_t f_int_mN[3] = {};  // mN; predicted internal tension
+    int32_t f_ext_mN[3] = {};  // mN; external tension, measured - predicted
+    uint32_t loop_cycles = {};  // cycles (native: ns); work of the last tick
+    uint16_t overruns = {};  // control overruns counted
+    uint16_t bad_frames = {};  // malformed frames received
+    uint16_t queued = {};  // setpoints waiting
+    uint8_t servo = {};  // enum servo; the servo outputs
+    uint16_t gauge_q2[3] = {};  // counts x 4 (Q2); each cable's filtered gauge reading before calibration: what the host calibrates from, and a recording's raw column
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(tick);
@@ -336,13 +336,13 @@ struct Telemetry {
     }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): starts a weight upload into the inactive slot
 struct UploadBegin {
     static constexpr uint8_t kId = 9;
     static constexpr bool kReliable = true;
     static constexpr size_t kMaxPayload = 8;
-    uint32_t size = {};
-    uint32_t crc32 = {};
+    uint32_t size = {};  // bytes; the blob's size
+    uint32_t crc32 = {};  // CRC-32 of the whole blob
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(size);
@@ -357,14 +357,14 @@ struct UploadBegin {
     }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): one piece of the blob
 struct UploadChunk {
     static constexpr uint8_t kId = 10;
     static constexpr bool kReliable = true;
     static constexpr size_t kMaxPayload = 205;
-    uint32_t offset = {};
+    uint32_t offset = {};  // bytes; where the chunk goes in the blob
     uint8_t data_len = 0;
-    uint8_t data[200] = {};
+    uint8_t data[200] = {};  // the chunk
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(offset);
@@ -379,7 +379,7 @@ struct UploadChunk {
     }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): checks the whole blob (CRC, shape) and writes it to the inactive flash slot, keeping the old one
 struct UploadCommit {
     static constexpr uint8_t kId = 11;
     static constexpr bool kReliable = true;
@@ -388,7 +388,7 @@ struct UploadCommit {
     bool decode(const uint8_t*, size_t len) { return len == 0; }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): switches to the committed slot and resets the model state
 struct UploadActivate {
     static constexpr uint8_t kId = 12;
     static constexpr bool kReliable = true;
@@ -397,14 +397,14 @@ struct UploadActivate {
     bool decode(const uint8_t*, size_t len) { return len == 0; }
 };
 
-// host -> firmware
+// host -> firmware: hardware-in-the-loop: converter readings to use instead of the ADC, one level per tick and cable, queued and consumed one tick at a time; sample s of S in a tick reads (level + 16 s / S) >> 4, a fixed dither whose mean over the tick is level / 16
 struct Inject {
     static constexpr uint8_t kId = 13;
     static constexpr bool kReliable = false;
     static constexpr size_t kMaxPayload = 245;
-    uint32_t first_tick = {};
+    uint32_t first_tick = {};  // ticks; tick the first level is for
     uint8_t adc_q4_len = 0;
-    uint8_t adc_q4[240] = {};
+    uint8_t adc_q4[240] = {};  // counts x 16; up to 40 ticks x 3 cables x u16
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(first_tick);
@@ -419,12 +419,12 @@ struct Inject {
     }
 };
 
-// host -> firmware, reliable (acknowledged)
+// host -> firmware, reliable (acknowledged): sets each cable's gauge offset (in force, not stored) to the mean of its next 2^log2_samples raw samples (cables unloaded); refused (bad_state) in collect and compliant, whose motion follows the gauges
 struct Tare {
     static constexpr uint8_t kId = 14;
     static constexpr bool kReliable = true;
     static constexpr size_t kMaxPayload = 1;
-    uint8_t log2_samples = {};
+    uint8_t log2_samples = {};  // log2 of the number of raw samples averaged
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(log2_samples);

@@ -1,0 +1,58 @@
+"""The documentation site builds: `mkdocs build --strict` fails on any warning (a broken link or anchor, a page missing
+from the navigation), and docs/protocol.md is exactly what host/codegen.py makes from messages.toml."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from host import codegen
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_protocol_page_is_generated_from_the_schema():
+    page = ROOT / "docs" / "protocol.md"
+    assert page.read_text() == codegen.protocol_docs(), "docs/protocol.md is stale: run python -m host.codegen"
+    assert codegen.files()[page] == codegen.protocol_docs()  # and the generator writes it with the code
+
+
+def test_protocol_page_names_every_field_with_its_unit():
+    from host import protocol_schema as ps
+
+    page = codegen.protocol_docs()
+    for m in ps.load().messages:
+        assert f"### {m.name}\n" in page
+        for f in m.fields:
+            assert f.doc, f"{m.name}.{f.name} has no doc in messages.toml"
+            assert any(line.startswith(f"| `{f.name}` |") and (f.unit or "—") in line for line in page.splitlines())
+
+
+def build(tmp_path: Path, config: Path) -> subprocess.CompletedProcess:
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("material")
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(config),
+                           "--site-dir", str(tmp_path / "site")], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "NO_MKDOCS_2_WARNING": "1"}, timeout=300)
+
+
+def test_mkdocs_build_strict_passes(tmp_path):
+    r = build(tmp_path, ROOT / "mkdocs.yml")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "site" / "protocol" / "index.html").exists()
+    assert (tmp_path / "site" / "hardware" / "index.html").exists()
+
+
+def test_mkdocs_strict_fails_on_a_broken_link(tmp_path):
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "index.md").write_text("# Broken\n\nA link to [nowhere](missing.md).\n")
+    config = tmp_path / "mkdocs.yml"
+    config.write_text((ROOT / "mkdocs.yml").read_text().split("\nnav:", 1)[0].replace("docs_dir: docs",
+                                                                                        f"docs_dir: {docs}"))
+    r = build(tmp_path, config)
+    assert r.returncode != 0 and "missing.md" in r.stdout + r.stderr
