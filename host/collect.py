@@ -16,7 +16,8 @@ import host
 from host import motion as M
 from host.plant import Plant, PlantSamples
 from host.region import from_commands as region_from_commands
-from host.recording import CABLE_FIELDS, FORMAT, RecordingError, RecordingWriter, open_recording, prepare_directory, seal_journal
+from host.recording import (CABLE_FIELDS, FORMAT, META, RecordingError, RecordingWriter, open_recording, prepare_directory,
+                            restore_replaced, seal_journal, settle_replaced)
 from host.surface import BandError, TensionBand, TensionSurface, cables_to_xyc, xyc_to_cables
 
 SEGMENT_SECONDS = 20.0  # paper: new motion parameters every 20 s
@@ -460,11 +461,22 @@ def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: floa
     or with the coverage recipe a power cycle). At the end the recording's metadata gets the region of cable space
     its commands covered (host.region), which training carries into the model and the weight blob.
     """
-    from tqdm import tqdm
-
     out = Path(out)
     start_wall = time.perf_counter()
-    prepare_directory(out, resume=resume, overwrite=overwrite)
+    replaced = prepare_directory(out, resume=resume, overwrite=overwrite)
+    try:
+        return _collect(out, plant_factory, seconds, band, seed, resume, progress, part_seconds, explore_step, recipe,
+                        start_wall)
+    finally:  # a new recording that never started (no plant, a bad band) gives the old one back
+        if not (out / META).exists():
+            restore_replaced(out, replaced)
+        settle_replaced(replaced)
+
+
+def _collect(out: Path, plant_factory, seconds: float, band: TensionBand, seed: int, resume: bool, progress: bool,
+             part_seconds: float, explore_step: float, recipe: str, start_wall: float) -> CollectResult:
+    from tqdm import tqdm
+
     if resume:
         seal_journal(out)
         rec = open_recording(out)

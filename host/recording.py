@@ -127,13 +127,18 @@ def is_recording(root: Path) -> bool:
     return (root / META).exists()
 
 
-def prepare_directory(root: Path, resume: bool, overwrite: bool) -> None:
-    """Create, clear (overwrite) or check (resume) the output directory; refuses to lose data by accident."""
+def prepare_directory(root: Path, resume: bool, overwrite: bool) -> Path | None:
+    """Create, clear (overwrite) or check (resume) the output directory; refuses to lose data by accident.
+
+    Overwriting sets the old recording aside and returns where (ROOT.replaced): the caller deletes it once the new
+    recording has started (settle_replaced), or puts it back when the new one never did, e.g. the plant could not be
+    reached (restore_replaced). None when nothing was set aside."""
     if resume and overwrite:
         raise RecordingError("choose one of --resume and --overwrite")
     if root.exists() and not root.is_dir():
         raise RecordingError(f"'{root}' exists and is not a directory")
     existing = root.exists() and any(root.iterdir())
+    aside = None
     if resume:
         if not is_recording(root):
             raise RecordingError(f"'{root}' is not a recording, nothing to resume")
@@ -144,14 +149,34 @@ def prepare_directory(root: Path, resume: bool, overwrite: bool) -> None:
         if not overwrite:
             raise RecordingError(f"'{root}' already holds a recording; use --resume to continue it or --overwrite to "
                                  "replace it")
-        shutil.rmtree(root)
+        aside = root.with_name(root.name + ".replaced")
+        if aside.exists():
+            raise RecordingError(f"'{aside}' is left from an earlier --overwrite that did not finish: move or delete it")
+        root.rename(aside)
     try:
         root.mkdir(parents=True, exist_ok=True)
         probe = root / ".write-test"
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
+        restore_replaced(root, aside)
         raise RecordingError(f"cannot write to '{root}': {exc.strerror or exc}") from None
+    return aside
+
+
+def settle_replaced(aside: Path | None) -> None:
+    """The new recording has started: the one it replaces goes."""
+    if aside is not None and aside.exists():
+        shutil.rmtree(aside)
+
+
+def restore_replaced(root: Path, aside: Path | None) -> None:
+    """The new recording never started: put back the one --overwrite set aside."""
+    if aside is None or not aside.exists():
+        return
+    if root.exists():
+        shutil.rmtree(root)
+    aside.rename(root)
 
 
 class RecordingWriter:

@@ -141,3 +141,29 @@ def test_split_never_crosses_a_run_boundary():
     for a, b in s.train + s.validation:
         assert len(set(runs[a:b])) == 1
     assert (0, 300) in s.train and (300, 800) in s.train
+
+
+def test_overwrite_keeps_the_old_recording_until_the_new_one_has_started(tmp_path):
+    from host.collect import TensionBand, collect
+
+    root = tmp_path / "rec"
+    w = make(root)
+    w.append(rows(0, 500))
+    w.close()
+    before = sorted(p.name for p in root.iterdir())
+
+    def unreachable(seed, run):  # a board that is not there: the new recording never starts
+        raise RecordingError("no answer from firmware on /dev/ttyACM0 at 921600 baud")
+
+    with pytest.raises(RecordingError, match="no answer"):
+        collect(root, unreachable, 10.0, TensionBand(5.0, 40.0), overwrite=True, progress=False)
+    assert sorted(p.name for p in root.iterdir()) == before  # the old recording is back, whole
+    assert not (tmp_path / "rec.replaced").exists()
+    assert open_recording(root).table().num_rows > 0
+
+    from host.sim import SimulatedRobot, load_config
+
+    cfg = load_config()
+    collect(root, lambda seed, run: SimulatedRobot(cfg, seed=seed), 20.0, TensionBand(5.0, 40.0), overwrite=True,
+            progress=False)
+    assert open_recording(root).meta["format"] and not (tmp_path / "rec.replaced").exists()  # replaced, aside gone
