@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -103,17 +104,27 @@ def test_a_reversed_servo_is_named_through_host_sitl(program, tmp_path, capsys):
     """The wiring from a --robot-config file, as `host sitl` runs it for any host command."""
     config_path = tmp_path / "reversed.toml"
     config_path.write_text('[wiring]\nservo_direction = { value = [1, 1, -1], unit = "" }\n')
-    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "sitl", "--robot-config", str(config_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=os.getcwd())
+    # its output goes to files, not pipes: a pipe nobody drains fills up and blocks the process, Ctrl-C included
+    out_path, err_path = tmp_path / "sitl.out", tmp_path / "sitl.err"
+    with open(out_path, "w") as out, open(err_path, "w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "host.cli", "sitl", "--robot-config", str(config_path)],
+                                stdout=out, stderr=err, text=True, cwd=os.getcwd())
     try:
-        banner = proc.stdout.readline()
-        assert " on /dev/" in banner, banner + proc.stderr.read()
+        deadline = time.monotonic() + 120  # a loaded machine: the banner follows the build check and the start
+        while " on /dev/" not in out_path.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        banner = out_path.read_text().splitlines()[0] if out_path.read_text() else ""
+        assert " on /dev/" in banner, banner + err_path.read_text()
         port = banner.split(" on ")[1].split()[0]
         _park(port, home_cables(load_config(config_path)))
         rc, report, problems = _doctor(port, tmp_path, capsys)
     finally:
         proc.send_signal(signal.SIGINT)  # host sitl stops on Ctrl-C and closes its firmware
-        proc.wait(timeout=20)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise AssertionError("host sitl did not stop within 60 s of Ctrl-C") from None
     assert rc == 1
     assert [p.split(" (")[0] for p in problems] == ["servo 3 moves the wrong way: reversed servo or horn"]
     assert report["servos"][2]["delta_N"][2] < -2.0  # its own gauge, the wrong sign
