@@ -107,8 +107,11 @@ def test_a_reversed_servo_is_named_through_host_sitl(program, tmp_path, capsys):
     # its output goes to files, not pipes: a pipe nobody drains fills up and blocks the process, Ctrl-C included
     out_path, err_path = tmp_path / "sitl.out", tmp_path / "sitl.err"
     with open(out_path, "w") as out, open(err_path, "w") as err:
+        # SIGINT back to its default in the child: a shell that starts the tests in the background (CI under nohup
+        # and &) hands every child SIGINT ignored, and Python then never raises KeyboardInterrupt for Ctrl-C
         proc = subprocess.Popen([sys.executable, "-m", "host.cli", "sitl", "--robot-config", str(config_path)],
-                                stdout=out, stderr=err, text=True, cwd=os.getcwd())
+                                stdout=out, stderr=err, text=True, cwd=os.getcwd(),
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120  # a loaded machine: the banner follows the build check and the start
         while " on /dev/" not in out_path.read_text() and proc.poll() is None and time.monotonic() < deadline:
