@@ -107,20 +107,24 @@ def _numbers(text: str, what: str) -> tuple[float, ...]:
     return values
 
 
+def _per_cable(text: str, not_numbers: str, wrong_shape: str, positive: bool = False) -> tuple[float, float, float]:
+    """A,B,C, one value per cable, or one value for all three; `positive` refuses zero and below."""
+    values = _numbers(text, not_numbers)
+    if len(values) not in (1, 3) or (positive and not all(v > 0 for v in values)):
+        raise argparse.ArgumentTypeError(f"{wrong_shape}, not '{text}'")
+    return values * 3 if len(values) == 1 else values
+
+
 def _home(text: str) -> tuple[float, float, float]:
     """--home A,B,C: the take-up in mm of each cable (one value: the same for all three)."""
-    values = _numbers(text, "home must be A,B,C (mm per cable) or one take-up in mm for all three")
-    if len(values) not in (1, 3):
-        raise argparse.ArgumentTypeError(f"home must be A,B,C (mm per cable) or one take-up for all three, not '{text}'")
-    return values * 3 if len(values) == 1 else values
+    return _per_cable(text, "home must be A,B,C (mm per cable) or one take-up in mm for all three",
+                      "home must be A,B,C (mm per cable) or one take-up for all three")
 
 
 def _deadband(text: str) -> tuple[float, float, float]:
     """--lambda A,B,C: a deadband in N per cable (one value: all three), each positive."""
-    values = _numbers(text, "lambda must be A,B,C (N per cable) or one value for all three")
-    if len(values) not in (1, 3) or not all(v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"lambda must be A,B,C or one value, positive newtons, not '{text}'")
-    return values * 3 if len(values) == 1 else values
+    return _per_cable(text, "lambda must be A,B,C (N per cable) or one value for all three",
+                      "lambda must be A,B,C or one value, positive newtons", positive=True)
 
 
 def _travel(text: str) -> tuple[float, float]:
@@ -536,7 +540,8 @@ def cmd_upload_weights(args) -> int:
 
 def cmd_run(args) -> int:
     from host import protocol_messages as pm
-    from host.commands import board_home, check_motion, params_message, region_warning, request, set_mode, wait_at_home
+    from host.commands import (BETA_MM_S_N, board_home, check_motion, params_message, region_warning, request,
+                               set_mode, wait_at_home)
 
     home, travel, speed = _motion(args)
     # the stored home is where the servos start at power-on (the pose the robot is parked at): a board's own,
@@ -564,7 +569,7 @@ def cmd_run(args) -> int:
                 raise UserError(str(exc)) from None
             if args.mode == "idle":  # idle first: a save writes flash, which the board refuses outside idle
                 set_mode(link, "idle")
-            request(link, params_message(rate, home, beta_mm_s_N=args.beta if args.beta is not None else 5.0,
+            request(link, params_message(rate, home, beta_mm_s_N=args.beta if args.beta is not None else BETA_MM_S_N,
                                          q_range_mm=travel, max_speed_mm_s=speed,
                                          boot_mode=args.mode if args.boot else "idle", save=args.save),
                     "saving the parameters" if args.save else "setting the parameters")

@@ -519,9 +519,10 @@ def _collect(out: Path, plant_factory, seconds: float, band: TensionBand, seed: 
         else:
             t0 = already - plant.time
         # each run's own calibration: a resumed recording may continue on a board tared or calibrated since
+        described = plant.describe()
         meta["runs"].append({"run": run, "t_start": t0 + plant.time, "started": _dt.datetime.now(_dt.timezone.utc)
-                             .isoformat(timespec="seconds"), "plant_seed": plant.describe().get("seed"),
-                             "calibration": plant.describe().get("calibration")})
+                             .isoformat(timespec="seconds"), "plant_seed": described.get("seed"),
+                             "calibration": described.get("calibration")})
         writer.write_meta(meta)
         if resume:
             writer.log_event({"t": already, "run": run, "kind": "resume"})
