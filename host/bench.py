@@ -66,8 +66,8 @@ def bench_collect(plant_factory, hours: float = 6.0, repeat: int = 1) -> dict:
     """Wall time of `host collect` on the simulator, exploration and writing included."""
     import tempfile
 
-    from host.collect import collect
-    from host.surface import TensionBand
+    from host.data.collect import collect
+    from host.data.surface import TensionBand
 
     walls, rows = [], 0
     for k in range(repeat):
@@ -91,7 +91,7 @@ def bench_train(data_path, reference_path, epochs: int = 120, threads: int = 0, 
     """
     import tempfile
 
-    from host.train import DataError, TrainConfig, _quick_val_error, load_dataset, load_model, train
+    from host.learn.train import DataError, TrainConfig, _quick_val_error, load_dataset, load_model, train
 
     data = load_dataset(data_path)
     reference, ref_file = load_model(reference_path)
@@ -171,9 +171,9 @@ def bench_soak(hours: float = 1.0, rate_hz: int = 1000, seed: int = 0, progress=
     """SITL for `hours` of robot time at `rate_hz` with telemetry every tick, compliant, read by a Link: telemetry
     frames lost (gaps in the tick sequence, undecodable frames) and memory growth of both processes after
     the first tenth of the run."""
-    from host.commands import params_message, set_mode
-    from host.link import Link
-    from host.sitl import Sitl
+    from host.protocol.commands import params_message, set_mode
+    from host.protocol.link import Link
+    from host.firmware.sitl import Sitl
 
     ticks = int(hours * 3600 * rate_hz)
     # the Link keeps a bounded history of telemetry (its deque); 10 s of it here, so after the first tenth of

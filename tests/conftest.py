@@ -25,6 +25,6 @@ def hold(robot, seconds, cables=None, **kw):
 @pytest.fixture(scope="session")
 def program():
     """The native firmware program (PlatformIO env native), built once per test session."""
-    from host.firmware import build
+    from host.firmware.pio import build
 
     return build("native")

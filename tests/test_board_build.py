@@ -8,8 +8,8 @@ import subprocess
 
 import pytest
 
-from host.firmware import ROOT
-from host.xbuild import PREFIX, STM32_ENVS, _get, env_flags, project_config
+from host.firmware.pio import ROOT
+from host.firmware.xbuild import PREFIX, STM32_ENVS, _get, env_flags, project_config
 
 
 @pytest.fixture(scope="module")

@@ -66,7 +66,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_version_names_the_package_and_the_protocol(capsys):
     from host import __version__
-    from host.protocol_messages import PROTOCOL_VERSION
+    from host.protocol.messages import PROTOCOL_VERSION
 
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
@@ -89,7 +89,7 @@ for argv in (["run", "idle", "--port", port], ["monitor", "--port", port], ["doc
              ["tare", "--port", port], ["calibrate", "gauges", "--port", port, "--loads", "0,5,10"],
              ["upload-weights", sys.argv[1], "--port", port]):
     assert main(argv) == 2, argv
-import host.sitl, host.qemu, host.serial_plant, host.doctor, host.gauges
+import host.firmware.sitl, host.firmware.qemu, host.board.serial_plant, host.board.doctor, host.board.gauges
 print(sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "onnx", "onnxruntime", "matplotlib")))
 """
 
@@ -135,7 +135,7 @@ def test_help_shows_every_default():
 
 
 def test_only_picks_whole_rows():
-    from host.compare import ROWS, row_label, selects
+    from host.learn.compare import ROWS, row_label, selects
 
     def picked(word):
         return [row_label(r) for r in ROWS if selects(word, r)]
@@ -149,7 +149,7 @@ def test_only_picks_whole_rows():
 
 
 def test_port_takes_pyserial_urls_and_device_names(tmp_path, capsys):
-    from host.cli import UserError, _check_port
+    from host.cli.common import UserError, _check_port
 
     for port in ("sitl", "loop://", "socket://localhost:4000", "rfc2217://host:2217", "COM3", r"\\.\COM10"):
         _check_port(port)
@@ -195,7 +195,7 @@ def test_train_checks_its_output_before_the_first_epoch(recording, capsys):
 
 
 def test_export_weights_writes_outside_the_tracked_firmware_folder(tmp_path, monkeypatch, capsys):
-    from host.export_weights import DEFAULT_OUT
+    from host.fixedpoint.export import DEFAULT_OUT
 
     tracked = ROOT / "firmware" / "weights" / "weights.bin"
     before = tracked.read_bytes()
@@ -208,8 +208,8 @@ def test_export_weights_writes_outside_the_tracked_firmware_folder(tmp_path, mon
 
 
 def test_a_model_file_is_taken_wherever_a_weight_blob_is():
-    from host.cli import _read_blob
-    from host.weights_blob import check
+    from host.cli.common import _read_blob
+    from host.fixedpoint.blob import check
 
     # upload-weights, experiment and bench rest read --weights through _read_blob
     assert check(_read_blob(str(ROOT / "models" / "lstm32.pt"))).hidden == 32

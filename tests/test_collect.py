@@ -10,13 +10,14 @@ import time
 import numpy as np
 import pytest
 
-from host.cli import main, simulator_factory
-from host.collect import collect
-from host.data import summarize
-from host.recording import open_recording
+from host.cli import main
+from host.cli.common import simulator_factory
+from host.data.collect import collect
+from host.data.summary import summarize
+from host.data.recording import open_recording
 from host.sim import SimulatedRobot, load_config
-from host.region import violations_mm
-from host.surface import TensionBand, TensionSurface, cables_to_xyc
+from host.data.region import violations_mm
+from host.data.surface import TensionBand, TensionSurface, cables_to_xyc
 
 BAND = TensionBand(5.0, 40.0)
 

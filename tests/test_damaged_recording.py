@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from host.cli import main
-from host.recording import open_recording
-from host.train import load_dataset
+from host.data.recording import open_recording
+from host.learn.train import load_dataset
 
 
 def test_a_corrupted_part_is_reported_and_training_skips_it(tmp_path, capsys):

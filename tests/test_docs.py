@@ -1,5 +1,5 @@
 """The documentation site builds: `mkdocs build --strict` fails on any warning (a broken link or anchor, a page missing
-from the navigation), and docs/protocol.md is exactly what host/codegen.py makes from messages.toml."""
+from the navigation), and docs/protocol.md is exactly what host/firmware/codegen.py makes from messages.toml."""
 
 from __future__ import annotations
 
@@ -10,19 +10,19 @@ from pathlib import Path
 
 import pytest
 
-from host import codegen
+from host.firmware import codegen
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_protocol_page_is_generated_from_the_schema():
     page = ROOT / "docs" / "protocol.md"
-    assert page.read_text() == codegen.protocol_docs(), "docs/protocol.md is stale: run python -m host.codegen"
+    assert page.read_text() == codegen.protocol_docs(), "docs/protocol.md is stale: run python -m host.firmware.codegen"
     assert codegen.files()[page] == codegen.protocol_docs()  # and the generator writes it with the code
 
 
 def test_protocol_page_names_every_field_with_its_unit():
-    from host import protocol_schema as ps
+    from host.protocol import schema as ps
 
     page = codegen.protocol_docs()
     for m in ps.load().messages:

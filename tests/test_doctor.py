@@ -11,15 +11,15 @@ import time
 import numpy as np
 import pytest
 
-from host import protocol_messages as pm
+from host.protocol import messages as pm
 from host.cli import main
-from host.commands import params_message, set_mode, wait_at_home
-from host.doctor import Doctor, DoctorSettings
-from host.link import Link
+from host.protocol.commands import params_message, set_mode, wait_at_home
+from host.board.doctor import Doctor, DoctorSettings
+from host.protocol.link import Link
 from host.sim import load_config
 from host.sim.config import ConfigError
 from host.sim.robot import home_cables
-from host.sitl import Scenario, Sitl, Wiring
+from host.firmware.sitl import Scenario, Sitl, Wiring
 
 
 def _park(port: str, home_mm) -> None:

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from host import evaluate as E
-from host import region as Region
-from host.cli import main, simulator_factory
-from host.collect import collect
+from host.learn import evaluate as E
+from host.data import region as Region
+from host.cli import main
+from host.cli.common import simulator_factory
+from host.data.collect import collect
 from host.sim import SimulatedRobot, load_config
-from host.surface import TensionBand
-from host.train import WARMUP, TrainConfig, load_dataset, train
+from host.data.surface import TensionBand
+from host.learn.train import WARMUP, TrainConfig, load_dataset, train
 
 ROOT = Path(__file__).resolve().parents[1]
 LSTM64 = ROOT / "models" / "lstm64.pt"

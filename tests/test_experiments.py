@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from host import experiments as E
+from host.experiments import paper as E
 from host.sim import load_config
 
 SEEDS = range(2)

@@ -6,18 +6,18 @@ import subprocess
 import numpy as np
 import pytest
 
-from host import fixedpoint as fx
-from host import replay as R
-from host import weights_blob as wb
+from host.fixedpoint import spec as fx
+from host.fixedpoint import replay as R
+from host.fixedpoint import blob as wb
 from host.cli import main as host_main
-from host.cli import simulator_factory
-from host.collect import collect
-from host.export_weights import export
-from host.firmware import build
-from host.recording import open_recording
+from host.cli.common import simulator_factory
+from host.data.collect import collect
+from host.fixedpoint.export import export
+from host.firmware.pio import build
+from host.data.recording import open_recording
 from host.sim import load_config
-from host.surface import TensionBand
-from host.train import TrainConfig, load_dataset, train
+from host.data.surface import TensionBand
+from host.learn.train import TrainConfig, load_dataset, train
 from tests.test_fixedpoint import bad_blobs
 
 TICKS = 100_000  # 1000 s of recording at 100 Hz

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host import codegen
-from host import fixedpoint as fx
-from host import weights_blob as wb
+from host.firmware import codegen
+from host.fixedpoint import spec as fx
+from host.fixedpoint import blob as wb
 from host.sim.sensor import lowpass
 
 int64s = st.integers(-(1 << 40), 1 << 40)
@@ -186,5 +186,5 @@ def bad_blobs(blob: bytes) -> dict:
 
 def test_generated_headers_are_up_to_date():
     for path, text in codegen.files().items():
-        assert path.exists(), f"{path} missing: run python -m host.codegen"
-        assert path.read_text() == text, f"{path} is stale: run python -m host.codegen"
+        assert path.exists(), f"{path} missing: run python -m host.firmware.codegen"
+        assert path.read_text() == text, f"{path} is stale: run python -m host.firmware.codegen"

@@ -9,9 +9,9 @@ from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host import framing
-from host import protocol_messages as pm
-from host.fuzz import CORPUS, run, seed_inputs
+from host.protocol import framing
+from host.protocol import messages as pm
+from host.firmware.fuzz import CORPUS, run, seed_inputs
 
 
 def test_short_fuzz_of_the_firmware_finds_nothing(tmp_path):

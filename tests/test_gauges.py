@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host import framing
-from host import protocol_messages as pm
-from host.commands import params_message, set_mode
-from host.gauges import (STANDARD_GRAVITY, CalibrationError, SimulatedRig, board_calibration, calibrate_gauges,
+from host.protocol import framing
+from host.protocol import messages as pm
+from host.protocol.commands import params_message, set_mode
+from host.board.gauges import (STANDARD_GRAVITY, CalibrationError, SimulatedRig, board_calibration, calibrate_gauges,
                          calibration_q16, gauge_message, parse_loads, read_gauges, save_calibration, tare)
-from host.link import Link
+from host.protocol.link import Link
 from host.sim import load_config
-from host.sitl import GaugeRig, Sitl
+from host.firmware.sitl import GaugeRig, Sitl
 
 # the firmware's defaults (app.cpp default_params): the simulator's nominal amplifier, and the railed thresholds
 DEFAULT_GAIN_Q16, DEFAULT_OFFSET_Q16 = 20 << 16, 200 << 16
@@ -342,10 +342,10 @@ def test_telemetry_reports_the_raw_gauge_reading(program):
 
 
 def test_a_recording_through_a_board_carries_its_calibration(program, tmp_path):
-    from host.collect import collect
-    from host.recording import open_recording
-    from host.serial_plant import SerialPlant
-    from host.surface import TensionBand
+    from host.data.collect import collect
+    from host.data.recording import open_recording
+    from host.board.serial_plant import SerialPlant
+    from host.data.surface import TensionBand
 
     with Sitl(program, seed=3) as sitl:
         robot = sitl.robot  # the board calibrated to this robot's own gauges, in force (not stored)

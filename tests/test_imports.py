@@ -71,11 +71,44 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_host_has_no_import_cycle():
     graph = import_graph()
-    assert len(graph) > 30 and "host.fixedpoint" in graph["host.quantize"]  # the graph sees the imports
+    assert len(graph) > 30 and "host.fixedpoint.spec" in graph["host.fixedpoint.quantize"]  # the graph sees the imports
     assert cycles(graph) == []
 
 
 def test_the_cycle_finder_finds_a_cycle_hidden_in_a_function():
     graph = import_graph()
-    graph["host.dataset"] = graph["host.dataset"] | {"host.quantize"}  # quantize -> dataset -> quantize
-    assert ["host.dataset", "host.quantize"] in cycles(graph)
+    graph["host.learn.dataset"] = graph["host.learn.dataset"] | {"host.fixedpoint.quantize"}  # quantize -> dataset -> quantize
+    assert any({"host.learn.dataset", "host.fixedpoint.quantize"} <= set(c) for c in cycles(graph))
+
+
+# host/'s stages, lowest first: a module may import its own stage and the stages before it, never one after it.
+# docs/development.md draws the same picture; a new subpackage has to be placed here before it can be imported.
+LAYERS = ["host._extras", "host._checkout", "host.plant", "host.sim", "host.data", "host.learn", "host.fixedpoint",
+          "host.protocol", "host.firmware", "host.board", "host.bench", "host.interop", "host.cluster",
+          "host.experiments", "host.cli", "host.__main__"]
+
+
+def layer_of(module: str) -> int:
+    if module == "host":
+        return -1  # the package's own __init__ holds only the version
+    for i, prefix in enumerate(LAYERS):
+        if module == prefix or module.startswith(prefix + "."):
+            return i
+    raise AssertionError(f"{module} belongs to no stage in LAYERS")
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(f"{a} -> {b}" for a, bs in graph.items() for b in bs if layer_of(b) > layer_of(a))
+
+
+def test_imports_flow_one_way_through_the_stages():
+    graph = import_graph()
+    assert {m.split(".")[1] for m in graph if m.count(".")} >= {"plant", "sim", "data", "learn", "fixedpoint",
+                                                                "protocol", "firmware", "board", "experiments"}
+    assert upward_imports(graph) == []
+
+
+def test_an_upward_import_is_caught():
+    graph = import_graph()
+    graph["host.data.collect"] = graph["host.data.collect"] | {"host.learn.train"}  # data must not know training
+    assert upward_imports(graph) == ["host.data.collect -> host.learn.train"]

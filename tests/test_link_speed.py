@@ -10,12 +10,12 @@ import subprocess
 
 import pytest
 
-from host import protocol_messages as pm
-from host import protocol_schema
+from host.protocol import messages as pm
+from host.protocol import schema as protocol_schema
 from host.cli import build_parser, main
-from host.firmware import ROOT
-from host.link import Link, LinkError
-from host.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, _get, env_flags, project_config
+from host.firmware.pio import ROOT
+from host.protocol.link import Link, LinkError
+from host.firmware.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, _get, env_flags, project_config
 
 BAUD = protocol_schema.load().link_baud
 

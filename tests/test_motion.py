@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from host import motion as M
+from host.data import motion as M
 
 
 def run(style, seconds=60.0, radius=10.0, seed=0, rate=100.0):

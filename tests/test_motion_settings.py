@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host import protocol_messages as pm
+from host.protocol import messages as pm
 from host.cli import main
-from host.commands import params_message, set_mode
-from host.link import Link, LinkError
-from host.serial_plant import SerialPlant
-from host.sitl import Sitl
+from host.protocol.commands import params_message, set_mode
+from host.protocol.link import Link, LinkError
+from host.board.serial_plant import SerialPlant
+from host.firmware.sitl import Sitl
 
 BAD = [
     (["run", "idle", "--port", "sitl", "--home", "1,2"], "home must be A,B,C"),

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from host import protocol_messages as pm
-from host.commands import CHUNK, params_message, set_mode, upload_weights
-from host.link import Link, LinkError
-from host.sitl import Sitl
+from host.protocol import messages as pm
+from host.protocol.commands import CHUNK, params_message, set_mode, upload_weights
+from host.protocol.link import Link, LinkError
+from host.firmware.sitl import Sitl
 
 ROOT = Path(__file__).resolve().parent.parent
 BLOB = (ROOT / "models" / "lstm32-weights" / "weights.bin").read_bytes()
@@ -111,7 +111,7 @@ def test_the_host_names_the_mode_to_leave(program):
             upload_weights(link, BLOB)
         set_mode(link, "hold")
         with pytest.raises(LinkError, match="the board is in hold mode: switch it to idle .* before saving"):
-            from host.commands import request
+            from host.protocol.commands import request
 
             request(link, params_message(RATE, sitl.robot.home_cables(), save=True), "saving the parameters")
 

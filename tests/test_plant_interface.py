@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from host.cli import main
-from host.collect import CollectionError, collect
-from host.compare import noise_floor
+from host.data.collect import CollectionError, collect
+from host.learn.compare import noise_floor
 from host.plant import Plant, PlantLimits, PlantSamples, load_plant, plant_identity
-from host.plants.springs import SpringRobot
-from host.recording import open_recording
-from host.surface import BandError, TensionBand
-from host.train import DataError, check_same_robot, load_dataset
+from host.plant.springs import SpringRobot
+from host.data.recording import open_recording
+from host.data.surface import BandError, TensionBand
+from host.learn.train import DataError, check_same_robot, load_dataset
 
-SPRINGS = "host.plants.springs:SpringRobot"
+SPRINGS = "host.plant.springs:SpringRobot"
 HOST = Path(sys.executable).with_name("host")
 
 
@@ -29,11 +29,11 @@ def springs_factory(**params):
 # --------------------------------------------------------------------------- naming a plant
 @pytest.mark.parametrize("spec, says", [
     ("nosuchmodule:Robot", "cannot import nosuchmodule"),
-    ("host.plants.springs:Nope", "has no Nope"),
+    ("host.plant.springs:Nope", "has no Nope"),
     ("host.plant:Tube", "is not a host.plant.Plant"),
     ("host.plant:plant_identity", "must accept a keyword argument seed"),
     ("nosuchentrypoint", "no such plant"),
-    ("host.plants.springs:", "write it as module:Class"),
+    ("host.plant.springs:", "write it as module:Class"),
 ])
 def test_a_bad_plant_is_one_line_and_a_non_zero_exit(spec, says, tmp_path, capsys):
     for argv in (["collect", "--out", str(tmp_path / "r"), "--minutes", "1", "--quiet", "--plant", spec],
@@ -181,8 +181,8 @@ def test_the_simulators_noise_free_reading_gives_its_floor(default_config):
 
 # --------------------------------------------------------------------------- SITL
 def test_sitl_runs_the_firmware_against_another_plant(program):
-    from host.serial_plant import SerialPlant
-    from host.sitl import Sitl, SitlError, Trace
+    from host.board.serial_plant import SerialPlant
+    from host.firmware.sitl import Sitl, SitlError, Trace
 
     robot = SpringRobot(seed=4)
     trace = Trace()
@@ -207,3 +207,95 @@ def test_sitl_runs_the_firmware_against_another_plant(program):
         Sitl(program, plant=Unlimited())
     with pytest.raises(SitlError, match="runs at 50 Hz"):
         Sitl(program, plant=SpringRobot(rate_hz=50.0))
+
+
+# --------------------------------------------------------------------------- SITL and the experiments, from the CLI
+def test_host_sitl_serves_another_plant_at_the_rate_asked(tmp_path):
+    """`host sitl --plant springs --rate 200`: the firmware reads the spring robot's gauges at 200 Hz, whatever the
+    class's own default rate (100 Hz): its readings follow what that robot does under the same commands."""
+    import signal
+    import time
+
+    from host.board.serial_plant import SerialPlant
+
+    out_path, err_path = tmp_path / "sitl.out", tmp_path / "sitl.err"
+    with open(out_path, "w") as out, open(err_path, "w") as err:  # files, not pipes nobody drains
+        proc = subprocess.Popen([sys.executable, "-m", "host.cli", "sitl", "--plant", "springs", "--seed", "4",
+                                 "--rate", "200"], stdout=out, stderr=err, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 120
+        while " on /dev/" not in out_path.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        banner = out_path.read_text().splitlines()[0] if out_path.read_text() else ""
+        assert " on /dev/" in banner and "--plant springs" in banner and "200 Hz" in banner, banner + err_path.read_text()
+        home = SpringRobot(seed=4, rate_hz=200.0).home_cables()
+        ramp = home + np.concatenate([np.linspace(0, 6, 300), np.full(100, 6.0)])[:, None] * np.array([1.0, -0.3, 0.5])
+        plant = SerialPlant(banner.split(" on ")[1].split()[0], home_mm=home)
+        try:
+            s = plant.step(ramp)
+        finally:
+            plant.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    true_t = SpringRobot(seed=4, rate_hz=200.0).step(ramp).tension_true
+    assert np.abs(s.tension - true_t)[-100:].mean() < 0.6  # held at the ramp's end: the gauges agree with the robot
+    assert true_t[-1, 0] - true_t[0, 0] > 10.0  # and the ramp did load cable 1
+
+
+@pytest.mark.parametrize("name, needs", [("impulse", "places obstacles"), ("insertion", "places obstacles"),
+                                         ("tip-calibration", "takes a force at its tip")])
+def test_an_experiment_refuses_a_plant_that_cannot_do_its_script(name, needs, tmp_path, capsys):
+    out = tmp_path / "exp"
+    assert main(["experiment", name, "--plant", "springs", "--out", str(out), "--seeds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needs in err and "SpringRobot" in err, err
+    assert not out.exists()
+
+
+STIFF = Path(__file__).resolve().parents[1] / "host" / "sim" / "presets" / "perturbed" / "stiff.toml"
+
+
+class WrappedSimulator(Plant):
+    """Another plant, not a SimulatedRobot: it holds one (the stiff perturbed robot) and forwards to it, so it can
+    place obstacles and has a tip, and SITL knows nothing of what is inside."""
+
+    def __init__(self, seed: int = 0, rate_hz: float = 100.0):
+        from host.sim import SimulatedRobot, load_config
+
+        self.inner = SimulatedRobot(load_config(STIFF), seed=seed, control_rate_hz=int(rate_hz))
+        self.rate_hz = rate_hz
+        self.gauge_noise_counts, self.adc_bits = self.inner.gauge_noise_counts, self.inner.adc_bits
+
+    time = property(lambda self: self.inner.time)
+
+    def step(self, cables, stage=None, tip_force=None):
+        return self.inner.step(cables, stage=stage, tip_force=tip_force)
+
+    def gauge_counts(self, tension_N):
+        return self.inner.gauge_counts(tension_N)
+
+    def set_obstacles(self, obstacles):
+        self.inner.set_obstacles(obstacles)
+
+    def home_cables(self):
+        return self.inner.home_cables()
+
+    def describe(self):
+        return {"plant": "wrapped", "identity": {"kind": "wrapped stiff simulator"}, "calibration": {}}
+
+
+def test_an_experiment_runs_against_another_plant(program):
+    """The impulse experiment through the firmware with the wrapped plant gives the figures the same robot gives
+    when SITL builds it itself, to the bit (paced SITL is deterministic), and they are not the default robot's."""
+    from host.experiments import paper as E
+
+    kw = dict(seeds=[0], program=program, impulses=2)
+    wrapped = E.run("impulse", None, plant=lambda seed: WrappedSimulator(seed), plant_name="wrapped", **kw)
+    direct = E.run("impulse", None, robot_config=str(STIFF), **kw)
+    default = E.run("impulse", None, **kw)
+    assert wrapped["plant"] == "wrapped" and "plant" not in wrapped["options"]
+    assert wrapped["per_seed"] == direct["per_seed"]
+    assert wrapped["per_seed"] != default["per_seed"]
+    assert wrapped["figures"]["compliant"]["peak_N"]["mean"] > 0  # the wall was placed and touched

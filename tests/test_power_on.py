@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from host import protocol_messages as pm
-from host.commands import params_message, set_mode
-from host.link import Link, LinkError
-from host.sitl import Sitl, Trace
+from host.protocol import messages as pm
+from host.protocol.commands import params_message, set_mode
+from host.protocol.link import Link, LinkError
+from host.firmware.sitl import Sitl, Trace
 
 RATE = 100
 RAMP_NM_PER_TICK = 2_000_000 // RATE  # the firmware's ramp speed, 2 mm/s

@@ -7,11 +7,11 @@ import time
 
 import numpy as np
 
-from host.collect import collect
-from host.recording import open_recording
-from host.serial_plant import SerialPlant
-from host.sitl import Sitl
-from host.surface import TensionBand
+from host.data.collect import collect
+from host.data.recording import open_recording
+from host.board.serial_plant import SerialPlant
+from host.firmware.sitl import Sitl
+from host.data.surface import TensionBand
 
 
 class UnpluggedOnce(SerialPlant):

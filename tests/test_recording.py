@@ -9,8 +9,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from host.data import split_blocks
-from host.recording import (FORMAT, JOURNAL, SCHEMA, RecordingError, RecordingWriter, open_recording,
+from host.data.summary import split_blocks
+from host.data.recording import (FORMAT, JOURNAL, SCHEMA, RecordingError, RecordingWriter, open_recording,
                             prepare_directory, read_journal, seal_journal)
 
 RATE = 100.0
@@ -144,7 +144,7 @@ def test_split_never_crosses_a_run_boundary():
 
 
 def test_overwrite_keeps_the_old_recording_until_the_new_one_has_started(tmp_path):
-    from host.collect import TensionBand, collect
+    from host.data.collect import TensionBand, collect
 
     root = tmp_path / "rec"
     w = make(root)

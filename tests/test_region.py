@@ -9,20 +9,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from host import fixedpoint as fx
-from host import protocol_messages as pm
-from host import region as R
-from host import weights_blob as wb
+from host.fixedpoint import spec as fx
+from host.protocol import messages as pm
+from host.data import region as R
+from host.fixedpoint import blob as wb
 from host.cli import main as host_main
-from host.cli import simulator_factory
-from host.collect import collect
-from host.commands import board_region, fault_names, outside_region, params_message, set_mode, upload_weights
-from host.firmware import ROOT
-from host.link import Link
-from host.recording import open_recording
+from host.cli.common import simulator_factory
+from host.data.collect import collect
+from host.protocol.commands import board_region, fault_names, outside_region, params_message, set_mode, upload_weights
+from host.firmware.pio import ROOT
+from host.protocol.link import Link
+from host.data.recording import open_recording
 from host.sim import SimulatedRobot, load_config
-from host.sitl import Sitl, Trace
-from host.surface import TensionBand
+from host.firmware.sitl import Sitl, Trace
+from host.data.surface import TensionBand
 from tests.test_firmware import _compare, _replay
 
 DEFAULT_BLOB = ROOT / "firmware" / "weights" / "weights.bin"

@@ -10,12 +10,12 @@ import zlib
 
 import pytest
 
-from host import protocol_messages as pm
-from host import weights_blob as wb
-from host.commands import upload_weights
-from host.firmware import ROOT
-from host.link import Link, LinkError, slot_report
-from host.sitl import Sitl
+from host.protocol import messages as pm
+from host.fixedpoint import blob as wb
+from host.protocol.commands import upload_weights
+from host.firmware.pio import ROOT
+from host.protocol.link import Link, LinkError, slot_report
+from host.firmware.sitl import Sitl
 
 BLOB_A = ROOT / "models" / "lstm32-weights" / "weights.bin"
 BLOB_B = ROOT / "firmware" / "weights" / "weights.bin"

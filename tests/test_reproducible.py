@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from host.cli import main
-from host.train import PREFIX_SECONDS, load_dataset
+from host.learn.train import PREFIX_SECONDS, load_dataset
 
 # README: `host collect --out rec6h --hours 6 --seed 6`; its first 10 minutes are what a 10-minute run records
 MODELS = ("models/lstm64.pt", "models/lstm64-long.pt")
@@ -27,7 +27,7 @@ def test_the_documented_collection_reproduces_the_reference_recording(first_minu
 
 
 def test_the_fingerprint_sees_a_change_in_the_data(first_minutes):
-    from host.train import prefix_fingerprint
+    from host.learn.train import prefix_fingerprint
 
     commands, tension = first_minutes.commands.copy(), first_minutes.tension.copy()
     rate = first_minutes.identity["rate_hz"]

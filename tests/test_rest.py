@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from host import weights_blob as wb
-from host.experiments import _default_blob
-from host.rest import THRESHOLD_MM, RestCase, run_case
+from host.fixedpoint import blob as wb
+from host.experiments.paper import _default_blob
+from host.experiments.rest import THRESHOLD_MM, RestCase, run_case
 
 # the criterion's 10 minutes; fewer seeds than the benchmark's 6 (host bench rest) to keep the suite quick
 MINUTES, SEEDS = 10.0, (0, 1)

@@ -10,11 +10,11 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from host import protocol_messages as pm
-from host.commands import params_message, set_mode
-from host.link import Link
+from host.protocol import messages as pm
+from host.protocol.commands import params_message, set_mode
+from host.protocol.link import Link
 from host.sim import SimulatedRobot, load_config
-from host.sitl import Scenario, Sitl
+from host.firmware.sitl import Scenario, Sitl
 
 GAIN_MN_PER_COUNT, ZERO_COUNTS = 20, 200  # the firmware's default calibration (the simulator's nominal amplifier)
 

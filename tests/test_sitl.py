@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from host import framing
-from host import protocol_messages as pm
-from host.commands import params_message, set_mode, upload_weights
-from host.link import Link, LinkError
-from host.sitl import Sitl, Trace
+from host.protocol import framing
+from host.protocol import messages as pm
+from host.protocol.commands import params_message, set_mode, upload_weights
+from host.protocol.link import Link, LinkError
+from host.firmware.sitl import Sitl, Trace
 
 
 def _setpoints(rows_nm: np.ndarray) -> pm.Setpoints:
@@ -77,7 +77,7 @@ def test_compliant_mode_relieves_a_push_and_a_fault_latches(program):
 
 
 def test_weight_upload_persists_and_the_robot_boots_compliant_without_a_pc(program, tmp_path):
-    from host.export_weights import export
+    from host.fixedpoint.export import export
 
     export("models/lstm64-long.pt", tmp_path / "w", evaluate=False)
     blob = (tmp_path / "w" / "weights.bin").read_bytes()
@@ -130,7 +130,7 @@ def test_collect_through_the_firmware_records_a_run(program, tmp_path):
     from host.cli import main
 
     assert main(["collect", "--port", "sitl", "--out", str(tmp_path / "rec"), "--minutes", "0.5", "--quiet"]) == 0
-    from host.recording import open_recording
+    from host.data.recording import open_recording
 
     rec = open_recording(tmp_path / "rec")
     tension = rec.cable_array("tension")

@@ -8,12 +8,12 @@ import subprocess
 import numpy as np
 import pytest
 
-from host import weights_blob as wb
-from host.commands import params_message, set_mode, upload_weights
-from host.firmware import ROOT
-from host.link import Link
-from host.sitl import Sitl, Trace
-from host.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, build, env_flags, symbols
+from host.fixedpoint import blob as wb
+from host.protocol.commands import params_message, set_mode, upload_weights
+from host.firmware.pio import ROOT
+from host.protocol.link import Link
+from host.firmware.sitl import Sitl, Trace
+from host.firmware.xbuild import BOARD_ENVS, PREFIX, STM32_ENVS, build, env_flags, symbols
 
 
 @pytest.fixture(scope="module")
@@ -137,8 +137,8 @@ def test_weights_uploaded_into_the_emulated_flash_run_bit_identically(images):
 
 
 def test_emulated_cortex_m4_pipeline_matches_the_python_specification(images):
-    from host.budget import DEFAULT_BLOBS, count_model
-    from host.cortex_m import CortexM4
+    from host.firmware.budget import DEFAULT_BLOBS, count_model
+    from host.firmware.cortex_m import CortexM4
 
     for hidden, path in DEFAULT_BLOBS.items():
         cm = CortexM4(images["qemu_netduinoplus2"].elf)
@@ -153,7 +153,7 @@ class _EmulatedModels:
     """Stand-alone LSTMs of the QEMU image stepped in the Cortex-M4 emulator (bench.cpp's tc_bench_model_*)."""
 
     def __init__(self, elf):
-        from host.cortex_m import CortexM4
+        from host.firmware.cortex_m import CortexM4
 
         self.cm = CortexM4(elf)
         self.next_blob = 0
@@ -222,7 +222,7 @@ def test_emulated_lstm_matches_the_specification_at_saturation_and_off_the_fast_
             for em in runs:
                 got_f, got_h, got_c, count = em.step(m.hidden, commands[t])
                 assert np.array_equal(got_f, f_int[0]) and np.array_equal(got_h, h) and np.array_equal(got_c, c), \
-                    f"{name}: step {t} differs from host/fixedpoint.py"
+                    f"{name}: step {t} differs from host/fixedpoint/spec.py"
                 if em is emulated[name]:
                     counts[name].append(count)
             if name == "saturating":

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from host.surface import (XYC, BandError, TensionBand, TensionSurface, cables_to_xyc, loess_fit_predict,
+from host.data.surface import (XYC, BandError, TensionBand, TensionSurface, cables_to_xyc, loess_fit_predict,
                           xyc_to_cables)
 
 

@@ -7,15 +7,16 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from host.cli import main, simulator_factory
-from host.collect import collect
-from host.compare import run_compare
-from host.export_onnx import export, parity
-from host.models import build
-from host.recording import FORMAT, SCHEMA, RecordingWriter, prepare_directory
+from host.cli import main
+from host.cli.common import simulator_factory
+from host.data.collect import collect
+from host.learn.compare import run_compare
+from host.learn.onnx import export, parity
+from host.learn.models import build
+from host.data.recording import FORMAT, SCHEMA, RecordingWriter, prepare_directory
 from host.sim import SimulatedRobot, load_config
-from host.surface import TensionBand
-from host.train import DEADBAND_FACTOR, WARMUP, DataError, TrainConfig, load_dataset, load_model, train
+from host.data.surface import TensionBand
+from host.learn.train import DEADBAND_FACTOR, WARMUP, DataError, TrainConfig, load_dataset, load_model, train
 
 TINY = dict(arch="lstm", hidden=8, seq=50, epochs=3, batch=8)
 
@@ -47,7 +48,7 @@ def test_split_and_normalisation(data):
 
 
 def test_power_on_pieces_start_from_zero_state_and_are_scored_at_once(data):
-    from host.train import _streams
+    from host.learn.train import _streams
 
     x, y = data.normalise()
     rng = np.random.default_rng(0)
@@ -290,7 +291,7 @@ def test_the_papers_sgd_recipe_is_available(data, tmp_path):
 
 
 def test_state_noise_perturbs_the_carried_state_reproducibly_and_is_off_at_zero():
-    from host.train import _perturb_state
+    from host.learn.train import _perturb_state
 
     state = (torch.full((1, 4, 8), 2.0), torch.zeros((1, 4, 8)))
     assert _perturb_state(state, 0.0, torch.Generator().manual_seed(1)) is state

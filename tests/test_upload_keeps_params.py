@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import pytest
 
-from host import flash_image as fi
-from host import protocol_messages as pm
-from host.commands import params_message
-from host.link import Link
-from host.sitl import Sitl
-from host.xbuild import BOARD_ENVS, build
+from host.firmware import flash_image as fi
+from host.protocol import messages as pm
+from host.protocol.commands import params_message
+from host.protocol.link import Link
+from host.firmware.sitl import Sitl
+from host.firmware.xbuild import BOARD_ENVS, build
 
 SITL_SECTOR = 16 * 1024  # the SITL flash file: 8 sectors of 16 KB, the parameter slots at sectors 6 and 7
 SITL_PARAM_SECTORS = (6, 7)
@@ -125,7 +125,7 @@ def test_openocd_joins_regions_only_across_less_than_a_whole_sector():
 
 
 def test_host_flash_suggests_uploads_that_keep_the_parameters(images):
-    from host.cli import _manual_upload
+    from host.cli.firmware import _manual_upload
 
     feather = _manual_upload("adafruit_feather_f405", images["adafruit_feather_f405"])
     assert "-s :leave" in feather and str(images["adafruit_feather_f405"].dfu) in feather

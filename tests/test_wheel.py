@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from host.firmware import ROOT
+from host.firmware.pio import ROOT
 
 # Import names of the optional extras: left out of the test venv, so it is a core-only install (pyproject.toml).
 OPTIONAL = ("platformio", "SCons", "unicorn", "elftools", "mkdocs", "material")
@@ -106,10 +106,11 @@ def test_the_installed_package_loads_schema_and_presets_from_itself(installed, t
     py, _, _ = installed
     probe = """if True:
         import json, host
-        from host import protocol_schema, protocol_messages
+        from host.protocol import schema as protocol_schema
+        from host.protocol import messages as protocol_messages
         from host.sim import load_config
         from host.sim.config import preset_names
-        import host.cli, host.collect, host.data, host.doctor, host.link, host.plant, host.serial_plant, host.sim.sweep
+        import host.cli, host.data.collect, host.data.summary, host.board.doctor, host.protocol.link, host.plant, host.board.serial_plant, host.sim.sweep
         schema = protocol_schema.load()
         print(json.dumps({"host": host.__file__, "schema_path": str(protocol_schema.SCHEMA_PATH),
                           "hash": schema.hash, "generated_hash": protocol_messages.SCHEMA_HASH,
@@ -141,9 +142,9 @@ def test_a_command_needing_a_missing_extra_names_it_in_one_line(installed, tmp_p
 
 def test_building_firmware_from_the_wheel_says_it_needs_a_checkout(installed, tmp_path):
     py, _, _ = installed
-    r = _run([py, "-c", "from host.firmware import build; build()"], tmp_path)
+    r = _run([py, "-c", "from host.firmware.pio import build; build()"], tmp_path)
     assert r.returncode != 0 and "NeedsCheckout" in r.stderr and "clone of the repository" in r.stderr
-    r = _run([py, "-m", "host.codegen"], tmp_path)
+    r = _run([py, "-m", "host.firmware.codegen"], tmp_path)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "clone" in r.stderr, r.stderr
 
 

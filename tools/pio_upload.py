@@ -2,7 +2,7 @@
 #
 # ststm32's builder uploads firmware.bin from 0x08000000 for dfu, serial, jlink and mbed; that file spans the
 # parameter sectors as filler, so each of those uploads erased the saved parameters. Here:
-# - dfu: dfu-util gets firmware.dfu instead, a DfuSe file with one element per flash region (host/flash_image.py),
+# - dfu: dfu-util gets firmware.dfu instead, a DfuSe file with one element per flash region (host/firmware/flash_image.py),
 #   and `-s :leave` (dfu-util refuses an address with a DfuSe file); it erases only the sectors the elements cover.
 # - OpenOCD (stlink, cmsis-dap): the builder already programs the ELF when the board names no upload offset, and
 #   OpenOCD does not write across a gap of a whole sector: kept as it is, checked below.

@@ -1,0 +1,1 @@
+"""Working with a board over the link: the serial plant, gauge calibration and the wiring doctor."""

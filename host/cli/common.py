@@ -1,0 +1,436 @@
+"""What every `host` command shares: argument types, output checks, plant and port helpers, one-line errors."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+from pathlib import Path
+
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with what the user asked for; printed as one line."""
+
+
+def _writable_dir(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output directory '{path}': {exc.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise UserError(f"output directory '{path}' is not writable")
+    return path
+
+
+@contextlib.contextmanager
+def _output_dir(path: Path, create: bool = True):
+    """`path` for a command's outputs, created unless `create` is false (the command makes it itself); if the
+    command then fails, the directories missing before and still empty are removed again, so a refused command
+    leaves nothing behind. A directory holding anything stays."""
+    missing = []
+    here = path.absolute()
+    while not here.exists() and here != here.parent:
+        missing.append(here)
+        here = here.parent
+    if create:
+        _writable_dir(path)
+    try:
+        yield path
+    except BaseException:
+        for directory in missing:  # the deepest first; rmdir refuses a directory that holds data
+            try:
+                directory.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _probe_file(path: Path, flag: str) -> Path:
+    """Checks up front that a file can be made at `path` (its directory exists), so a long job does not fail at its
+    end; the probe file is removed again."""
+    probe = (path.parent if str(path.parent) else Path(".")) / f".{path.name}.{os.getpid()}.probe"
+    try:
+        probe.open("x").close()
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"{flag} '{path}' cannot be written: {exc.strerror}") from None
+    return path
+
+
+def _writable_file(path: Path) -> Path:
+    _writable_dir(path.parent if str(path.parent) else Path("."))
+    if path.exists() and (path.is_dir() or not os.access(path, os.W_OK)):
+        raise UserError(f"cannot write '{path}'")
+    return path
+
+
+def _robot_config(args):
+    from host.sim.config import load_config
+
+    return load_config(args.robot_config)
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    try:
+        speeds = tuple(float(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speeds must be numbers separated by commas, not '{text}'") from None
+    if not speeds or any(not (s > 0) for s in speeds):
+        raise argparse.ArgumentTypeError("speeds must be positive (mm/s)")
+    return speeds
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be positive, not {text}")
+        return value
+
+    return parse
+
+
+def _numbers(text: str, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}, not '{text}'") from None
+    if not all(abs(v) < float("inf") for v in values):  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{what}, not '{text}'")
+    return values
+
+
+def _per_cable(text: str, not_numbers: str, wrong_shape: str, positive: bool = False) -> tuple[float, float, float]:
+    """A,B,C, one value per cable, or one value for all three; `positive` refuses zero and below."""
+    values = _numbers(text, not_numbers)
+    if len(values) not in (1, 3) or (positive and not all(v > 0 for v in values)):
+        raise argparse.ArgumentTypeError(f"{wrong_shape}, not '{text}'")
+    return values * 3 if len(values) == 1 else values
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    """--home A,B,C: the take-up in mm of each cable (one value: the same for all three)."""
+    return _per_cable(text, "home must be A,B,C (mm per cable) or one take-up in mm for all three",
+                      "home must be A,B,C (mm per cable) or one take-up for all three")
+
+
+def _deadband(text: str) -> tuple[float, float, float]:
+    """--lambda A,B,C: a deadband in N per cable (one value: all three), each positive."""
+    return _per_cable(text, "lambda must be A,B,C (N per cable) or one value for all three",
+                      "lambda must be A,B,C or one value, positive newtons", positive=True)
+
+
+def _travel(text: str) -> tuple[float, float]:
+    values = _numbers(text, "travel must be MIN,MAX in mm")
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"travel must be MIN,MAX in mm, not '{text}'")
+    return values
+
+
+def _motion(args):
+    """(home or None, travel, speed) of --home, --travel, --speed, checked together: one line if they make no sense."""
+    from host.protocol.commands import check_motion
+
+    try:
+        check_motion(args.home, args.travel, args.speed)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    return args.home, args.travel, args.speed
+
+
+def _motion_given(args) -> bool:
+    return args.home is not None or args.travel != DEFAULT_TRAVEL or args.speed != DEFAULT_SPEED
+
+
+DEFAULT_TRAVEL = (0.0, 60.0)  # mm, params_message's
+
+
+DEFAULT_SPEED = 20.0  # mm/s
+
+
+SAMPLE_RATE_HZ = 20_000  # the gauges' sample rate (host.firmware.sitl's, the firmware's): a control rate divides it
+
+
+def _control_rate(text: str) -> int:
+    """--rate of the firmware's control loop: a whole number of Hz dividing the 20 kHz sample rate."""
+    try:
+        rate = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of Hz, not '{text}'") from None
+    if rate < 1 or SAMPLE_RATE_HZ % rate:
+        raise argparse.ArgumentTypeError(f"must divide {SAMPLE_RATE_HZ} Hz (e.g. 100, 500, 1000), not {text}")
+    return rate
+
+
+def _at_least(minimum, kind=int):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+        if not value >= minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, not {text}")
+        return value
+
+    return parse
+
+
+def _band(text: str):
+    from host.data.surface import BandError, TensionBand
+
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"band must be LOW,HIGH in newtons, not '{text}'") from None
+    band = TensionBand(low, high)
+    try:  # what the band says of itself; the robot's safe force is checked once the robot is known
+        band.validate(float("inf"))
+    except BandError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return band
+
+
+def simulator_factory(cfg, sensor: str = "fast"):
+    """plant_factory(seed, run) for the built-in simulator: each run of a recording gets its own derived seed."""
+    import numpy as np
+
+    from host.sim import SimulatedRobot
+
+    def factory(seed: int, run: int):
+        run_seed = int(np.random.SeedSequence([seed, run]).generate_state(1)[0])
+        return SimulatedRobot(cfg, seed=run_seed, sensor=sensor)
+
+    return factory
+
+
+def _named_plant(args, *excluded: str):
+    """The plant class --plant names (host.plant.load_plant), or None; one line if it names nothing usable or comes
+    with options that configure another plant (`excluded`, as typed: "--robot-config", "--sensor", "--port")."""
+    spec = getattr(args, "plant", None)
+    if not spec:
+        return None
+    from host.plant import PlantSpecError, load_plant
+
+    for flag in excluded:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
+        if value not in (None, False) and not (flag == "--sensor" and value == "fast"):
+            raise UserError(f"--plant and {flag} do not go together: {flag} configures the built-in simulator"
+                            if flag != "--port" else "--plant and --port do not go together: give one robot")
+    try:
+        return load_plant(spec)
+    except PlantSpecError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _make_plant(named, seed: int, rate_hz: float | None = None):
+    from host.plant import PlantSpecError, make_plant
+
+    try:
+        return make_plant(named, seed, rate_hz)
+    except PlantSpecError as exc:
+        raise UserError(str(exc)) from None
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"--plant: the plant could not be made: {exc}") from None
+
+
+def plant_factory_for(args):
+    """The robot a command talks to: a serial port when --port is given, a plant --plant names, else the built-in
+    simulator."""
+    named = _named_plant(args, "--port", "--robot-config")
+    if named is not None:
+        if _motion_given(args):
+            raise UserError("--home, --travel and --speed set a board's motion: they need --port (a board or 'sitl')")
+        import numpy as np
+
+        def factory(seed: int, run: int):  # each run its own derived seed, as for the built-in simulator
+            return _make_plant(named, int(np.random.SeedSequence([seed, run]).generate_state(1)[0]))
+
+        return factory
+    if getattr(args, "port", None):
+        from host.board.serial_plant import serial_plant_factory
+
+        _check_port(args.port)
+        home, travel, speed = _motion(args)
+        return serial_plant_factory(args.port, _robot_config(args), baudrate=_baud(args), home_mm=home,
+                                    q_range_mm=travel, max_speed_mm_s=speed)
+    if _motion_given(args):
+        raise UserError("--home, --travel and --speed set a board's motion: they need --port (a board or 'sitl')")
+    return simulator_factory(_robot_config(args))
+
+
+def _warn(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr)
+
+
+def _check_port(port: str) -> None:
+    """Refuses only a --port that names a filesystem path which is not there: 'sitl', pyserial URLs (loop://,
+    socket://, rfc2217://, spy://...) and bare device names such as Windows' COM3 go to pyserial, whose own error
+    is clearer than a guess of ours."""
+    if port == "sitl" or "://" in port:
+        return
+    looks_like_path = ("/" in port or "\\" in port) and not port.startswith("\\\\.\\")  # \\.\COM10: a device
+    if looks_like_path and not os.path.exists(port):
+        raise UserError(f"--port '{port}' does not exist (give a serial device, a pyserial URL such as "
+                        "socket://HOST:PORT, or 'sitl')")
+
+
+def _baud(args) -> int:
+    """--baud, else the board images' line rate (firmware/protocol/messages.toml link_baud)."""
+    from host.protocol.messages import LINK_BAUD
+
+    return getattr(args, "baud", None) or LINK_BAUD
+
+
+@contextlib.contextmanager
+def _connected(port: str, baud: int | None = None, config=None, scenario=None):
+    """(Link, Sitl or None) for --port at `baud` (default: the boards' rate), handshaken; 'sitl' starts the
+    software-in-the-loop firmware for this command (its robot from `config`, what happens to it from `scenario`).
+    Link failures inside the block become one-line errors; both are closed on the way out."""
+    from host.protocol import messages as pm
+    from host.protocol.link import Link, LinkError, slot_report
+    from host.board.serial_plant import open_port
+    from host.fixedpoint.blob import BlobError
+
+    _check_port(port)
+    name, sitl = open_port(port, config=config, scenario=scenario)
+    link = None
+    try:
+        link = Link(name, baudrate=baud or pm.LINK_BAUD)
+        report = slot_report(link.handshake())
+        if report:
+            print(f"warning: {report}", file=sys.stderr)
+        yield link, sitl
+    except (LinkError, BlobError) as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        if link is not None:
+            link.close()
+        if sitl:
+            sitl.close()
+
+
+def _relative(path: Path) -> str:
+    from host.firmware.pio import ROOT
+
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+def _model_out(text: str) -> Path:
+    """host train's --out: '.pt' appended unless the name already ends in it, so a dotted name such as
+    lstm64-lr1.5e-3 keeps every dot."""
+    path = Path(text)
+    if text.endswith(("/", os.sep)) or path.is_dir():
+        raise UserError(f"--out '{text}' is a directory: give a model file name, e.g. {path / 'lstm64'}")
+    return path if path.suffix == ".pt" else path.with_name(path.name + ".pt")
+
+
+def _model_file(text: str) -> str:
+    """A model argument checked before anything is created or loaded: a file, and not the weight blob exported
+    from one (the two are easy to mix up: upload-weights and experiment take either)."""
+    from host.fixedpoint.blob import MAGIC
+
+    path = Path(text)
+    if path.is_dir():
+        raise UserError(f"'{text}' is a directory, not a model file (host train writes NAME.pt)")
+    if not path.exists():
+        raise UserError(f"no model file '{text}': it does not exist")
+    with path.open("rb") as fh:
+        if fh.read(len(MAGIC)) == MAGIC:
+            raise UserError(f"'{text}' is a weight blob (host export-weights' weights.bin), not a model file: give "
+                            "the .pt model it was exported from")
+    return text
+
+
+def _load_model_for(model_path, rec_path):
+    from host.learn.train import check_same_robot, load_dataset, load_model
+
+    _model_file(model_path)
+    model, file = load_model(model_path)
+    data = load_dataset(rec_path) if rec_path else None
+    if data is not None:
+        check_same_robot(file, data)
+    return model, file, data
+
+
+def _blob_bytes(path: Path, warn=_warn) -> bytes:
+    """The bytes of a weight blob: weights.bin as it is, or a .pt model file exported first (formats from its stored
+    calibration)."""
+    import tempfile
+
+    if path.suffix != ".pt":
+        return path.read_bytes()
+    from host.fixedpoint.export import export
+
+    with tempfile.TemporaryDirectory() as tmp:
+        export(path, tmp, evaluate=False, warn=warn)
+        return (Path(tmp) / "weights.bin").read_bytes()
+
+
+def _read_blob(weights: str, warn=None) -> bytes:
+    """A weight blob from weights.bin, or exported from a .pt model file; checked, one line if it is bad."""
+    from host.fixedpoint.blob import BlobError, check
+
+    path = Path(weights)
+    if path.is_dir():
+        raise UserError(f"cannot read weights '{weights}': it is a directory (give weights.bin or a .pt model file)")
+    if not path.is_file():
+        raise UserError(f"cannot read weights '{weights}': it does not exist")
+    try:
+        blob = _blob_bytes(path, warn=warn)
+        check(blob)
+    except OSError as exc:
+        raise UserError(f"cannot read weights '{weights}': {exc.strerror}") from None
+    except (BlobError, ValueError, KeyError, RuntimeError) as exc:
+        raise UserError(f"'{weights}': {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    return blob
+
+
+def plant_arg(p, what="the robot"):
+    p.add_argument("--plant", metavar="MODULE:CLASS", help=f"{what}: any host.plant.Plant, as package.module:Class "
+                   "or the name of an installed tendon_compliance.plants entry point, made as Class(seed=...) (and "
+                   "rate_hz=... where a command runs at a control rate) "
+                   "(default: the built-in simulator)")
+
+
+def robot_config_arg(p):
+    p.add_argument("--robot-config", metavar="FILE", help="TOML file overriding simulator parameters (see host/sim/robot.toml)")
+
+
+def motion_args(p):  # the board's motion settings (set_params): home per cable, travel, speed limit
+    p.add_argument("--home", type=_home, metavar="A,B,C", help="home take-up in mm per cable (one value: all "
+                   "three), the pose idle holds and the servos start at; default: SITL's own, else the board's")
+    p.add_argument("--travel", type=_travel, default=DEFAULT_TRAVEL, metavar="MIN,MAX",
+                   help="the travel every command is kept in, mm (default 0,60)")
+    p.add_argument("--speed", type=_positive(float), default=DEFAULT_SPEED, metavar="MM_S",
+                   help="speed limit of the compliant controller and of idle's move home, mm/s (default 20; "
+                        "idle moves home at 2 mm/s at most)")
+
+
+def baud_arg(p):  # beside every --port: the line rate a USB-serial adapter or the ST-LINK's COM port is set to
+    from host.protocol.messages import LINK_BAUD
+
+    p.add_argument("--baud", type=_positive(int), default=LINK_BAUD,
+                   help=f"serial line rate (default {LINK_BAUD}, the board images'; a pty or socket ignores it)")
+
+
+def gauge_port_args(p):
+    p.add_argument("--port", required=True, help="serial port, socket:// URL, or 'sitl': a private SITL whose "
+                   "simulated bench unhooks and loads the cables itself (its robot from --robot-config)")
+    baud_arg(p)
+    p.add_argument("--rail-low", type=_at_least(0), metavar="COUNTS", help="low railed threshold of every cable: "
+                   "a raw reading below it for 10 ms in collect or compliant mode latches the sensor fault; 0 "
+                   "switches it off (default: half of each cable's zero reading)")
+    p.add_argument("--save", action="store_true", help="store the result in the board's flash (idle or fault "
+                   "mode); the board's motion settings stay")
+    p.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
+    robot_config_arg(p)

@@ -1,0 +1,276 @@
+"""`host train`, `compare`, `plot`, `evaluate`, `export-onnx` and `export-weights`: models from recordings."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from host.cli.common import UserError, _load_model_for, _make_plant, _model_file, _model_out, _named_plant, _output_dir, _positive, _probe_file, _robot_config, _warn, _writable_file, plant_arg, robot_config_arg
+
+
+def cmd_train(args) -> int:
+    from host.learn.train import DataError, TrainConfig, load_dataset, train
+
+    cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
+                      optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema,
+                      deadband=args.deadband, state_noise=args.state_noise)
+    if args.ema is not None and not 0.0 <= args.ema < 1.0:
+        raise UserError(f"--ema must be in [0, 1), got {args.ema}")
+    out = _model_out(args.out)
+    ckpt = out.with_suffix(".ckpt")  # where train() checkpoints every epoch
+    if args.resume and args.overwrite:
+        raise UserError("give --resume or --overwrite, not both")
+    if args.resume and not ckpt.exists():
+        raise UserError(f"--resume: there is no checkpoint '{ckpt}' to continue from (one is written every epoch "
+                        "and removed when training finishes)")
+    if not args.resume and not args.overwrite:  # hours of training are not replaced by accident
+        if out.exists():
+            raise UserError(f"--out: model file '{out}' exists; give --overwrite to replace it, or another --out")
+        if ckpt.exists():
+            raise UserError(f"--out: '{ckpt}' holds an unfinished run; give --resume to continue it, or --overwrite "
+                            "to start afresh")
+    with _output_dir(out.parent if str(out.parent) else Path(".")):
+        _probe_file(out, "--out")  # before an epoch is spent
+        try:
+            data = load_dataset(args.data)
+            for w in data.warnings:
+                print(f"host: warning: {w}", file=sys.stderr)
+            independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
+            file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent)
+        except DataError as exc:
+            raise UserError(str(exc)) from None
+    v = file["validation"]
+    print(f"{cfg.arch}-{cfg.hidden} seq {cfg.seq}: validation MAE streaming {v['streaming']['mae_N']:.3f} N "
+          f"({v['streaming']['mae_kg']:.4f} kg), windowed {v['windowed']['mae_N']:.3f} N; "
+          f"deadband {', '.join(f'{x:.2f}' for x in file['deadband_N'])} N ({file['deadband']['method']}); "
+          f"{file['train_seconds']:.0f} s")
+    for other in file["independent_validation"]:
+        print(f"independent recording {other['recording']['path']}: streaming MAE {other['mae_N']:.3f} N "
+              f"({other['mae_N'] / v['streaming']['mae_N']:.2f}x the validation block)")
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    import tempfile
+
+    from host.learn.compare import ROWS, markdown_table, run_compare, selects, write_outputs
+    from host.learn.train import DataError, load_dataset
+
+    for word in args.only or ():  # a typo would otherwise train nothing, or everything
+        if not any(selects(word, row) for row in ROWS):
+            names = dict.fromkeys([r.name for r in ROWS] + [r.arch for r in ROWS])
+            raise UserError(f"--only '{word}' names no row; rows are named {', '.join(map(repr, names))}")
+    _writable_file(Path(args.json))
+    try:
+        data = load_dataset(args.data)
+        with tempfile.TemporaryDirectory() as tmp:
+            result = run_compare(data, Path(tmp), epochs_scale=args.epochs_scale, only=args.only, seed=args.seed,
+                                 threads=args.threads, progress=not args.quiet)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    result["command"] = "host " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("host") else None
+    png = write_outputs(result, Path(args.json))
+    print(markdown_table(result))
+    print(f"wrote {args.json}, {png}")
+    return 0
+
+
+def cmd_plot_predictions(args) -> int:
+    from host.learn.plots import plot_predictions
+    from host.learn.train import DataError
+
+    try:
+        model, file, data = _load_model_for(args.model, args.recording)
+        numbers = plot_predictions(model, file, data, Path(args.out), seconds=args.seconds, start=args.start)
+    except (DataError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"MAE over the plotted span {numbers['span_errors']['mae_N']:.3f} N; wrote {args.out}")
+    return 0
+
+
+def cmd_export_onnx(args) -> int:
+    from host.learn.onnx import export, parity
+    from host.learn.train import DataError
+
+    try:
+        model, file, data = _load_model_for(args.model, args.data)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    path = export(model, file, args.out)
+    print(f"wrote {path}")
+    if data is not None:
+        a, b = data.validation[0]
+        diff = parity(model, file, path, data.commands[a:min(b, a + args.check_ticks)])
+        print(f"onnxruntime vs PyTorch over {min(b - a, args.check_ticks)} validation ticks: max |diff| {diff:.2e} N")
+        if diff > 1e-4:
+            raise UserError(f"ONNX parity {diff:.2e} N exceeds 1e-4 N")
+    return 0
+
+
+def cmd_export_weights(args) -> int:
+    from host.fixedpoint.export import DEFAULT_OUT, export
+
+    _model_file(args.model)
+    out = DEFAULT_OUT if args.firmware else Path(args.out)
+    with _output_dir(out):
+        summary = export(args.model, out, args.data, evaluate=not args.no_eval, region_from=args.region_from,
+                         deadband=args.deadband, warn=_warn)
+    print(f"LSTM-{summary['hidden']} -> {out}: weights.bin ({summary['blob_bytes']} bytes, sha256 "
+          f"{summary['blob_sha256']}), default_weights.h, weights.json; cell Q{31 - summary['cell_frac']}."
+          f"{summary['cell_frac']}, deadband {summary['deadband_mN']} mN")
+    qr = summary.get("quantization")
+    if qr:
+        peer = qr.get("peer_over_float")
+        print(f"validation MAE over {qr['points']} points: float {qr['float']['mae_N']:.4f} N, fixed point "
+              f"{qr['fixed']['mae_N']:.4f} N ({qr['fixed_over_float']:.4f}x)"
+              + (f", PyTorch dynamic int8 {qr['peer_torch_dynamic_int8']['mae_N']:.4f} N ({peer:.4f}x)" if peer else ""))
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    import time
+
+    import torch
+
+    from host.learn import evaluate as E
+
+    if args.suite and args.recordings:
+        raise UserError("give recordings or --suite, not both")
+    if not args.suite and not args.recordings:
+        raise UserError("give one or more recordings to score the model on, or --suite")
+    if args.robot_config and not args.suite:
+        raise UserError("--robot-config applies to --suite only; a recording carries its own robot configuration")
+    if args.plant and not args.suite:
+        raise UserError("--plant applies to --suite only; a recording carries its own robot")
+    named = _named_plant(args, "--robot-config")
+    _model_file(args.model)
+    for out in (args.json, args.png):
+        if out:
+            _writable_file(Path(out))
+    torch.set_num_threads(1)  # a batch-1 LSTM gains nothing from more threads, and the machine is shared
+    started = time.perf_counter()
+    if args.suite:
+        override = _robot_config(args) if args.robot_config else None
+        try:
+            result = E.run_suite(args.model, seeds=args.seeds, robot_config=override,
+                                 plant=(lambda seed: _make_plant(named, seed)) if named else None)
+        except ValueError as exc:  # a plant that refuses the suite's commands
+            raise UserError(f"--plant: {exc}") from None
+        numbers = result.numbers
+        if named and not numbers["robot"]["matches_model"]:
+            print("note: the plant is not the robot the model was trained on", file=sys.stderr)
+        elif not numbers["robot"]["matches_model"]:
+            print("note: the simulated robot differs from the model's training robot (sections: "
+                  f"{', '.join(numbers['robot']['sections_differing'])})", file=sys.stderr)
+        print(E.suite_table(numbers))
+    else:
+        numbers = E.evaluate_recordings(args.model, args.recordings)
+        print(E.recordings_table(numbers))
+        for r in numbers["recordings"]:
+            what = ("an independent recording, scored whole" if r["independent"]
+                    else "the model's training recording: only its validation block is scored")
+            print(f"{r['recording']}: {what}")
+            for line in r["warnings"]:
+                print(f"host: warning: {line}", file=sys.stderr)
+    numbers["wall_seconds"] = time.perf_counter() - started
+    if args.json:
+        E.write_json(numbers, args.json)
+        print(f"wrote {args.json}")
+    if args.png:
+        if args.suite:
+            E.plot_suite(result, args.png)
+        else:
+            E.plot_recordings(numbers, args.png)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def register(sub) -> None:
+    """Adds this group's commands to `host`'s subcommands."""
+    tr = sub.add_parser("train", help="train a tension predictor on a recording")
+    tr.add_argument("--data", required=True, help="recording directory")
+    tr.add_argument("--arch", choices=("lstm", "gru", "cnn", "mlp", "window-mlp"), default="lstm",
+                    help="model architecture; the firmware runs lstm")
+    tr.add_argument("--hidden", type=_positive(int), default=64, help="LSTM/GRU units, or CNN kernel size")
+    tr.add_argument("--seq", type=_positive(int), default=200, help="TBPTT chunk / window length in ticks")
+    tr.add_argument("--epochs", type=_positive(int), default=120, help="passes over the training block")
+    tr.add_argument("--batch", type=_positive(int), default=16, help="parallel streams")
+    tr.add_argument("--optimizer", choices=("adam", "sgd"), default="adam",
+                    help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
+    tr.add_argument("--lr", type=_positive(float), default=None,
+                    help="learning rate (default: 3e-3 with adam, 0.005 with sgd)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the initial weights and of the training streams")
+    tr.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own choice")
+    tr.add_argument("--ema", type=float, default=None, help="keep an exponential moving average of the weights with "
+                    "this decay per update and save it; 0: off (default 0.999 with adam, off with sgd)")
+    tr.add_argument("--deadband", choices=("rest", "paper"), default="rest",
+                    help="lambda per cable: rest (default: the 99.9 %% quantile of the error while standing still, "
+                         "power-on included) or paper (1.25 x the validation MAE, Sec. IV)")
+    tr.add_argument("--state-noise", type=float, default=0.05, metavar="S",
+                    help="relative noise on the carried LSTM state at each chunk boundary, so the model forgets a "
+                         "perturbation rather than carrying it (default %(default)s)")
+    tr.add_argument("--independent", action="append", default=[], metavar="REC",
+                    help="another recording of the same robot (e.g. another seed), scored whole beside the "
+                         "validation block; repeatable")
+    tr.add_argument("--resume", action="store_true", help="continue the unfinished run checkpointed in OUT.ckpt")
+    tr.add_argument("--overwrite", action="store_true", help="replace an existing model file OUT.pt (and start "
+                    "afresh over an unfinished run's OUT.ckpt)")
+    tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added unless the name "
+                    "ends in it)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train)
+    cmp_ = sub.add_parser("compare", help="the paper's Table I on a recording, with baselines and the noise floor")
+    cmp_.add_argument("--data", required=True, help="recording directory")
+    cmp_.add_argument("--json", required=True, metavar="PATH", help="results as JSON (a bar chart .png beside it)")
+    cmp_.add_argument("--epochs-scale", type=_positive(float), default=1.0, help="scale every row's epochs")
+    cmp_.add_argument("--only", nargs="*", metavar="ROW", help="train only these rows, each matched whole: a "
+                      "label ('LSTM-64 (seq 200)'), a name ('LSTM-64': both seqs) or an architecture ('mlp', "
+                      "'window-mlp'); default: every row")
+    cmp_.add_argument("--seed", type=int, default=0, help="training seed of every row")
+    cmp_.add_argument("--threads", type=int, default=1, help="torch threads; 0: torch's own choice")
+    cmp_.add_argument("--quiet", action="store_true", help="no progress bars")
+    cmp_.set_defaults(func=cmd_compare)
+    plot = sub.add_parser("plot", help="figures").add_subparsers(dest="plot_command", required=True)
+    pp = plot.add_parser("predictions", help="recorded and predicted tension over time (paper Fig. 3)")
+    pp.add_argument("model", help="a model file (.pt, from host train)")
+    pp.add_argument("recording", help="recording directory; its validation block is plotted")
+    pp.add_argument("--out", required=True, help="PNG path (numbers go to the .json beside it)")
+    pp.add_argument("--seconds", type=_positive(float), default=60.0, help="span to plot, in seconds")
+    pp.add_argument("--start", type=float, default=0.0, help="seconds into the validation block")
+    pp.set_defaults(func=cmd_plot_predictions)
+    ex = sub.add_parser("export-onnx", help="export the float model to ONNX and check it against PyTorch")
+    ex.add_argument("model", help="a model file (.pt, from host train)")
+    ex.add_argument("--out", required=True, help="the .onnx file to write")
+    ex.add_argument("--data", help="recording whose validation block is used for the parity check")
+    ex.add_argument("--check-ticks", type=_positive(int), default=2000, help="validation ticks the parity check "
+                    "runs over")
+    ex.set_defaults(func=cmd_export_onnx)
+    ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
+    ew.add_argument("model", help="a trained LSTM model file (.pt, from host train)")
+    where = ew.add_mutually_exclusive_group()
+    # outside the tracked tree by default: a trial export must not change the firmware's compiled-in model
+    where.add_argument("--out", default=str(Path("out") / "weights"),
+                       help="directory for weights.bin, default_weights.h, weights.json")
+    where.add_argument("--firmware", action="store_true", help="write into the checkout's firmware/weights/ "
+                       "instead: the tracked, compiled-in default weights (regenerate them on purpose only)")
+    ew.add_argument("--data", help="recording to calibrate on and to measure the quantization cost with")
+    ew.add_argument("--region-from", metavar="REC", help="recording whose commands bound the region the firmware's "
+                    "controller stays in (default: the model file's own region; without one, unbounded)")
+    ew.add_argument("--no-eval", action="store_true", help="skip measuring the quantization cost")
+    ew.add_argument("--deadband", choices=("model", "paper"), default="model",
+                    help="lambda in the blob: the model file's own (default; host train --deadband chose it) or the "
+                         "paper's 1.25 x validation MAE per cable")
+    ew.set_defaults(func=cmd_export_weights)
+    ev = sub.add_parser("evaluate", help="score a model on recordings (independent ones whole), or on a built-in "
+                        "suite of open-loop scenarios on the simulator")
+    ev.add_argument("model", help="a model file (.pt, from host train)")
+    ev.add_argument("recordings", nargs="*", metavar="REC", help="recordings to score on (not with --suite)")
+    ev.add_argument("--suite", action="store_true", help="Fig. 2 ramps, steps, chirps, common-mode and two-cable "
+                    "moves, rests, inside the model's training region, on the simulated robot")
+    ev.add_argument("--seeds", type=_positive(int), default=3, help="robot seeds for --suite (default 3)")
+    ev.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
+    ev.add_argument("--png", metavar="PATH", help="also draw the ratios to the validation MAE and the worst case")
+    robot_config_arg(ev)
+    plant_arg(ev, "the robot --suite runs on")
+    ev.set_defaults(func=cmd_evaluate)

@@ -1,0 +1,1 @@
+"""Data: the collector, recordings, the tension surface, motion and the trained region."""

@@ -1,0 +1,555 @@
+"""Training-data collection (paper Sec. V-C): explore a safe-tension surface, then drive motion styles over it and record."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+import host
+from host.data import motion as M
+from host.plant import Plant, PlantSamples
+from host.data.region import from_commands as region_from_commands
+from host.data.recording import (CABLE_FIELDS, FORMAT, META, RecordingError, RecordingWriter, open_recording, prepare_directory,
+                            restore_replaced, seal_journal, settle_replaced)
+from host.data.surface import BandError, TensionBand, TensionSurface, cables_to_xyc, xyc_to_cables
+
+SEGMENT_SECONDS = 20.0  # paper: new motion parameters every 20 s
+CHUNK_SECONDS = 0.25  # commands are sent and tensions checked in blocks of this much robot time
+EXPLORE_SPEED = 5.0  # mm/s in (x, y, c) while exploring
+EXPLORE_SETTLE = 0.5  # s to hold before reading tensions
+STOP_IF_OUTSIDE = 0.5  # stop (loudly) if more than this fraction of the last 10 s was outside the band
+SLOPE_GUESS = 1.2  # N of least-loaded tension per mm of c: first guess, refined by the explorer's secant steps
+RECIPES = ("coverage", "paper")
+
+
+@dataclass(frozen=True)
+class CoverageMix:
+    """How the coverage recipe fills cable space around the paper's surface c = f(x, y), and how often it rests
+    and restarts. Probabilities are per 20 s segment; amplitudes scale with the explored region, so a stiffer or
+    smaller robot gets proportionally smaller excursions, and the tension band's back-off trims what is too far."""
+
+    surface: float = 0.45  # the paper's motion styles in (x, y), with the cable-space offset moving as well
+    excursion: float = 0.25  # (x, y) held; one, two or all cables move on their own: what the deadband law does
+    rest: float = 0.15  # everything held for rest_seconds
+    power_on: float = 0.15  # back home, the robot switched off and on (a new run: the LSTM starts from zero)
+    rest_seconds: tuple[float, float] = (10.0, 60.0)
+    power_on_rest_seconds: tuple[float, float] = (5.0, 60.0)
+    offset_fraction: float = 0.5  # largest cable-space offset, as a fraction of the explored (x, y) radius
+    offset_speed: tuple[float, float] = (0.2, 10.0)  # mm/s, log-uniform per segment
+    offset_hold: tuple[float, float] = (0.0, 6.0)  # s held at each offset target
+    home_speed: float = EXPLORE_SPEED  # mm/s back to home before a power cycle
+
+    def kinds(self) -> tuple[tuple[str, ...], np.ndarray]:
+        names = ("surface", "excursion", "rest", "power_on")
+        p = np.array([self.surface, self.excursion, self.rest, self.power_on], float)
+        return names, p / p.sum()
+
+
+class CollectionError(Exception):
+    """Collection cannot continue; the recording written so far is kept."""
+
+
+def software_version() -> str:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+                                cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return host.__version__ + (f"+{commit}" if commit else "")
+
+
+# --------------------------------------------------------------------------- exploration
+@dataclass
+class Explorer:
+    """Moves the robot over rings in (x, y), adjusting c at each pose until the least-loaded cable sits at the
+    band's target; records (x, y, c, inside-band). Model-less: it only reads measured tensions."""
+
+    plant: Plant
+    band: TensionBand
+    step_mm: float = 1.5
+    max_rings: int = 12
+    tolerance: float = 0.75  # N
+
+    def __post_init__(self):
+        self.home = np.asarray(self.plant.home_cables(), float)
+        self.pose = np.zeros(3)  # current commanded (x, y, c)
+        self.slope = SLOPE_GUESS
+
+    def _go(self, xyc: np.ndarray) -> PlantSamples:
+        distance = float(np.max(np.abs(xyc - self.pose)))
+        ramp = max(1, int(math.ceil(distance / EXPLORE_SPEED * self.plant.rate_hz)))
+        path = self.pose + (xyc - self.pose) * (np.arange(1, ramp + 1) / ramp)[:, None]
+        settle = np.tile(xyc, (int(EXPLORE_SETTLE * self.plant.rate_hz), 1))
+        self.pose = np.asarray(xyc, float)
+        return self.plant.step(self.home + xyc_to_cables(np.vstack([path, settle])))
+
+    def probe(self, x: float, y: float, c: float) -> tuple[float, bool]:
+        c_prev = t_prev = None
+        for _ in range(8):
+            s = self._go(np.array([x, y, c]))
+            tension = s.tension[-max(1, int(0.1 * self.plant.rate_hz)):].mean(axis=0)
+            low, high = float(tension.min()), float(tension.max())
+            error = low - self.band.target_min
+            if t_prev is not None and abs(c - c_prev) > 1e-6:
+                secant = (low - t_prev) / (c - c_prev)
+                if 0.2 < secant < 10.0:
+                    self.slope = secant
+            if abs(error) < self.tolerance:
+                return c, high <= self.band.high - self.band.margin
+            c_prev, t_prev = c, low
+            c = c - error / self.slope
+            if high > self.band.high and error < 0:  # cannot raise the slack side without overloading another
+                return c, False
+        return c, False
+
+    def run(self, progress: Callable[[float], None] | None = None) -> TensionSurface:
+        points = []
+        c0, ok0 = self.probe(0.0, 0.0, 0.0)
+        if not ok0:
+            raise BandError(f"tension band [{self.band.low:g}, {self.band.high:g}] N cannot be held even with the "
+                            "robot straight")
+        points.append([0.0, 0.0, c0, 1.0])
+        known = {0: c0}
+        for ring in range(1, self.max_rings + 1):
+            radius = ring * self.step_mm
+            count = 6 * ring
+            ring_ok = 0
+            offset = np.pi / count * (ring % 2)
+            for k in range(count):
+                angle = offset + 2 * np.pi * k / count
+                x, y = radius * math.cos(angle), radius * math.sin(angle)
+                guess = known.get(ring - 1, c0)
+                c, ok = self.probe(x, y, guess)
+                points.append([x, y, c, 1.0 if ok else 0.0])
+                if ok:
+                    ring_ok += 1
+                    known[ring] = c
+                if progress:
+                    progress(self.plant.time)
+            if ring_ok < count / 2:  # the band's edge: most of this ring is outside it
+                break
+        self._go(np.array([0.0, 0.0, c0]))
+        return TensionSurface.fit(np.array(points))
+
+
+# --------------------------------------------------------------------------- collection
+@dataclass
+class CollectStats:
+    ticks: int = 0
+    outside_ticks: int = 0
+    events: int = 0
+    worst_over: float = 0.0
+    worst_under: float = 0.0
+
+
+class Collector:
+    """Drives random targets and motion styles over the surface, with back-off, and writes a recording.
+
+    recipe "paper": the paper's Sec. V-C, every command on the surface c = f(x, y) (a 2-D sheet of cable space).
+    recipe "coverage" (default): the same styles plus a cable-space offset that leaves the sheet (common take-up,
+    one cable, two cables), long rests, and power cycles that start a new run from home with the robot at rest,
+    as the firmware's LSTM does at every boot.
+    """
+
+    def __init__(self, plant: Plant, surface: TensionSurface, band: TensionBand, writer: RecordingWriter,
+                 rng: np.random.Generator, run: int, t0: float, segment0: int, recipe: str = "coverage",
+                 mix: CoverageMix = CoverageMix(), on_new_run: Callable[[int, float, object], None] | None = None):
+        if recipe not in RECIPES:
+            raise ValueError(f"unknown collection recipe '{recipe}'; choose one of {', '.join(RECIPES)}")
+        self.plant, self.surface, self.band, self.writer = plant, surface, band, writer
+        self.rng, self.run_index, self.t0, self.segment = rng, run, t0, segment0
+        self.recipe, self.mix, self.on_new_run = recipe, mix, on_new_run
+        self.home = np.asarray(plant.home_cables(), float)
+        self.state = M.initial_state()
+        self.dc = 0.0  # back-off correction of c, mm
+        self.offset = np.zeros(3)  # coverage: cable-space offset from the surface, mm
+        self.offset_target = np.zeros(3)
+        self.offset_speed = 1.0
+        self.offset_hold = 0.0
+        self.last_command = self.home.copy()
+        self.stats = CollectStats()
+        self.recent_outside: list[float] = []
+        limits = plant.limits
+        if limits is None:
+            raise CollectionError(no_limits(plant))
+        self.travel = tuple(float(v) for v in limits.travel_mm)
+        self.floor: dict[int, np.ndarray] = {}  # per run: sum |tension - tension_clean| (3), its square (3), count
+        self.chunk = max(1, int(round(CHUNK_SECONDS * plant.rate_hz)))
+        self._last_event_t = -math.inf
+
+    # ----------------------------------------------------------------- tension checks
+    def _back_off(self, tension: np.ndarray, t_end: float) -> None:
+        over = tension.max() - (self.band.high - self.band.margin)
+        under = (self.band.low + self.band.margin) - tension.min()
+        correction = 0.0
+        if over > 0:
+            correction -= over
+        if under > 0:
+            correction += under
+        self.dc = 0.98 * self.dc + 0.3 * correction / SLOPE_GUESS  # decays over ~10 s of chunks
+        self.dc = float(np.clip(self.dc, -6.0, 6.0))
+        if (over > 0 or under > 0) and self.recipe == "coverage":
+            self.offset_target = 0.5 * self.offset  # the offset went too far: back toward the surface
+            self.offset_hold = 0.0
+        outside = (tension > self.band.high) | (tension < self.band.low)
+        if outside.any():
+            worst_hi = float(tension.max() - self.band.high)
+            worst_lo = float(self.band.low - tension.min())
+            self.stats.worst_over = max(self.stats.worst_over, worst_hi)
+            self.stats.worst_under = max(self.stats.worst_under, worst_lo)
+            M.retreat(self.state)
+            if t_end - self._last_event_t >= 1.0:  # one log line per robot second at most
+                self.writer.log_event({"t": t_end, "run": self.run_index, "kind": "band_violation",
+                                       "max_tension": float(tension.max()), "min_tension": float(tension.min()),
+                                       "action": "back off: lower c" if worst_hi > 0 else "back off: raise c"})
+                self._last_event_t = t_end
+                self.stats.events += 1
+
+    # ----------------------------------------------------------------- the cable-space offset (coverage)
+    def _new_offset_target(self) -> None:
+        """Common take-up, one cable, two cables, or all three at random: the directions the controller moves in."""
+        amplitude = self.mix.offset_fraction * self.surface.region_radius
+        kind = self.rng.integers(4)
+        target = np.zeros(3)
+        if kind == 0:
+            target[:] = self.rng.uniform(-amplitude, amplitude)
+        elif kind == 1:
+            target[self.rng.integers(3)] = self.rng.uniform(-amplitude, amplitude)
+        elif kind == 2:
+            pair = self.rng.choice(3, 2, replace=False)
+            target[pair] = self.rng.uniform(-amplitude, amplitude, 2)
+        else:
+            target = self.rng.uniform(-amplitude, amplitude, 3)
+        self.offset_target = target
+        self.offset_hold = float(self.rng.uniform(*self.mix.offset_hold))
+
+    def _advance_offset(self, n: int, dt: float) -> np.ndarray:
+        """(n, 3) offsets for the next n ticks: straight toward the target at offset_speed, then a hold."""
+        out = np.empty((n, 3))
+        k = 0
+        while k < n:
+            gap = self.offset_target - self.offset
+            dist = float(np.linalg.norm(gap))
+            if dist < 1e-9:
+                if self.offset_hold > 0:
+                    m = min(n - k, max(1, int(math.ceil(self.offset_hold / dt))))
+                    out[k:k + m] = self.offset
+                    self.offset_hold -= m * dt
+                    k += m
+                    continue
+                self._new_offset_target()
+                continue
+            m = min(n - k, max(1, int(math.ceil(dist / (self.offset_speed * dt)))))
+            travelled = np.minimum(np.arange(1, m + 1) * self.offset_speed * dt, dist)
+            out[k:k + m] = self.offset + gap[None, :] / dist * travelled[:, None]
+            self.offset = out[k + m - 1].copy()
+            if travelled[-1] >= dist:
+                self.offset = self.offset_target.copy()
+            k += m
+        return out
+
+    # ----------------------------------------------------------------- segments
+    def _send(self, cmd: np.ndarray, sleeping: np.ndarray) -> np.ndarray:
+        """Send, record and check a block of commands; returns which ticks were outside the band."""
+        cmd = np.clip(cmd, *self.travel)
+        s = self.plant.step(cmd)
+        self._measure_floor(s)
+        for event in getattr(self.plant, "take_events", list)():  # a plant that lost and regained its link
+            self.writer.log_event({"run": self.run_index, **event, "t_lost": self.t0 + event["t_lost"],
+                                   "t_resumed": self.t0 + event["t_resumed"], "t": self.t0 + event["t_resumed"]})
+            self.stats.events += 1
+        outside = np.any((s.tension > self.band.high) | (s.tension < self.band.low), axis=1)
+        self._record(s, cables_to_xyc(cmd - self.home), sleeping, outside)
+        self._back_off(s.tension, self.t0 + s.time[-1])
+        self._watchdog(outside)
+        self.last_command = np.asarray(cmd[-1], float).copy()
+        return outside
+
+    def _hold(self, ticks: int, cmd: np.ndarray, progress) -> int:
+        """Stand still; a rest that drifts out of the band ends early (returns the ticks it took), as motion backs off."""
+        done = 0
+        while done < ticks:
+            n = min(self.chunk, ticks - done)
+            outside = self._send(np.tile(cmd, (n, 1)), np.ones(n, np.bool_))
+            done += n
+            if progress:
+                progress(n / self.plant.rate_hz)
+            if outside.any():
+                break
+        return done
+
+    def _offset_at_home(self) -> np.ndarray:
+        """The cable-space offset that puts the command at home while (x, y) is at the centre of the surface."""
+        return -xyc_to_cables(np.array([[0.0, 0.0, float(self.surface.c_at([[0.0, 0.0]])[0]) + self.dc]]))[0]
+
+    def _cycle_plant(self) -> None:
+        """Switch the robot off and on where the plant can; the recording's clock runs on while the plant's restarts."""
+        before = self.plant.time
+        if self.plant.power_cycle(int(self.rng.integers(2 ** 31 - 1))):
+            self.t0 += before - self.plant.time
+
+    def _power_on(self, ticks: int, progress) -> int:
+        """Home at a moderate speed, switch the robot off and on (a new run), then rest at home."""
+        rate = self.plant.rate_hz
+        distance = float(np.max(np.abs(self.home - self.last_command)))
+        ramp = min(ticks // 2, max(1, int(math.ceil(distance / self.mix.home_speed * rate))))
+        path = self.last_command + (self.home - self.last_command) * (np.arange(1, ramp + 1) / ramp)[:, None]
+        for k in range(0, ramp, self.chunk):
+            part = path[k:k + self.chunk]
+            self._send(part, np.zeros(len(part), np.bool_))
+            if progress:
+                progress(len(part) / rate)
+        self._cycle_plant()
+        self.run_index += 1
+        if self.on_new_run:
+            self.on_new_run(self.run_index, self.t0 + self.plant.time, self.plant)
+        # start the motion again from home: (x, y) at the centre, the offset cancelling the surface's c
+        self.state = M.initial_state()
+        self.state[M.S_HEADING] = self.rng.uniform(0, 2 * np.pi)
+        self.offset = self._offset_at_home()
+        self.offset_target = np.zeros(3)
+        self.offset_hold = 0.0
+        self.last_command = self.home.copy()
+        return ramp + self._hold(ticks - ramp, self.home, progress)
+
+    def _segment(self, ticks: int, progress: Callable[[float], None] | None, limit: int) -> int:
+        """One segment of `ticks`; returns the ticks it took (a rest or a power cycle draws its own length, at most
+        `limit`, what is left of the recording)."""
+        kind = "surface"
+        rate = self.plant.rate_hz
+        if self.recipe == "coverage":
+            names, p = self.mix.kinds()
+            kind = names[int(self.rng.choice(len(names), p=p))]
+            if kind == "rest":
+                ticks = min(limit, int(round(self.rng.uniform(*self.mix.rest_seconds) * rate)))
+            elif kind == "power_on":
+                ticks = min(limit, int(round(self.rng.uniform(*self.mix.power_on_rest_seconds) * rate)) + int(3 * rate))
+            self.offset_speed = math.exp(self.rng.uniform(*np.log(self.mix.offset_speed)))
+        style = M.draw_style(self.rng, self.surface.region_radius)
+        t_start = self.t0 + self.plant.time
+        self.writer.log_segment({"segment": self.segment, "run": self.run_index, "t_start": t_start, "kind": kind,
+                                 **style.as_dict()})
+        if kind == "rest":
+            ticks = self._hold(ticks, self.last_command, progress)
+        elif kind == "power_on":
+            ticks = self._power_on(ticks, progress)
+        else:
+            self._move(ticks, style, xy_moves=kind == "surface", progress=progress)
+        self.segment += 1
+        return ticks
+
+    def _move(self, ticks: int, style: M.MotionStyle, xy_moves: bool, progress) -> None:
+        dt = 1.0 / self.plant.rate_hz
+        done = 0
+        xy = np.empty((self.chunk, 2))
+        sleeping = np.empty(self.chunk, dtype=np.bool_)
+        while done < ticks:
+            n = min(self.chunk, ticks - done)
+            uniforms = self.rng.random((n, 4))
+            if xy_moves:
+                M.advance(self.state, style.velocity, style.jerkiness, style.sleepiness, dt, uniforms,
+                          self.surface.radius_bins, xy[:n], sleeping[:n])
+            else:
+                xy[:n] = self.state[[M.S_X, M.S_Y]]
+                sleeping[:n] = False
+            c = self.surface.c_at(xy[:n]) + self.dc
+            cmd = self.home + xyc_to_cables(np.column_stack([xy[:n], c]))
+            if self.recipe == "coverage":
+                cmd = cmd + self._advance_offset(n, dt)
+            self._send(cmd, sleeping[:n])
+            done += n
+            if progress:
+                progress(n / self.plant.rate_hz)
+
+    def _record(self, s: PlantSamples, xyc: np.ndarray, sleeping: np.ndarray, outside: np.ndarray) -> None:
+        n = len(s)
+        cols = {"t": self.t0 + s.time, "run": np.full(n, self.run_index, np.int16),
+                "segment": np.full(n, self.segment, np.int32), "sleeping": sleeping.copy(),
+                "x": xyc[:, 0], "y": xyc[:, 1], "c": xyc[:, 2], "band_violation": outside}
+        for name in CABLE_FIELDS:
+            values = getattr(s, name)
+            for i in range(3):
+                cols[f"{name}_{i + 1}"] = values[:, i]
+        self.writer.append(cols)
+        self.stats.ticks += n
+        self.stats.outside_ticks += int(outside.sum())
+
+    def _measure_floor(self, s: PlantSamples) -> None:
+        """What the gauge reading carries that no command history can predict, where the plant can say."""
+        if s.tension_clean is None:
+            return
+        diff = s.tension - s.tension_clean
+        ok = np.all(np.isfinite(diff), axis=1)
+        if not ok.any():
+            return
+        acc = self.floor.setdefault(self.run_index, np.zeros(7))
+        acc[:3] += np.abs(diff[ok]).sum(0)
+        acc[3:6] += (diff[ok] ** 2).sum(0)
+        acc[6] += ok.sum()
+
+    def noise_floors(self) -> dict[int, dict]:
+        """Per run: the error of a perfect predictor of tension_clean (mean |.| and rms, per cable and overall)."""
+        out = {}
+        for run, acc in self.floor.items():
+            n = acc[6]
+            out[run] = {"mae_N_per_cable": (acc[:3] / n).tolist(), "mae_N": float(acc[:3].sum() / (3 * n)),
+                        "rmse_N": float(np.sqrt(acc[3:6].sum() / (3 * n))), "ticks": int(n)}
+        return out
+
+    def _watchdog(self, outside: np.ndarray) -> None:
+        self.recent_outside.append(float(outside.mean()))
+        window = max(1, int(10.0 / CHUNK_SECONDS))
+        if len(self.recent_outside) > window:
+            self.recent_outside.pop(0)
+        if len(self.recent_outside) == window and np.mean(self.recent_outside) > STOP_IF_OUTSIDE:
+            raise CollectionError(
+                f"tensions stayed outside the band [{self.band.low:g}, {self.band.high:g}] N for most of the last "
+                f"10 s despite backing off (worst: {self.stats.worst_over:+.1f} N over, "
+                f"{self.stats.worst_under:+.1f} N under); stopped, the recording so far is kept")
+
+    def run(self, seconds: float, progress: Callable[[float], None] | None = None) -> CollectStats:
+        per_segment = int(round(SEGMENT_SECONDS * self.plant.rate_hz))
+        total = int(round(seconds * self.plant.rate_hz))
+        done = 0
+        if self.recipe == "coverage" and total > 0:  # a recording starts as the robot is switched on
+            done += self._first_power_on(min(total, int(round(self.rng.uniform(*self.mix.power_on_rest_seconds)
+                                                               * self.plant.rate_hz))), progress)
+        while done < total:
+            done += self._segment(min(per_segment, total - done), progress, limit=total - done)
+        return self.stats
+
+    def _first_power_on(self, ticks: int, progress) -> int:
+        """The recording's first run starts from a switched-on robot at home, not from the end of exploration."""
+        self._cycle_plant()
+        self.writer.log_segment({"segment": self.segment, "run": self.run_index, "t_start": self.t0 + self.plant.time,
+                                 "kind": "power_on"})
+        self.offset = self._offset_at_home()
+        ticks = self._hold(ticks, self.home, progress)
+        self.segment += 1
+        return ticks
+
+
+# --------------------------------------------------------------------------- the whole job
+@dataclass
+class CollectResult:
+    root: Path
+    seconds: float
+    rows: int
+    stats: CollectStats
+    wall_seconds: float
+    explored_points: int
+
+
+def no_limits(plant: Plant) -> str:
+    return (f"the plant {type(plant).__name__} states no limits (travel and safe tension): give it a `limits` "
+            "property (host.plant.PlantLimits); the collector clips commands and checks the band with them")
+
+
+def collect(out: Path, plant_factory: Callable[[int, int], Plant], seconds: float, band: TensionBand, seed: int = 0,
+            resume: bool = False, overwrite: bool = False, progress: bool = True,
+            part_seconds: float = 600.0, explore_step: float = 1.5, recipe: str = "coverage") -> CollectResult:
+    """Record `seconds` of robot data in total into `out` (continuing it with resume).
+
+    plant_factory(seed, run) gives the robot for one run; runs are the continuous stretches of a recording (a resume,
+    or with the coverage recipe a power cycle). At the end the recording's metadata gets the region of cable space
+    its commands covered (host.data.region), which training carries into the model and the weight blob.
+    """
+    out = Path(out)
+    start_wall = time.perf_counter()
+    replaced = prepare_directory(out, resume=resume, overwrite=overwrite)
+    try:
+        return _collect(out, plant_factory, seconds, band, seed, resume, progress, part_seconds, explore_step, recipe,
+                        start_wall)
+    finally:  # a new recording that never started (no plant, a bad band) gives the old one back
+        if not (out / META).exists():
+            restore_replaced(out, replaced)
+        settle_replaced(replaced)
+
+
+def _collect(out: Path, plant_factory, seconds: float, band: TensionBand, seed: int, resume: bool, progress: bool,
+             part_seconds: float, explore_step: float, recipe: str, start_wall: float) -> CollectResult:
+    from tqdm import tqdm
+
+    if resume:
+        seal_journal(out)
+        rec = open_recording(out)
+        meta = rec.meta
+        stored_band = TensionBand(*meta["band"])
+        if stored_band != band:
+            raise RecordingError(f"the recording was made with band [{stored_band.low:g}, {stored_band.high:g}] N; "
+                                 "resume it with the same band")
+        seed = int(meta["seed"])
+        recipe = meta.get("recipe", "paper")
+        t = rec.columns("t")["t"]
+        already = float(t[-1]) if len(t) else 0.0
+        run = len(meta["runs"])
+        segment0 = (max(s["segment"] for s in rec.segments) + 1) if rec.segments else 0
+        surface = TensionSurface.from_dict(meta["surface"])
+    else:
+        already, run, segment0 = 0.0, 0, 0
+    plant = plant_factory(seed, run)
+    writer = RecordingWriter(out, plant.rate_hz, part_seconds=part_seconds)
+    rng = np.random.default_rng([seed, run])
+    remaining = max(0.0, seconds - already)
+    bar = tqdm(total=round(seconds, 2), initial=round(already, 2), unit="s", unit_scale=False, disable=not progress,
+               desc="robot time", dynamic_ncols=True, bar_format="{desc}: {n:.0f}/{total:.0f} s |{bar}| {rate_fmt} ETA {remaining}")
+    explored = 0
+    try:
+        if not resume:
+            info = plant.describe()
+            if plant.limits is None:
+                raise CollectionError(no_limits(plant))
+            band.validate(float(plant.limits.max_safe_tension_N))
+            surface = Explorer(plant, band, step_mm=explore_step).run()
+            explored = len(surface.points)
+            meta = {"format": FORMAT, "software_version": software_version(),
+                    "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                    "seed": seed, "rate_hz": plant.rate_hz, "band": [band.low, band.high],
+                    "segment_seconds": SEGMENT_SECONDS, "recipe": recipe, "plant": info, "surface": surface.to_dict(),
+                    "explore_seconds": plant.time, "columns": "see host.data.recording.SCHEMA", "runs": []}
+            # the recording's clock starts after exploration
+            t0 = -plant.time
+        else:
+            t0 = already - plant.time
+        # each run's own calibration: a resumed recording may continue on a board tared or calibrated since
+        described = plant.describe()
+        meta["runs"].append({"run": run, "t_start": t0 + plant.time, "started": _dt.datetime.now(_dt.timezone.utc)
+                             .isoformat(timespec="seconds"), "plant_seed": described.get("seed"),
+                             "calibration": described.get("calibration")})
+        writer.write_meta(meta)
+        if resume:
+            writer.log_event({"t": already, "run": run, "kind": "resume"})
+        def new_run(index: int, t_start: float, cycled: Plant) -> None:
+            meta["runs"].append({"run": index, "t_start": t_start, "started": _dt.datetime.now(_dt.timezone.utc)
+                                 .isoformat(timespec="seconds"), "power_cycle": True,
+                                 "plant_seed": cycled.describe().get("seed")})
+            writer.write_meta(meta)
+
+        collector = Collector(plant, surface, band, writer, rng, run, t0, segment0, recipe=recipe,
+                              on_new_run=new_run)
+        try:
+            stats = collector.run(remaining, progress=bar.update)
+        finally:
+            floors = collector.noise_floors()
+    finally:
+        writer.close()
+        bar.close()
+        plant.close()
+    rec = open_recording(out)
+    rows = rec.table().num_rows
+    if rows:
+        meta = dict(rec.meta)
+        meta["region"] = region_from_commands(rec.cable_array("command"))
+        # each run's measured noise floor sits with its calibration in "runs", which the fingerprint leaves out
+        for entry in meta["runs"]:
+            if entry["run"] in floors:
+                entry["noise_floor"] = floors[entry["run"]]
+        RecordingWriter.write_meta_to(out, meta)
+    return CollectResult(out, rows / plant.rate_hz, rows, stats, time.perf_counter() - start_wall, explored)

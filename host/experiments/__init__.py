@@ -1,0 +1,1 @@
+"""The paper's experiments and the rest bench, run against SITL."""

@@ -1,0 +1,1 @@
+"""Firmware tools: PlatformIO, cross-builds, QEMU, SITL, instruction counts, fuzzing and code generation."""

@@ -1,0 +1,55 @@
+"""Building and running the firmware through PlatformIO from Python (tests, benchmarks, `host` commands).
+
+PlatformIO is called with its upgrade check and telemetry off: both reach for the internet, and on a machine
+without it they only add delay.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from host._checkout import ROOT, checkout  # noqa: F401  (re-exported for the firmware tools)
+from host._extras import MissingExtra
+
+
+
+class BuildError(RuntimeError):
+    """PlatformIO could not build; the message ends with the compiler's last lines."""
+
+
+def pio_executable() -> str:
+    """PlatformIO's `pio` beside this Python (the firmware extra), else one on PATH."""
+    beside = Path(sys.executable).with_name("pio")
+    if beside.exists():
+        return str(beside)
+    if shutil.which("pio") is None:
+        raise MissingExtra("platformio", "firmware")
+    return "pio"
+
+
+def pio_env(extra: dict | None = None) -> dict:
+    env = dict(os.environ)
+    env.update({"PLATFORMIO_DISABLE_UPGRADE_CHECK": "true", "PLATFORMIO_SETTING_ENABLE_TELEMETRY": "No"})
+    env.update(extra or {})
+    return env
+
+
+def build(env_name: str = "native", build_dir: str | Path | None = None, defines: dict | None = None) -> Path:
+    """`pio run -e ENV`; returns the built program. `defines` become -D flags, `build_dir` keeps such builds apart."""
+    root = checkout()
+    extra = {}
+    if build_dir is not None:
+        extra["PLATFORMIO_BUILD_DIR"] = str(Path(build_dir).resolve())
+    if defines:
+        extra["PLATFORMIO_BUILD_FLAGS"] = " ".join(f"-D{k}={v}" for k, v in defines.items())
+    result = subprocess.run([pio_executable(), "run", "-e", env_name], cwd=root, env=pio_env(extra),
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        tail = "\n".join((result.stdout + result.stderr).strip().splitlines()[-15:])
+        raise BuildError(f"pio run -e {env_name} failed:\n{tail}")
+    out = Path(build_dir).resolve() if build_dir is not None else ROOT / ".pio" / "build"
+    return out / env_name / "program"

@@ -1,0 +1,219 @@
+"""The versioned weight blob the firmware loads (upload or compiled in): its layout, packing, checking and C++ header.
+
+The layout is defined here once; host/firmware/codegen.py turns it into firmware/lib/core/generated/blob_layout.h,
+so the C++ parser reads the same offsets. All fields are little-endian; every array section starts 8-byte aligned.
+Version 3 (a 128-byte header) carries the model's training region, which versions 1 and 2 lack: they are refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from host.fixedpoint import spec as fx
+
+MAGIC = b"TCLW"
+FORMAT_VERSION = 3  # 2: model_rate_hz in the header; 3: the training region's bounds, a 128-byte header
+HEADER_BYTES = 128
+ALIGN = 8
+# the header's fields in order, with their struct codes
+HEADER_FIELDS = (("magic", "4s"), ("format_version", "H"), ("header_bytes", "H"), ("hidden", "H"), ("inputs", "H"),
+                 ("head", "H"), ("outputs", "H"), ("cell_frac", "B"), ("head_frac", "B"), ("lut_bits", "B"),
+                 ("sigmoid_range_log2", "B"), ("tanh_range_log2", "B"), ("z_frac", "B"), ("x_frac", "B"),
+                 ("reserved0", "B"), ("payload_bytes", "I"), ("model_rate_hz", "I"), ("model_id", "16s"),
+                 ("lambda_mN", "3i"), ("reserved2", "I"),
+                 # the region the training data covered (host.data.region faces): the controller never leaves it
+                 ("region_lo_nm", f"{fx.REGION_FACES}i"), ("region_hi_nm", f"{fx.REGION_FACES}i"), ("reserved3", "8s"))
+HEADER = struct.Struct("<" + "".join(code for _, code in HEADER_FIELDS))
+assert HEADER.size == HEADER_BYTES
+
+
+def header_offsets() -> dict[str, int]:
+    """Byte offset of every header field."""
+    out, fmt = {}, "<"
+    for name, code in HEADER_FIELDS:
+        out[name] = struct.calcsize(fmt)
+        fmt += code
+    return out
+
+# (name, C type, element count as a function of H): the payload sections in order
+SECTIONS = (
+    ("in_offset_nm", "int32_t", lambda h: fx.INPUTS),
+    ("in_mult", "int32_t", lambda h: fx.INPUTS),
+    ("in_shift", "uint8_t", lambda h: fx.INPUTS),
+    ("w_ih", "int16_t", lambda h: 4 * h * fx.INPUTS),
+    ("w_hh", "int16_t", lambda h: 4 * h * h),
+    ("lstm_frac", "uint8_t", lambda h: 4 * h),
+    ("lstm_bias", "int64_t", lambda h: 4 * h),
+    ("fc1_w", "int16_t", lambda h: fx.HEAD * h),
+    ("fc1_frac", "uint8_t", lambda h: fx.HEAD),
+    ("fc1_bias", "int64_t", lambda h: fx.HEAD),
+    ("fc2_w", "int16_t", lambda h: fx.OUTPUTS * fx.HEAD),
+    ("fc2_frac", "uint8_t", lambda h: fx.OUTPUTS),
+    ("fc2_bias", "int64_t", lambda h: fx.OUTPUTS),
+    ("out_offset_mN", "int32_t", lambda h: fx.OUTPUTS),
+    ("out_mult", "int32_t", lambda h: fx.OUTPUTS),
+    ("out_shift", "uint8_t", lambda h: fx.OUTPUTS),
+)
+NUMPY_TYPE = {"int16_t": "<i2", "int32_t": "<i4", "int64_t": "<i8", "uint8_t": "u1"}
+assert tuple(name for name, _, _ in SECTIONS) == fx.QuantizedLSTM.FIELDS
+
+
+class BlobError(ValueError):
+    """A weight blob that must not be loaded; the message says why in one line."""
+
+
+def _aligned(n: int) -> int:
+    return (n + ALIGN - 1) // ALIGN * ALIGN
+
+
+def layout(hidden: int) -> list[tuple[str, str, int, int]]:
+    """(name, C type, count, byte offset from the blob start) of every payload section, for `hidden` units."""
+    out, offset = [], HEADER_BYTES
+    for name, ctype, count in SECTIONS:
+        n = count(hidden)
+        out.append((name, ctype, n, offset))
+        offset = _aligned(offset + n * np.dtype(NUMPY_TYPE[ctype]).itemsize)
+    return out
+
+
+def payload_bytes(hidden: int) -> int:
+    name, ctype, n, offset = layout(hidden)[-1]
+    return _aligned(offset + n * np.dtype(NUMPY_TYPE[ctype]).itemsize) - HEADER_BYTES
+
+
+def blob_bytes(hidden: int) -> int:
+    """Total size: header, payload and the CRC32 trailer."""
+    return HEADER_BYTES + payload_bytes(hidden) + 4
+
+
+def _limits(ctype: str) -> tuple[int, int]:
+    info = np.iinfo(np.dtype(NUMPY_TYPE[ctype]))
+    return int(info.min), int(info.max)
+
+
+def pack(q: fx.QuantizedLSTM) -> bytes:
+    """The blob of a quantized model; every value is range-checked against its C type."""
+    h = q.hidden
+    header = HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_BYTES, h, fx.INPUTS, fx.HEAD, fx.OUTPUTS, q.cell_frac,
+                         q.head_frac, fx.LUT_BITS, fx.SIGMOID_RANGE_LOG2, fx.TANH_RANGE_LOG2, fx.Z_FRAC, fx.X_FRAC, 0,
+                         payload_bytes(h), int(q.model_rate_hz), q.model_id, *[int(v) for v in q.lambda_mN], 0,
+                         *[int(v) for v in q.region_lo_nm], *[int(v) for v in q.region_hi_nm], bytes(8))
+    buf = bytearray(header) + bytearray(payload_bytes(h))
+    arrays = q.arrays()
+    for name, ctype, n, offset in layout(h):
+        values = np.asarray(arrays[name]).reshape(-1)
+        if values.size != n:
+            raise BlobError(f"section {name} has {values.size} values, the layout wants {n}")
+        lo, hi = _limits(ctype)
+        if values.min() < lo or values.max() > hi:
+            raise BlobError(f"section {name} does not fit {ctype}")
+        raw = values.astype(NUMPY_TYPE[ctype]).tobytes()
+        buf[offset:offset + len(raw)] = raw
+    return bytes(buf) + struct.pack("<I", zlib.crc32(buf))
+
+
+@dataclass
+class BlobInfo:
+    hidden: int
+    model_id: bytes
+    lambda_mN: list[int]
+    size: int
+    crc32: int
+    model_rate_hz: int
+    cell_frac: int
+    head_frac: int
+    region_lo_nm: list[int] = None
+    region_hi_nm: list[int] = None
+
+    def region(self) -> dict | None:
+        """The host.data.region dict of the blob's bounds; None when unbounded (a model that carried none)."""
+        return region_from_bounds(self.region_lo_nm, self.region_hi_nm)
+
+
+def region_from_bounds(lo_nm, hi_nm) -> dict | None:
+    """A host.data.region dict from int32 bounds (a blob's or a board's hello_reply); None when every face is unbounded."""
+    from host.data import region as R
+
+    lo, hi = [int(v) for v in lo_nm], [int(v) for v in hi_nm]
+    if lo == [R.UNBOUNDED[0]] * R.FACES and hi == [R.UNBOUNDED[1]] * R.FACES:
+        return None
+    return {"directions": R.DIRECTIONS.tolist(), "lo_nm": lo, "hi_nm": hi}
+
+
+def check(blob: bytes) -> BlobInfo:
+    """Validate a blob as the firmware does (same checks, same order); raises BlobError."""
+    if len(blob) < HEADER_BYTES + 4:
+        raise BlobError(f"weight blob too short: {len(blob)} bytes")
+    magic, version = struct.unpack_from("<4sH", blob)
+    if magic != MAGIC:
+        raise BlobError("not a weight blob (bad magic)")
+    if version != FORMAT_VERSION:  # before the rest of the header: an older one is laid out differently
+        raise BlobError(f"weight blob format version {version}, this build reads version {FORMAT_VERSION}; "
+                        "re-export it with `host export-weights`")
+    fields = HEADER.unpack_from(blob)
+    (_, _, header_bytes, hidden, inputs, head, outputs, cell_frac, head_frac, lut_bits, sig_range,
+     tanh_range, z_frac, x_frac, _, payload, model_rate, mid, l0, l1, l2, _) = fields[:22]
+    faces = fx.REGION_FACES
+    region_lo, region_hi = list(fields[22:22 + faces]), list(fields[22 + faces:22 + 2 * faces])
+    if header_bytes != HEADER_BYTES:
+        raise BlobError(f"weight blob header of {header_bytes} bytes, expected {HEADER_BYTES}")
+    if (hidden not in fx.SUPPORTED_HIDDEN or (inputs, head, outputs) != (fx.INPUTS, fx.HEAD, fx.OUTPUTS)):
+        raise BlobError(f"unsupported model shape: LSTM-{hidden}, {inputs} inputs, FC-{head}, {outputs} outputs "
+                        f"(supported: LSTM-{'/'.join(map(str, fx.SUPPORTED_HIDDEN))}, 3 inputs, FC-32, 3 outputs)")
+    if (lut_bits, sig_range, tanh_range, z_frac, x_frac) != (fx.LUT_BITS, fx.SIGMOID_RANGE_LOG2, fx.TANH_RANGE_LOG2,
+                                                             fx.Z_FRAC, fx.X_FRAC):
+        raise BlobError("weight blob made for other activation tables or number formats")
+    if not fx.CELL_FRAC_RANGE[0] <= cell_frac <= fx.CELL_FRAC_RANGE[1] or head_frac > fx.Q15:
+        raise BlobError(f"weight blob has invalid formats (cell {cell_frac}, head {head_frac} fractional bits)")
+    if not 1 <= model_rate <= 20000:
+        raise BlobError(f"weight blob has an invalid model rate of {model_rate} Hz")
+    if any(a > b for a, b in zip(region_lo, region_hi)):
+        raise BlobError("weight blob has a malformed region (a face's lower bound above its upper bound)")
+    if payload != payload_bytes(hidden) or len(blob) != blob_bytes(hidden):
+        raise BlobError(f"weight blob of {len(blob)} bytes, LSTM-{hidden} needs {blob_bytes(hidden)}")
+    stored = struct.unpack_from("<I", blob, len(blob) - 4)[0]
+    actual = zlib.crc32(blob[:-4])
+    if stored != actual:
+        raise BlobError(f"weight blob CRC mismatch (stored {stored:08x}, computed {actual:08x})")
+    return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate, cell_frac, head_frac, region_lo,
+                    region_hi)
+
+
+def unpack(blob: bytes) -> fx.QuantizedLSTM:
+    """The quantized model in a valid blob."""
+    info = check(blob)
+    arrays = {name: np.frombuffer(blob, NUMPY_TYPE[ctype], n, offset).astype(np.int64)
+              for name, ctype, n, offset in layout(info.hidden)}
+    h = info.hidden
+    arrays["w_ih"] = arrays["w_ih"].reshape(4 * h, fx.INPUTS)
+    arrays["w_hh"] = arrays["w_hh"].reshape(4 * h, h)
+    arrays["fc1_w"] = arrays["fc1_w"].reshape(fx.HEAD, h)
+    arrays["fc2_w"] = arrays["fc2_w"].reshape(fx.OUTPUTS, fx.HEAD)
+    return fx.QuantizedLSTM(h, info.cell_frac, info.head_frac, info.lambda_mN, info.model_id, info.model_rate_hz,
+                            info.region_lo_nm, info.region_hi_nm, **arrays)
+
+
+def header_text(blob: bytes, summary: dict) -> str:
+    """A C++ header holding the blob as compiled-in default weights, with a readable summary above it."""
+    info = check(blob)
+    lines = ["// Generated by `host export-weights`: compiled-in default weights. Do not edit; re-export instead.",
+             "#pragma once", "", "#include <stddef.h>", "#include <stdint.h>", ""]
+    lines += [f"// {k}: {v}" for k, v in summary.items()]
+    lines += ["", "namespace tc {", "",
+              f"constexpr int kDefaultWeightsHidden = {info.hidden};",
+              f"constexpr size_t kDefaultWeightsSize = {len(blob)};",
+              f"constexpr uint32_t kDefaultWeightsCrc = 0x{info.crc32:08x}u;",
+              f"alignas({ALIGN}) inline const uint8_t kDefaultWeights[{len(blob)}] = {{"]
+    for k in range(0, len(blob), 20):
+        lines.append("    " + ", ".join(f"0x{b:02x}" for b in blob[k:k + 20]) + ",")
+    lines += ["};", "", "}  // namespace tc", ""]
+    return "\n".join(lines)
+
+
+def digest(blob: bytes) -> str:
+    return hashlib.sha256(blob).hexdigest()[:16]

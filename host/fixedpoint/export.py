@@ -1,0 +1,103 @@
+"""`host export-weights`: calibrate and quantize a trained model, write the weight blob, the C++ header and a summary.
+
+The blob (weights.bin) is what `host upload-weights` sends; the header (default_weights.h) is what the firmware
+compiles in. Both come from the same bytes. With a recording, the summary also holds the quantization cost. The blob
+carries the training region (host/data/region.py): the model file's, or computed from --region-from RECORDING.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from host.fixedpoint import quantize as Q
+from host.fixedpoint import blob as wb
+from host.data.region import FACE_NAMES as REGION_FACE_NAMES
+from host._checkout import ROOT
+from host.learn.train import DataError, load_dataset, load_model
+
+DEFAULT_OUT = ROOT / "firmware" / "weights"  # only in a checkout: see export()
+BLOB_NAME, HEADER_NAME, SUMMARY_NAME = "weights.bin", "default_weights.h", "weights.json"
+
+
+def activation_ranges(file: dict, model, data_path: str | None):
+    """Calibration ranges: from the recording if given, else those saved at training, else the training recording."""
+    if data_path is None and file.get("activation_ranges"):
+        return file["activation_ranges"], None
+    path = data_path or file.get("data", {}).get("path")
+    if not path or not Path(path).exists():
+        raise DataError("the model file has no calibration ranges and its training recording is not here; "
+                        "give --data RECORDING")
+    data = load_dataset(path)
+    data.norm = file["norm"]
+    return Q.float_ranges(Q.float_parts(model), Q.calibration_commands(data)), data
+
+
+def training_region(file: dict, region_from: str | None, warn=None):
+    """The region the controller must stay in: from the recording `region_from` if given, else the model file's
+    own; (region or None for unbounded, where it came from). A model without one is unbounded, with a warning."""
+    from host.data import region as R
+
+    if region_from is not None:
+        if not Path(region_from).exists():
+            raise DataError(f"recording '{region_from}' (--region-from) does not exist")
+        from host.data.recording import RecordingError, open_recording
+
+        try:
+            commands = open_recording(region_from).cable_array("command")
+            return R.from_commands(commands), f"{region_from} ({len(commands)} commands)"
+        except (RecordingError, R.RegionError, KeyError) as exc:
+            raise DataError(f"recording '{region_from}' (--region-from): {exc}") from None
+    if file.get("region") is not None:
+        return file["region"], "model file"
+    if warn is not None:
+        warn("the model file carries no training region: the firmware will not bound the controller; "
+             "give --region-from RECORDING (its training recording)")
+    return None, None
+
+
+def deadband_for(file: dict, method: str) -> list[float]:
+    """lambda per cable (N) for the blob: "model" keeps the model file's own, "paper" is 1.25 x each cable's
+    validation MAE (paper Sec. IV), to compare the two deadbands on one trained model."""
+    from host.learn.train import choose_deadband
+
+    if method == "model":
+        return list(file["deadband_N"])
+    return choose_deadband(method, file["validation"], None)["lambda_N"]
+
+
+def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path: str | None = None,
+           evaluate: bool = True, region_from: str | None = None, warn=None, deadband: str = "model") -> dict:
+    """warn: called with one line when the model has no region (and none is given); silent when None.
+    deadband: "model" (the model file's lambda) or "paper" (deadband_for)."""
+    if Path(out_dir).resolve() == DEFAULT_OUT:  # the checkout's firmware/weights/; an installed package has none
+        from host._checkout import checkout
+
+        checkout("writes the firmware's compiled-in weights")
+    model, file = load_model(model_path)
+    if file["arch"] != "lstm":
+        raise DataError(f"only LSTM models run on the firmware; '{model_path}' is a {file['arch']} model")
+    if file["hidden"] not in Q.fx.SUPPORTED_HIDDEN:
+        raise DataError(f"the firmware runs LSTM-{'/'.join(map(str, Q.fx.SUPPORTED_HIDDEN))}; "
+                        f"'{model_path}' has {file['hidden']} units")
+    region, region_source = training_region(file, region_from, warn)
+    ranges, data = activation_ranges(file, model, data_path)
+    q = Q.quantize({**file, "deadband_N": deadband_for(file, deadband)}, model, ranges, region)
+    blob = wb.pack(q)
+    summary = {"model": str(model_path), "model_id": q.model_id.hex(), "hidden": q.hidden, "blob_bytes": len(blob),
+               "blob_sha256": wb.digest(blob), "cell_frac": q.cell_frac, "head_frac": q.head_frac,
+               "deadband_mN": [int(v) for v in q.lambda_mN], "activation_ranges": ranges,
+               "region": None if region is None else {"lo_nm": [int(v) for v in q.region_lo_nm],
+                                                      "hi_nm": [int(v) for v in q.region_hi_nm],
+                                                      "faces": list(REGION_FACE_NAMES), "source": region_source,
+                                                      "quantile": region.get("quantile")},
+               **Q.memory(q)}
+    if evaluate and data is not None:
+        summary["quantization"] = Q.quantization_report(file, model, q, Q.validation_pieces(data))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / BLOB_NAME).write_bytes(blob)
+    brief = {k: summary[k] for k in ("model_id", "hidden", "blob_bytes", "cell_frac", "head_frac", "deadband_mN")}
+    (out / HEADER_NAME).write_text(wb.header_text(blob, brief))
+    (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,92 @@
+"""Replay files: recorded ticks fed to the firmware core offline, for bit-exact comparison with host.fixedpoint.spec.
+
+A replay input holds a header of int32 words (REPLAY_FIELDS, generated into the C++ by host.firmware.codegen), optional tare
+samples, then per tick 3 int32 setpoints (nm), an int32 mode
+(1 compliant, 0 follow the setpoint) and S x 3 uint16 raw ADC samples. The output holds per tick 13 int32:
+tension, F_int, F_ext (mN), the next command (nm) and the region flag (1: the guard held a cable that tick).
+`raw_from_recording` rebuilds 20 kHz samples from a recording.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from host.fixedpoint import spec as fx
+from host.sim.sensor import raw_samples
+
+MAGIC = 0x50524354  # "TCRP" little-endian
+VERSION = 2  # 2: model_divider
+REPLAY_FIELDS = ("magic", "version", "ticks", "samples_per_tick", "tare_log2", "model_divider",
+                 "gain_q16_0", "gain_q16_1", "gain_q16_2", "offset_q16_0", "offset_q16_1", "offset_q16_2",
+                 "lambda_mN_0", "lambda_mN_1", "lambda_mN_2", "control_gain_q16", "max_step_nm", "q_min_nm",
+                 "q_max_nm")
+OUTPUT_COLUMNS = ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm")
+
+
+@dataclass
+class Replay:
+    setpoints_nm: np.ndarray  # (T, 3) int
+    raw: np.ndarray  # (T, S, 3) uint16 ADC samples
+    gain_q16: np.ndarray  # (3,)
+    offset_q16: np.ndarray  # (3,)
+    control: dict  # lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm
+    compliant: np.ndarray  # (T,) bool: the deadband controller acts on this tick
+    tare_raw: np.ndarray | None = None  # (2^k, 3) samples, slack cables, replacing offset_q16
+    model_divider: int = 1  # the LSTM steps every this many ticks
+    extra: dict = field(default_factory=dict)
+
+    def header(self) -> np.ndarray:
+        c = self.control
+        tare_log2 = -1 if self.tare_raw is None else len(self.tare_raw).bit_length() - 1
+        words = [MAGIC, VERSION, len(self.setpoints_nm), self.raw.shape[1], tare_log2, self.model_divider,
+                 *self.gain_q16, *self.offset_q16, *c["lambda_mN"], c["gain_q16"], c["max_step_nm"], c["q_min_nm"],
+                 c["q_max_nm"]]
+        assert len(words) == len(REPLAY_FIELDS)
+        return np.asarray(words, np.int64).astype("<i4")
+
+    def write(self, path: str | Path) -> None:
+        ticks, spt = self.raw.shape[:2]
+        body = np.zeros(ticks, dtype=[("setpoint", "<i4", 3), ("mode", "<i4"), ("raw", "<u2", (spt, 3))])
+        body["setpoint"] = self.setpoints_nm
+        body["mode"] = np.asarray(self.compliant, bool)
+        body["raw"] = self.raw
+        with open(path, "wb") as fh:
+            fh.write(self.header().tobytes())
+            if self.tare_raw is not None:
+                fh.write(np.asarray(self.tare_raw, "<u2").tobytes())
+            fh.write(body.tobytes())
+
+    def reference(self, model: fx.QuantizedLSTM) -> dict:
+        """What the firmware must output, from the Python specification."""
+        offset = self.offset_q16 if self.tare_raw is None else fx.tare_offset(self.tare_raw)
+        return fx.run_pipeline(model, self.setpoints_nm, self.raw, self.gain_q16, offset, self.control, self.compliant,
+                               self.model_divider)
+
+
+def read_output(path: str | Path) -> dict:
+    data = np.fromfile(path, "<i4").astype(np.int64).reshape(-1, 3 * len(OUTPUT_COLUMNS) + 1)
+    out = {name: data[:, 3 * k:3 * k + 3] for k, name in enumerate(OUTPUT_COLUMNS)}
+    out["region_flag"] = data[:, -1]
+    return out
+
+
+def run_native(program: str | Path, blob: str | Path, replay_in: str | Path, replay_out: str | Path) -> None:
+    """Run the native firmware build's replay command; raises RuntimeError with its one-line complaint."""
+    result = subprocess.run([str(program), "replay", str(blob), str(replay_in), str(replay_out)],
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError((result.stderr or result.stdout).strip())
+
+
+def raw_from_recording(adc: np.ndarray, samples_per_tick: int, noise_counts: float, seed: int) -> np.ndarray:
+    """20 kHz raw samples (T, S, 3) whose filtered value follows a recording's per-tick ADC readings.
+
+    Linear interpolation between ticks plus white noise of the given rms, rounded to counts and clamped to 12 bits.
+    """
+    adc = np.asarray(adc, float)
+    return raw_samples(np.vstack([adc[:1], adc[:-1]]), adc, samples_per_tick, noise_counts,
+                       np.random.default_rng(seed), 4095)

@@ -1,0 +1,1 @@
+"""Learning: models, the dataset layer, training, comparison, evaluation and ONNX export."""

@@ -1,0 +1,136 @@
+"""Recordings as training data: the dataset (train/validation blocks, runs, normalisation), its fingerprints, and the
+error measure every stage scores with. Below train, quantize and evaluate, so none of them imports another for it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from host.data.summary import split_blocks
+from host.plant import plant_identity
+from host.data.recording import RecordingError, open_recording
+from host.data.region import from_commands as region_from_commands
+
+KG = 9.80665  # N per kg-force: the paper reports errors in kg
+WARMUP = 200  # steps after a stream starts whose predictions are not scored
+
+
+class DataError(ValueError):
+    """A recording that cannot be trained or evaluated on."""
+
+
+@dataclass
+class Dataset:
+    commands: np.ndarray  # (n, 3) mm
+    tension: np.ndarray  # (n, 3) N, measured
+    runs: np.ndarray  # (n,)
+    train: list[tuple[int, int]]
+    validation: list[tuple[int, int]]
+    identity: dict
+    robot_config: dict | None
+    meta: dict
+    internal: np.ndarray | None = None  # ground truth, when the recording comes from the simulator
+    norm: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)  # what was skipped, for the user
+    region: dict | None = None  # the cable-space region the commands covered (host.data.region)
+    robot: dict | None = None  # what robot made the recording (host.plant.plant_identity), None if it does not say
+
+    def normalise(self):
+        return self.normalise_with(self.norm)
+
+    def normalise_with(self, norm: dict):
+        """Inputs and targets in a model's normalisation (its own training statistics, not this recording's)."""
+        x = (self.commands - np.array(norm["command_mean"])) / np.array(norm["command_std"])
+        y = (self.tension - np.array(norm["tension_mean"])) / np.array(norm["tension_std"])
+        return x.astype(np.float32), y.astype(np.float32)
+
+
+def _stable_meta(meta: dict) -> dict:
+    """What identifies a recording's content: everything in meta.json but when and by which build it was made, so the
+    documented collection command reproduces the fingerprint a committed model was trained on."""
+    volatile = {"created", "software_version", "runs"}
+    stable = {k: v for k, v in meta.items() if k not in volatile}
+    stable["run_starts"] = [r.get("t_start") for r in meta.get("runs", [])]
+    return stable
+
+
+PREFIX_SECONDS = 600.0  # the fingerprint of a recording's first minutes: what a short collection must reproduce
+
+
+def prefix_fingerprint(commands: np.ndarray, tension: np.ndarray, rate_hz: float) -> str:
+    """A digest of the first PREFIX_SECONDS of commands and tensions (rounded to 1 nm and 1 uN). The collector draws
+    nothing from the recording's length until its very end, so a 10-minute collection with the same seed and
+    robot reproduces it: a quick check that the documented long collection still makes the data a reference model
+    was trained on."""
+    rows = int(round(PREFIX_SECONDS * rate_hz))
+    if len(commands) < rows:
+        return ""
+    digest = hashlib.sha256(np.round(commands[:rows], 6).tobytes())
+    digest.update(np.round(tension[:rows], 6).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: float = 30.0) -> Dataset:
+    try:
+        rec = open_recording(path)
+        table = rec.table()
+    except RecordingError as exc:
+        raise DataError(str(exc)) from None
+    names = set(table.column_names)
+    for field_name in ("command", "tension"):
+        missing = [f"{field_name}_{i}" for i in (1, 2, 3) if f"{field_name}_{i}" not in names]
+        if missing:
+            raise DataError(f"recording '{path}' lacks channels {', '.join(missing)}; a 3-cable recording is needed")
+    n = table.num_rows
+    rate = float(rec.meta.get("rate_hz", 100.0))
+    if n == 0:
+        raise DataError(f"recording '{path}' is empty")
+    if n < min_seconds * rate:
+        raise DataError(f"recording '{path}' holds {n / rate:.1f} s; at least {min_seconds:g} s are needed")
+    commands = rec.cable_array("command").astype(np.float64)
+    tension = rec.cable_array("tension").astype(np.float64)
+    for name, arr in (("command", commands), ("tension", tension)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise DataError(f"recording '{path}' has {int(bad.sum())} NaN or infinite {name} values "
+                            f"(first at row {int(np.argwhere(bad)[0][0])})")
+    # a part that could not be read leaves a hole in time: no training stream or validation block may cross
+    # it, so the rows on either side become separate stretches (like two runs)
+    skipped = [d for d in rec.damage if "unreadable" in d]
+    t = table.column("t").to_numpy()
+    recorded_runs = table.column("run").to_numpy()
+    boundary = np.concatenate([[False], (np.diff(recorded_runs) != 0) | (np.diff(t) > 1.5 / rate)])
+    runs = np.cumsum(boundary).astype(np.int64)
+    internal = rec.cable_array("tension_internal").astype(np.float64)
+    if not np.all(np.isfinite(internal)):
+        internal = None
+    split = split_blocks(n, train_fraction, blocks=1, gap=WARMUP, run_ids=runs)
+    digest = hashlib.sha256(json.dumps(_stable_meta(rec.meta), sort_keys=True).encode())
+    digest.update(np.ascontiguousarray(commands[:: max(1, n // 10000)]).tobytes())
+    digest.update(str(n).encode())
+    identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": digest.hexdigest()[:16],
+                "prefix_sha256": prefix_fingerprint(commands, tension, rate),
+                "t_range": [float(table.column("t")[0].as_py()), float(table.column("t")[-1].as_py())]}
+    data = Dataset(commands, tension, runs, split.train, split.validation, identity,
+                   rec.meta.get("plant", {}).get("robot_config"), rec.meta, internal,
+                   warnings=[f"skipped: {d}" for d in skipped])
+    data.region = rec.meta.get("region") or region_from_commands(commands)
+    data.robot = plant_identity(rec.meta.get("plant"))
+    train_rows = np.concatenate([np.arange(a, b) for a, b in split.train])
+    data.norm = {"command_mean": commands[train_rows].mean(0).tolist(),
+                 "command_std": np.maximum(commands[train_rows].std(0), 1e-6).tolist(),
+                 "tension_mean": tension[train_rows].mean(0).tolist(),
+                 "tension_std": np.maximum(tension[train_rows].std(0), 1e-6).tolist()}
+    return data
+
+
+def errors(pred: np.ndarray, target: np.ndarray) -> dict:
+    """Mean absolute error (N and kg, per cable and overall) and RMSE (N)."""
+    diff = pred - target
+    mae = np.abs(diff).mean(0)
+    return {"mae_N": float(mae.mean()), "mae_kg": float(mae.mean() / KG), "mae_N_per_cable": mae.tolist(),
+            "rmse_N": float(np.sqrt((diff ** 2).mean())), "points": int(len(diff))}

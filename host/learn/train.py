@@ -1,0 +1,452 @@
+"""Training and evaluating tension predictors on recordings: streaming TBPTT, windowed and streaming errors, model files.
+
+Streaming training: the training block is cut into `batch` long parallel streams; each epoch walks them in
+chunks of `seq` steps. Recurrent models carry their state from chunk to chunk (stateful truncated BPTT),
+so they learn to run forever from power-on, as on the microcontroller. Finite-memory models get the
+inputs of their receptive field before each chunk as context.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from host.learn import models as Mdl
+from host.learn.dataset import (  # noqa: F401  (re-exported: the dataset layer callers know from here)
+    KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, errors, load_dataset, prefix_fingerprint)
+
+MODEL_FORMAT = "tendon-compliance-model/1"
+DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
+DEADBAND_METHODS = ("rest", "paper")
+DEADBAND_QUANTILE = 0.999  # "rest": lambda covers this fraction of the error while the robot stands still
+REST_AFTER_S = 0.1  # a tick counts as rest once the command has not moved for this long
+
+
+@dataclass
+class TrainConfig:
+    arch: str = "lstm"
+    hidden: int = 64
+    seq: int = 200
+    epochs: int = 120
+    batch: int = 16
+    optimizer: str = "adam"  # or "sgd": the paper's SGD, momentum 0.9, lr 0.005
+    lr: float | None = None  # default 3e-3 for adam (cosine decay to 3%), 0.005 for sgd (constant)
+    seed: int = 0
+    train_fraction: float = 0.8
+    threads: int = 0  # 0: torch's default
+    ema: float | None = None  # decay per update of a moving average of the weights; None: 0.999 for adam, off for sgd
+    deadband: str = "rest"  # how lambda is chosen: "rest" (error quantile at rest) or "paper" (1.25 x MAE)
+    state_noise: float = 0.05  # relative noise on the carried LSTM state at every chunk boundary (see _perturb_state)
+
+    def ema_decay(self) -> float:
+        if self.ema is not None:
+            return self.ema
+        return 0.999 if self.optimizer == "adam" else 0.0
+
+    def learning_rate(self) -> float:
+        if self.lr is not None:
+            return self.lr
+        return 0.005 if self.optimizer == "sgd" else 3e-3
+
+
+# --------------------------------------------------------------------------- evaluation
+@torch.no_grad()
+def predict_streaming(model, x: np.ndarray, chunk: int = 20000) -> np.ndarray:
+    """Normalised predictions over one contiguous stretch, from zero state, as the firmware runs it."""
+    model.eval()
+    out = np.empty_like(x)
+    state = None
+    receptive = getattr(model, "receptive", 1)
+    for start in range(0, len(x), chunk):
+        stop = min(len(x), start + chunk)
+        if model.recurrent:
+            y, state = model(torch.from_numpy(x[None, start:stop]), state)
+            out[start:stop] = y[0].numpy()
+        else:
+            context = max(0, start - (receptive - 1))
+            y, _ = model(torch.from_numpy(x[None, context:stop]))
+            out[start:stop] = y[0, start - context:].numpy()
+    return out
+
+
+@torch.no_grad()
+def predict_windowed(model, x: np.ndarray, ends: np.ndarray, window: int, batch: int = 2048) -> np.ndarray:
+    """The paper's inference: zero state (or zero padding), the last `window` steps, the final output."""
+    model.eval()
+    out = np.empty((len(ends), 3), np.float32)
+    offsets = np.arange(-window + 1, 1)
+    for start in range(0, len(ends), batch):
+        idx = ends[start:start + batch, None] + offsets
+        y, _ = model(torch.from_numpy(x[idx]))
+        out[start:start + batch] = y[:, -1].numpy()
+    return out
+
+
+def denormalise(y: np.ndarray, norm: dict) -> np.ndarray:
+    return y * np.array(norm["tension_std"]) + np.array(norm["tension_mean"])
+
+
+def evaluate(model, data: Dataset, window: int, stride: int = 10) -> dict:
+    """Streaming error on every scored validation point, and both errors on a common subsample."""
+    x, _ = data.normalise()
+    stream_pred, stream_true, sub_stream, sub_window, sub_true = [], [], [], [], []
+    for a, b in data.validation:
+        if b - a <= max(WARMUP, window):
+            continue
+        pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
+        stream_pred.append(pred[WARMUP:])
+        stream_true.append(data.tension[a + WARMUP:b])
+        local = np.arange(max(WARMUP, window - 1), b - a, stride)
+        sub_stream.append(pred[local])
+        sub_window.append(denormalise(predict_windowed(model, x[a:b], local, window), data.norm))
+        sub_true.append(data.tension[a + local])
+    if not stream_pred:
+        raise DataError("the validation block is too short to score")
+    return {"streaming": errors(np.concatenate(stream_pred), np.concatenate(stream_true)),
+            "streaming_subsample": errors(np.concatenate(sub_stream), np.concatenate(sub_true)),
+            "windowed": errors(np.concatenate(sub_window), np.concatenate(sub_true)),
+            "window": window, "subsample_stride": stride}
+
+
+def run_starts(data: Dataset) -> set[int]:
+    """The rows where a run begins: a power cycle, a resume or a hole in the recording; the LSTM starts from zero."""
+    return set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+
+
+def run_ranges(data: Dataset) -> list[tuple[int, int]]:
+    """The whole recording as its runs: the stretches a model is run over from zero state."""
+    cuts = np.flatnonzero(np.diff(data.runs)) + 1
+    edges = np.concatenate([[0], cuts, [len(data.runs)]])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def score_recording(model, norm: dict, data: Dataset) -> dict:
+    """Streaming error over every run of a recording (zero state at each run start, WARMUP ticks unscored), in the
+    model's normalisation `norm`: the honest figure for a recording the model never saw, e.g. another seed."""
+    x, _ = data.normalise_with(norm)
+    preds, trues = [], []
+    for a, b in run_ranges(data):
+        if b - a <= WARMUP:
+            continue
+        preds.append(denormalise(predict_streaming(model, x[a:b]), norm)[WARMUP:])
+        trues.append(data.tension[a + WARMUP:b])
+    if not preds:
+        raise DataError(f"recording '{data.identity['path']}' has no run longer than {WARMUP} ticks to score")
+    return {"recording": data.identity, **errors(np.concatenate(preds), np.concatenate(trues))}
+
+
+# --------------------------------------------------------------------------- the deadband
+def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarray:
+    """(n, 3) prediction errors (N, signed) at the ticks where the robot stands still, over the given ranges.
+
+    Each range is predicted from zero state. One that starts where its run starts is a power-on and is scored from
+    its first tick: that is when a robot switched on in compliant mode is most at risk of walking. Other ranges
+    start mid-run and skip WARMUP ticks, as validation does."""
+    x, _ = data.normalise()
+    starts = run_starts(data)
+    still_ticks = max(1, int(round(REST_AFTER_S * data.identity["rate_hz"])))
+    out = []
+    for a, b in ranges:
+        skip = 0 if a in starts else WARMUP
+        if b - a <= skip + still_ticks:
+            continue
+        pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
+        moved = np.concatenate([[False], np.any(np.abs(np.diff(data.commands[a:b], axis=0)) > 1e-6, axis=1)])
+        ticks = np.arange(b - a)
+        since = ticks - np.maximum.accumulate(np.where(moved, ticks, 0))
+        rest = since >= still_ticks
+        if skip == 0:  # a power-on counts as rest from its first tick until the first move
+            rest |= ~np.logical_or.accumulate(moved)
+        rest[:skip] = False
+        out.append((pred - data.tension[a:b])[rest])
+    if not sum(len(o) for o in out):  # no range long enough, or ranges without a rest in them
+        raise DataError("the validation block holds no rest long enough to size the deadband; record longer, or "
+                        "give --deadband paper")
+    return np.concatenate(out)
+
+
+def choose_deadband(method: str, validation: dict, rest: np.ndarray | None, quantile: float = DEADBAND_QUANTILE) -> dict:
+    """lambda per cable (N). "paper": 1.25 x each cable's validation MAE (Sec. IV). "rest": the `quantile` of each
+    cable's absolute error at rest (including power-on), so a robot left alone does not take its own prediction error
+    for a push; that includes the gauges' slow drift, which is in the recorded tension."""
+    if method == "paper":
+        lam = [DEADBAND_FACTOR * e for e in validation["streaming"]["mae_N_per_cable"]]
+        return {"method": "paper", "lambda_N": lam, "factor": DEADBAND_FACTOR}
+    if method != "rest":
+        raise ValueError(f"unknown deadband method '{method}'; choose one of {', '.join(DEADBAND_METHODS)}")
+    magnitude = np.abs(rest)
+    lam = np.quantile(magnitude, quantile, axis=0)
+    return {"method": "rest", "lambda_N": lam.tolist(), "quantile": quantile, "rest_points": int(len(rest)),
+            "rest_error_quantiles_N": {f"p{100 * q:g}": np.quantile(magnitude, q, axis=0).tolist()
+                                       for q in (0.5, 0.95, 0.99, 0.999)},
+            "rest_error_max_N": magnitude.max(axis=0).tolist(), "rest_bias_N": rest.mean(axis=0).tolist()}
+
+
+# --------------------------------------------------------------------------- training
+@dataclass
+class Streams:
+    """Parallel training streams for one epoch: (batch, L, 3) inputs and targets, where each stream's LSTM state
+    starts from zero (reset, at chunk boundaries) and which steps count in the loss."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    reset: np.ndarray  # (batch, L // seq) bool: zero the state of that stream before that chunk
+    weight: torch.Tensor  # (batch, L, 1) 1 where scored, 0 for padding and the warm-up of a mid-run start
+
+
+def _streams(data: Dataset, x: np.ndarray, y: np.ndarray, batch: int, seq: int, rng: np.random.Generator,
+             warmup: int, score_power_on: bool = True) -> Streams:
+    """Cut the training ranges into pieces and pack them end to end into `batch` streams of equal length.
+
+    A piece that begins where its run begins is a power-on: zero state on a robot just switched on, exactly what
+    the firmware sees at boot, so it is scored from its first step. A range longer than a stream's share is cut
+    into several pieces; those later pieces start mid-run from zero state, so their first `warmup` steps are not
+    scored. Every piece is a whole number of chunks, so state resets fall on chunk boundaries. A finite-memory
+    model (score_power_on False) reads its context across piece boundaries, so no piece is scored before it."""
+    starts = run_starts(data)
+    total = sum(b - a for a, b in data.train)
+    share = max(seq, (total // batch) // seq * seq)
+    pieces = []  # (start, length, power_on)
+    for a, b in data.train:
+        power_on = a in starts and score_power_on
+        start = a if power_on else a + int(rng.integers(0, seq))
+        while b - start >= seq:
+            length = min(share, (b - start) // seq * seq)
+            pieces.append((start, length, power_on))
+            start += length
+            power_on = False
+    if not pieces:
+        raise DataError(f"the training block ({total} rows) is too short for streams of {seq} steps")
+    order = rng.permutation(len(pieces))
+    lengths = np.zeros(batch, np.int64)
+    assigned: list[list[tuple[int, int, bool]]] = [[] for _ in range(batch)]
+    for k in sorted(order, key=lambda i: -pieces[i][1]):  # longest first into the shortest stream: even lengths
+        j = int(np.argmin(lengths))
+        assigned[j].append(pieces[k])
+        lengths[j] += pieces[k][1]
+    length = int(lengths.max())
+    xs = np.zeros((batch, length, x.shape[1]), np.float32)
+    ys = np.zeros((batch, length, y.shape[1]), np.float32)
+    weight = np.zeros((batch, length, 1), np.float32)
+    reset = np.zeros((batch, length // seq), bool)
+    for j, stream in enumerate(assigned):
+        order_j = rng.permutation(len(stream))
+        at = 0
+        for k in order_j:
+            start, n, power_on = stream[k]
+            xs[j, at:at + n] = x[start:start + n]
+            ys[j, at:at + n] = y[start:start + n]
+            weight[j, at + (0 if power_on else min(warmup, n)):at + n] = 1.0
+            reset[j, at // seq] = True
+            at += n
+    return Streams(torch.from_numpy(xs), torch.from_numpy(ys), reset, torch.from_numpy(weight))
+
+
+def _perturb_state(state, scale: float, generator: torch.Generator):
+    """The carried state with noise of `scale` relative to each value (plus `scale` absolute) added.
+
+    A model whose prediction depends on a state direction it never forgets (a cell that only integrates) turns
+    any small difference there into an error that lasts: the fixed-point firmware's rounding, or a history the
+    data never showed. Noise on the carried state makes such dependence cost loss, so the model learns dynamics
+    that forget a perturbation instead of carrying it for minutes."""
+    if state is None or scale <= 0:
+        return state
+    def noisy(s):
+        return s + scale * (1.0 + s.abs()) * torch.randn(s.shape, generator=generator)
+    return tuple(noisy(s) for s in state) if isinstance(state, tuple) else noisy(state)
+
+
+def _zero_state_where(state, mask: np.ndarray):
+    """The recurrent state with the rows of the streams in `mask` set to zero (a power-on or a new piece)."""
+    if state is None or not mask.any():
+        return state
+    keep = torch.from_numpy((~mask).astype(np.float32))[None, :, None]
+    if isinstance(state, tuple):
+        return tuple(s * keep for s in state)
+    return state * keep
+
+
+def _optimizer(cfg: TrainConfig, model):
+    lr = cfg.learning_rate()
+    if cfg.optimizer == "sgd":
+        opt = torch.optim.SGD(model.parameters(), lr=lr, momentum=0.9)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 1.0)
+    elif cfg.optimizer == "adam":
+        opt = torch.optim.Adam(model.parameters(), lr=lr)
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda e: 0.03 + 0.97 * 0.5 * (1 + math.cos(math.pi * min(e, cfg.epochs) / cfg.epochs)))
+    else:
+        raise ValueError(f"unknown optimizer '{cfg.optimizer}'; choose adam or sgd")
+    return opt, sched
+
+
+def _quick_val_error(model, data: Dataset, limit: int = 60000) -> float:
+    """Streaming MAE (N) on the start of the validation block: cheap enough for every epoch."""
+    x, _ = data.normalise()
+    a, b = data.validation[0]
+    b = min(b, a + limit)
+    pred = denormalise(predict_streaming(model, x[a:b]), data.norm)[WARMUP:]
+    return float(np.abs(pred - data.tension[a + WARMUP:b]).mean())
+
+
+def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, progress: bool = True,
+          on_epoch: Callable[[int, float, float], None] | None = None, max_seconds: float | None = None,
+          independent: list[Dataset] = ()) -> dict:
+    """Train, checkpoint every epoch to OUT.ckpt, write the model file OUT (.pt); returns its contents.
+
+    `independent`: recordings of the same robot the model never sees (other seeds), scored whole beside the
+    in-recording validation block."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    if out.suffix != ".pt":  # appended, not substituted: lstm64-lr1.5e-3 keeps its dots
+        out = out.with_name(out.name + ".pt")
+    ckpt_path = out.with_suffix(".ckpt")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq)
+    opt, sched = _optimizer(cfg, model)
+    averaged = None
+    if cfg.ema_decay():
+        from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+        averaged = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay()), use_buffers=True)
+    history: list[dict] = []
+    start_epoch, elapsed = 0, 0.0
+    if resume and ckpt_path.exists():
+        ck = torch.load(ckpt_path, weights_only=False)
+        if ck["config"] != asdict(cfg) or ck["data"] != data.identity["sha256"]:
+            raise DataError(f"checkpoint '{ckpt_path}' was made with another configuration or recording")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        if averaged is not None:
+            averaged.load_state_dict(ck["averaged"])
+        start_epoch, history, elapsed = ck["epoch"], ck["history"], ck["elapsed"]
+        torch.set_rng_state(ck["torch_rng"])
+    x, y = data.normalise()
+    context = 0 if model.recurrent else model.receptive - 1
+    bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=f"{cfg.arch}-{cfg.hidden}", disable=not progress,
+               dynamic_ncols=True)
+    began = time.perf_counter() - elapsed
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        rng = np.random.default_rng([cfg.seed, 1, epoch])  # per epoch, so a resumed run draws the same streams
+        noise_rng = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
+        streams = _streams(data, x, y, cfg.batch, cfg.seq, rng, WARMUP // 4 if model.recurrent else context,
+                           score_power_on=model.recurrent)
+        xs, ys, w = streams.x, streams.y, streams.weight
+        state = None
+        losses = []
+        for k in range(0, xs.shape[1], cfg.seq):
+            chunk_weight = w[:, k:k + cfg.seq]
+            if not float(chunk_weight.sum()):
+                continue
+            if model.recurrent:
+                state = _zero_state_where(_perturb_state(state, cfg.state_noise, noise_rng), streams.reset[:, k // cfg.seq])
+                pred, state = model(xs[:, k:k + cfg.seq], state)
+                state = tuple(s.detach() for s in state) if isinstance(state, tuple) else state.detach()
+            else:
+                lo = max(0, k - context)
+                pred = model(xs[:, lo:k + cfg.seq])[0][:, k - lo:]
+            target = ys[:, k:k + cfg.seq]
+            loss = torch.sum(chunk_weight * (pred - target) ** 2) / (chunk_weight.sum() * target.shape[-1])
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            if averaged is not None:
+                averaged.update_parameters(model)
+            losses.append(float(loss.detach()))
+        sched.step()
+        val = _quick_val_error(model if averaged is None else averaged.module, data)
+        elapsed = time.perf_counter() - began
+        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_mae_N": val, "seconds": elapsed})
+        bar.set_postfix(loss=f"{np.mean(losses):.4f}", val=f"{val:.3f} N")
+        bar.update(1)
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                    "epoch": epoch + 1, "history": history, "elapsed": elapsed, "config": asdict(cfg),
+                    "data": data.identity["sha256"], "torch_rng": torch.get_rng_state(),
+                    "averaged": None if averaged is None else averaged.state_dict()}, ckpt_path)
+        if on_epoch:
+            on_epoch(epoch + 1, val, elapsed)
+        if max_seconds is not None and elapsed > max_seconds:
+            break
+    bar.close()
+    if averaged is not None:
+        model = averaged.module
+    window = cfg.seq if cfg.arch != "mlp" else 1
+    result = evaluate(model, data, window)
+    others = []
+    for other in independent:
+        check_same_robot({"robot_config": data.robot_config, "robot": data.robot}, other)
+        others.append(score_recording(model, data.norm, other))
+    rest = rest_errors(model, data, data.validation) if cfg.deadband == "rest" else None
+    deadband = choose_deadband(cfg.deadband, result, rest)
+    lam = deadband["lambda_N"]
+    file = {
+        "format": MODEL_FORMAT, "arch": cfg.arch, "hidden": cfg.hidden, "seq": cfg.seq,
+        "state_dict": model.state_dict(), "norm": data.norm, "config": asdict(cfg), "data": data.identity,
+        "robot_config": data.robot_config, "robot": data.robot, "validation": result, "deadband_N": lam, "deadband": deadband,
+        "region": data.region, "independent_validation": others,
+        "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history,
+    }
+    if cfg.arch == "lstm":  # what `host export-weights` calibrates its fixed-point formats with
+        from host.learn.ranges import calibration_commands, float_parts, float_ranges
+
+        file["activation_ranges"] = float_ranges(float_parts(model), calibration_commands(data))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(file, out)
+    ckpt_path.unlink(missing_ok=True)
+    return file
+
+
+def load_model(path: str | Path):
+    """(model, file dict) from a model file written by `train`."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"model file '{path}' does not exist")
+    try:
+        file = torch.load(path, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means the same to the user
+        raise DataError(f"'{path}' is not a model file: {exc}") from None
+    if not isinstance(file, dict) or file.get("format") != MODEL_FORMAT:
+        raise DataError(f"'{path}' is not a {MODEL_FORMAT} model file")
+    model = Mdl.build(file["arch"], file["hidden"], file["seq"])
+    model.load_state_dict(file["state_dict"])
+    model.eval()
+    return model, file
+
+
+def model_robot(file: dict) -> dict | None:
+    """The identity of the robot a model was trained on (models from before identities: its robot_config)."""
+    if file.get("robot") is not None:
+        return file["robot"]
+    return {"robot_config": file["robot_config"]} if file.get("robot_config") is not None else None
+
+
+def check_same_robot(file: dict, data: Dataset) -> None:
+    """Refuse to use a model on a recording of another robot, or of one configured differently from the one it
+    learned (identities as host.plant.plant_identity gives them; either unknown: no check)."""
+    mine_id, theirs_id = model_robot(file), data.robot
+    if mine_id is None or theirs_id is None or mine_id == theirs_id:
+        return
+    mine, theirs = mine_id.get("robot_config"), theirs_id.get("robot_config")
+    if mine is None or theirs is None:
+        raise DataError(f"the model was trained on another robot ({_robot_name(mine_id)}; this recording is of "
+                        f"{_robot_name(theirs_id)}); retrain it on this robot's data")
+    sections = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    raise DataError(f"the model was trained for another robot configuration (sections differ: {', '.join(sections)}); "
+                    "retrain it on this robot's data")
+
+
+def _robot_name(identity: dict) -> str:
+    if "robot_config" in identity:
+        return "the built-in simulator"
+    return ", ".join(f"{k} {v}" for k, v in sorted(identity.items()) if isinstance(v, (str, int, float))) or "a plant"

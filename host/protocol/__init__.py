@@ -1,0 +1,1 @@
+"""The serial protocol: schema, generated messages, framing, the link and board commands."""

@@ -1,0 +1,185 @@
+"""Firmware operations over a Link that several commands share: weight upload, parameters, modes."""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+
+from host.protocol import messages as pm
+from host.fixedpoint import blob as wb
+from host.protocol.link import Link, LinkError
+
+CHUNK = 200  # bytes per upload_chunk (the schema's maximum)
+MODES = {m.name.lower(): m for m in pm.Mode}
+RAMP_SPEED_MM_S = 2.0  # the firmware's idle move to home (App::kRampSpeed_nm_s), at most the speed limit
+MAX_SPEED_MM_S = 1000.0  # the largest speed limit params_message accepts: far above any servo's
+
+
+def board_mode(link: Link) -> str:
+    """The board's mode by name, as it answers now (a handshake: telemetry in flight may be older)."""
+    mode = link.handshake().mode
+    return pm.Mode(mode).name.lower() if mode in pm.Mode._value2member_map_ else str(mode)
+
+
+def refusal(link: Link, message, status: pm.Status, doing: str) -> LinkError:
+    """One line saying why the board refused `message` (`doing`: "uploading", "saving the parameters", ...)."""
+    if status == pm.Status.BUSY:  # it writes flash; an erase stalls the board's CPU, so only in idle or fault
+        return LinkError(f"the board is in {board_mode(link)} mode: switch it to idle (host run idle --port "
+                         f"{link.name}) before {doing}")
+    if status == pm.Status.NO_HOME:
+        return LinkError("the board has no home pose stored, so its servos are off: set one first (host run idle "
+                         f"--port {link.name} --home A,B,C --save, the take-up in mm each cable is parked at)")
+    return LinkError(f"firmware refused {type(message).__name__}: {status.name.lower()}")
+
+
+def request(link: Link, message, doing: str) -> None:
+    """link.request with the board's refusals as one clear line (see refusal)."""
+    status = link.request(message, check=False)
+    if status != pm.Status.OK:
+        raise refusal(link, message, status, doing)
+
+
+def upload_weights(link: Link, blob: bytes, activate: bool = True, progress=None,
+                   check_first: bool = True) -> wb.BlobInfo | None:
+    """Check the blob locally, send it in acknowledged chunks, commit (the firmware verifies it) and activate.
+
+    check_first=False skips the local check, so tests can see the firmware refuse a damaged blob itself.
+    """
+    info = wb.check(blob) if check_first else None
+    request(link, pm.UploadBegin(size=len(blob), crc32=zlib.crc32(blob)), "uploading")
+    for offset in range(0, len(blob), CHUNK):
+        request(link, pm.UploadChunk(offset=offset, data=blob[offset:offset + CHUNK]), "uploading")
+        if progress:
+            progress(min(len(blob), offset + CHUNK), len(blob))
+    request(link, pm.UploadCommit(), "uploading")
+    if activate:
+        request(link, pm.UploadActivate(), "activating the upload")
+        hello = link.handshake()
+        if info is not None and bytes(hello.model_id) != info.model_id:
+            raise LinkError("the firmware reports another model after activation")
+    return info
+
+
+def set_mode(link: Link, mode: str | int) -> None:
+    if isinstance(mode, str):
+        if mode not in MODES:
+            raise LinkError(f"unknown mode '{mode}'; choose from {', '.join(MODES)}")
+        mode = MODES[mode]
+    request(link, pm.SetMode(mode=int(mode)), f"entering {pm.Mode(int(mode)).name.lower()} mode")
+
+
+def check_motion(home_mm, q_range_mm, max_speed_mm_s) -> None:
+    """ValueError (one line) unless the motion settings make sense: travel min < max (mm, min >= 0), each cable's
+    home inside it (home_mm None: not checked), a speed limit in (0, MAX_SPEED_MM_S] mm/s."""
+    lo, hi = (float(v) for v in q_range_mm)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo < hi):
+        raise ValueError(f"travel must be MIN,MAX in mm with 0 <= MIN < MAX, not {lo:g},{hi:g}")
+    if hi > 2000.0:  # int32 nm: far beyond any servo's travel, and beyond what the firmware can represent
+        raise ValueError(f"travel maximum {hi:g} mm is beyond any servo's reach")
+    if not (np.isfinite(max_speed_mm_s) and 0.0 < max_speed_mm_s <= MAX_SPEED_MM_S):
+        raise ValueError(f"speed must be above 0 and at most {MAX_SPEED_MM_S:g} mm/s, not {max_speed_mm_s:g}")
+    if home_mm is None:  # not known yet (a board's own, read later)
+        return
+    home = np.asarray(home_mm, float).reshape(-1)
+    if home.shape != (3,) or not np.all(np.isfinite(home)):
+        raise ValueError("home must be three take-ups in mm, one per cable")
+    outside = [k for k in range(3) if not lo <= home[k] <= hi]
+    if outside:
+        raise ValueError(f"the home of cable {', '.join(str(k + 1) for k in outside)} "
+                         f"({', '.join(f'{home[k]:g}' for k in outside)} mm) lies outside the travel "
+                         f"{lo:g}..{hi:g} mm")
+
+
+def board_home(link: Link) -> np.ndarray | None:
+    """The home pose (mm) a board holds, when it shows one: idle with its servos on at home (telemetry's command is
+    then its home); else None (another mode, still ramping, or no home at all)."""
+    try:
+        t = link.wait_telemetry(1, timeout=1.0)[-1]
+    except LinkError:
+        return None
+    if t.mode != pm.Mode.IDLE or t.servo != pm.Servo.ON:
+        return None
+    return np.asarray(t.command_nm, float) / 1e6
+
+
+def wait_at_home(link: Link, home_mm, speed_mm_s: float) -> None:
+    """After a new home in idle: wait until the board's ramp (RAMP_SPEED_MM_S, at most speed_mm_s) has got there,
+    so a mode entered next starts from the home pose and not from half-way. home_mm None: the board's own home,
+    wherever it is (allowing for a ramp across 60 mm). Needs telemetry."""
+    import time
+
+    speed = min(RAMP_SPEED_MM_S, speed_mm_s)
+    frame = link.wait_telemetry(1, timeout=2.0)[-1]
+    distance = 60.0 if home_mm is None else \
+        float(np.max(np.abs(np.asarray(home_mm, float) - np.asarray(frame.command_nm, float) / 1e6)))
+    deadline = time.monotonic() + 2.0 + 1.5 * distance / speed
+    while frame.servo == pm.Servo.RAMP:
+        if time.monotonic() > deadline:
+            raise LinkError(f"the board did not reach its home pose ({distance:.1f} mm away at {speed:g} mm/s)")
+        frame = link.wait_telemetry(1, timeout=max(0.1, deadline - time.monotonic()))[-1]
+
+
+BETA_MM_S_N = 5.0  # the deadband law's gain (paper eq. 8, hand-tuned there): cable speed per newton past lambda
+
+
+def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N, max_speed_mm_s: float = 20.0,
+                   q_range_mm=(0.0, 60.0), max_tension_N: float = 65.0, deadline_s: float = 0.2,
+                   telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=(0.0, 0.0, 0.0),
+                   save: bool = False, overrun_limit: int = 10, slack_N: float = 0.5) -> pm.SetParams:
+    """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband; overrun_limit: control
+    overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for 50 ms is reported
+    slack, 0 for never. home_mm: per cable; q_range_mm: the travel (min, max) every command is kept in;
+    max_speed_mm_s: the speed limit of the compliant controller and of idle's move home (check_motion: ValueError
+    on settings that make no sense)."""
+    from host.fixedpoint.spec import control_gain_q16
+
+    check_motion(home_mm, q_range_mm, max_speed_mm_s)
+
+    return pm.SetParams(
+        lambda_mN=tuple(int(round(v * 1000)) for v in lambda_N), beta_gain_q16=control_gain_q16(beta_mm_s_N, rate_hz),
+        max_step_nm=int(round(max_speed_mm_s * 1e6 / rate_hz)), q_min_nm=int(round(q_range_mm[0] * 1e6)),
+        q_max_nm=int(round(q_range_mm[1] * 1e6)), home_nm=tuple(int(round(v * 1e6)) for v in np.asarray(home_mm)),
+        max_tension_mN=int(round(max_tension_N * 1000)), deadline_ticks=max(1, int(round(deadline_s * rate_hz))),
+        telemetry_divider=telemetry_divider, boot_mode=int(MODES[boot_mode]), save=int(save),
+        overrun_limit=overrun_limit, slack_mN=int(round(slack_N * 1000)),
+        groups=int(pm.ParamGroup.MOTION))  # the board keeps its gauge calibration (host/board/gauges.py sets that)
+
+
+def board_region(hello: pm.HelloReply) -> dict | None:
+    """The running model's training region as the board reports it (hello_reply); None when it is unbounded or the
+    board runs no model."""
+    if hello.hidden == 0:
+        return None
+    return wb.region_from_bounds(hello.region_lo_nm, hello.region_hi_nm)
+
+
+def fault_names(faults: int) -> str:
+    """The set fault and report bits by name ("slack,region"), "-" when none."""
+    names = [f.name.lower() for f in pm.Fault if faults & f]
+    return ",".join(names) or "-"
+
+
+def outside_region(hello: pm.HelloReply, pose_mm, what: str) -> str | None:
+    """One line when a pose (mm) lies outside the running model's training region (from hello_reply), else None."""
+    from host.data.region import describe_outside
+
+    return describe_outside(board_region(hello), np.asarray(pose_mm, float), what)
+
+
+def region_warning(link: Link, home_mm=None, compliant: bool = True) -> str | None:
+    """One line when the pose compliant mode would start from lies outside the running model's training region.
+
+    compliant: the pose is the board's current command (where compliant mode takes its setpoint), from the next
+    telemetry; without telemetry, or when not entering compliant mode, the home pose just set (home_mm). The
+    firmware's guard would hold the controller there; the warning says so before it runs.
+    """
+    if board_region(link.hello) is None:
+        return None
+    if compliant:
+        try:
+            pose = np.asarray(link.wait_telemetry(2, timeout=1.0)[-1].command_nm, float) / 1e6
+            return outside_region(link.hello, pose, "the compliant setpoint")
+        except LinkError:  # the board sends no telemetry (telemetry_divider 0)
+            pass
+    return None if home_mm is None else outside_region(link.hello, home_mm, "the home pose")

@@ -1,0 +1,108 @@
+"""Reads firmware/protocol/messages.toml, the one definition of the serial protocol, for the code generators."""
+
+from __future__ import annotations
+
+import struct
+import tomllib
+import zlib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+
+def _schema_path() -> Path:
+    """The checkout's firmware/protocol/messages.toml; in an installed wheel, that file as package data (setup.py)."""
+    checkout = Path(__file__).resolve().parents[2] / "firmware" / "protocol" / "messages.toml"
+    if checkout.is_file():  # the source itself first, so a stale installed copy can never shadow an edit
+        return checkout
+    return Path(str(resources.files("host") / "protocol_data" / "messages.toml"))
+
+
+SCHEMA_PATH = _schema_path()
+TYPES = {"u8": ("B", "uint8_t", 1), "u16": ("H", "uint16_t", 2), "u32": ("I", "uint32_t", 4),
+         "i16": ("h", "int16_t", 2), "i32": ("i", "int32_t", 4)}
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    type: str
+    count: int = 1  # fixed array length; 1 for a scalar
+    max: int = 0  # bytes fields only
+    unit: str = ""  # documentation only: docs/protocol.md and the generated comments
+    doc: str = ""
+    enum: str = ""  # the enum its values come from, if any (documentation only)
+
+    @property
+    def is_bytes(self) -> bool:
+        return self.type == "bytes"
+
+
+@dataclass(frozen=True)
+class Message:
+    name: str
+    id: int
+    sender: str
+    reliable: bool
+    fields: tuple[Field, ...]
+    doc: str = ""
+
+    @property
+    def fixed_format(self) -> str:
+        """struct format of the fixed part (every field but a trailing bytes field)."""
+        return "<" + "".join((str(f.count) if f.count > 1 else "") + TYPES[f.type][0]
+                             for f in self.fields if not f.is_bytes)
+
+    @property
+    def max_payload(self) -> int:
+        size = struct.calcsize(self.fixed_format)
+        return size + sum(1 + f.max for f in self.fields if f.is_bytes)
+
+    @property
+    def class_name(self) -> str:
+        return "".join(part.capitalize() for part in self.name.split("_"))
+
+
+@dataclass(frozen=True)
+class Schema:
+    version: int
+    hash: int
+    enums: dict[str, dict[str, int]]
+    messages: tuple[Message, ...]
+    link_baud: int  # the serial line rate of the board images and the host's default
+    enum_docs: dict[str, dict[str, str]] = field(default_factory=dict)  # per enum: "" for the enum, then per value
+    history: dict[int, str] = field(default_factory=dict)  # what each protocol version changed
+
+
+def load(path: Path = SCHEMA_PATH) -> Schema:
+    raw = path.read_bytes()
+    doc = tomllib.loads(raw.decode())
+    messages = []
+    ids = set()
+    for m in doc["message"]:
+        fields = tuple(Field(f["name"], f["type"], int(f.get("count", 1)), int(f.get("max", 0)), f.get("unit", ""),
+                             f.get("doc", ""), f.get("enum", "")) for f in m["fields"])
+        for k, f in enumerate(fields):
+            if f.enum and f.enum not in doc["enums"]:
+                raise ValueError(f"{path}: message {m['name']}: field {f.name} names an unknown enum {f.enum}")
+            if f.type not in TYPES and f.type != "bytes":
+                raise ValueError(f"{path}: message {m['name']}: unknown field type {f.type}")
+            if f.is_bytes and (k != len(fields) - 1 or not 0 < f.max <= 255):
+                raise ValueError(f"{path}: message {m['name']}: a bytes field must be last, with 1 <= max <= 255")
+        if m["id"] in ids or not 0 < m["id"] < 256:
+            raise ValueError(f"{path}: message {m['name']}: id {m['id']} repeated or out of range")
+        ids.add(m["id"])
+        messages.append(Message(m["name"], int(m["id"]), m["from"], bool(m.get("reliable", False)), fields,
+                                m.get("doc", "")))
+    enums, enum_docs = {}, {}
+    for name, table in doc["enums"].items():
+        # a value is N or { value = N, doc = "..." }; the key `doc` describes the enum itself
+        enums[name] = {k: int(v["value"] if isinstance(v, dict) else v) for k, v in table.items() if k != "doc"}
+        enum_docs[name] = {"": table.get("doc", ""), **{k: v.get("doc", "") if isinstance(v, dict) else ""
+                                                        for k, v in table.items() if k != "doc"}}
+    # the hash covers the file's bytes: any change to the definition, comments included, is a new schema
+    baud = doc.get("link_baud")
+    if not isinstance(baud, int) or baud <= 0:
+        raise ValueError(f"{path}: link_baud must be a positive integer (the serial line rate)")
+    history = {int(k): str(v) for k, v in doc.get("protocol_history", {}).items()}
+    return Schema(int(doc["protocol_version"]), zlib.crc32(raw), enums, tuple(messages), baud, enum_docs, history)
