@@ -299,3 +299,21 @@ def test_an_experiment_runs_against_another_plant(program):
     assert wrapped["per_seed"] == direct["per_seed"]
     assert wrapped["per_seed"] != default["per_seed"]
     assert wrapped["figures"]["compliant"]["peak_N"]["mean"] > 0  # the wall was placed and touched
+
+
+def test_the_rest_bench_runs_another_plant_and_the_default_model_refuses_to_act_on_it(tmp_path):
+    """`host bench rest --plant springs`: the firmware runs the spring robot at rest. Its pose lies outside the
+    compiled-in model's training region (a model of another robot), so the controller latches the region fault and
+    never moves a cable, although F_ext reads -24 N, which would drive the default law to the travel limit."""
+    path = tmp_path / "rest.json"
+    assert main(["bench", "rest", "--plant", "springs", "--minutes", "0.2", "--seeds", "1", "--json", str(path)]) == 0
+    case = json.loads(path.read_text())["cases"][0]
+    seed = case["seeds"][0]
+    assert case["plant"] == "springs" and case["name"] == "springs"
+    assert seed["faults_seen"] == ["region"] and seed["max_excursion_mm"] == 0.0
+    assert max(abs(f) for f in seed["final_f_ext_N"]) > 5.0  # far outside any deadband: only the guard held it
+
+
+def test_the_rest_bench_takes_a_plant_or_cases_not_both(capsys):
+    assert main(["bench", "rest", "--plant", "springs", "--case", "a::"]) == 2
+    assert "--plant" in capsys.readouterr().err

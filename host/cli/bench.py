@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import UserError, _positive, _read_blob, _robot_config, _writable_file, robot_config_arg, simulator_factory
+from host.cli.common import (UserError, _named_plant, _positive, _read_blob, _robot_config, _writable_file, plant_arg,
+                             robot_config_arg, simulator_factory)
 
 
 def cmd_bench_sim(args) -> int:
@@ -75,9 +76,10 @@ def _rest_cases(args) -> list:
     from host.sim.config import load_config
 
     specs = []
+    named = _named_plant(args, "--robot-config")  # a bad --plant is one line before anything runs
     if args.case:
-        if args.weights or args.model or args.robot_config:
-            raise UserError("give either --case (repeatable) or --weights/--model/--robot-config, not both")
+        if args.weights or args.model or args.robot_config or named is not None:
+            raise UserError("give either --case (repeatable) or --weights/--model/--robot-config/--plant, not both")
         for text in args.case:
             parts = text.split(":")
             if len(parts) != 3 or not parts[0]:
@@ -89,12 +91,13 @@ def _rest_cases(args) -> list:
     else:
         if args.weights and args.model:
             raise UserError("give --weights or --model, not both")
-        specs.append(("default" if not args.robot_config else Path(args.robot_config).stem, args.robot_config,
-                      args.weights or args.model))
+        name = args.plant if named is not None else Path(args.robot_config).stem if args.robot_config else "default"
+        specs.append((name, args.robot_config, args.weights or args.model))
     cases = []
     for name, robot, weights in specs:
         load_config(robot)  # ConfigError: one line naming the key
-        cases.append(RestCase(name, robot, _read_blob(weights) if weights else None, weights))
+        cases.append(RestCase(name, robot, _read_blob(weights) if weights else None, weights,
+                              plant=args.plant if named is not None else None))
     return cases
 
 
@@ -182,6 +185,7 @@ def register(sub) -> None:
                      "one core each (default 1)")
     brs.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     robot_config_arg(brs)
+    plant_arg(brs, "the robot behind the firmware; it must give its gauges' analogue level (host.plant.AnalogGauges)")
     brs.set_defaults(func=cmd_bench_rest)
     btr = bench.add_parser("train", help="LSTM-64 training: time to reach 1.05x a long run's validation error")
     btr.add_argument("--data", required=True, help="recording (the 6 h one for the headline number)")

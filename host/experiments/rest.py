@@ -24,6 +24,7 @@ import numpy as np
 from host.protocol import messages as pm
 from host.protocol.commands import BETA_MM_S_N, params_message, upload_weights
 from host.protocol.link import Link
+from host.plant import PlantSpecError, plant_at
 from host.sim import load_config
 from host.firmware.sitl import Scenario, Sitl
 
@@ -44,6 +45,8 @@ class RestCase:
     robot_config: str | None = None
     blob: bytes | None = None
     weights: str | None = None  # where the blob came from, for the report
+    plant: str | None = None  # a --plant spec (host.plant.load_plant) instead of the built-in simulator; text, so
+    # that a worker process can make its own
 
 
 class ServoRecorder(Scenario):
@@ -64,12 +67,14 @@ class ServoRecorder(Scenario):
 
 
 def provision_flash(flash: Path, program, rate_hz: int, config, blob: bytes | None, beta: float = BETA_MM_S_N,
-                    lambda_N=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, str]:
+                    lambda_N=(0.0, 0.0, 0.0), plant: str | None = None) -> tuple[np.ndarray, str]:
     """Store the weights (if any) and the parameters with boot mode compliant in `flash`; returns the home pose (mm)
     and the id of the model the firmware runs.
 
     lambda_N: 0 keeps the model's own deadband (tests set a tiny one to show the criterion can fail)."""
-    with Sitl(program, rate_hz=rate_hz, config=config, flash=flash, paced=True) as sitl, Link(sitl.port) as link:
+    robot = plant_at(plant, 0, rate_hz) if plant else None
+    with Sitl(program, rate_hz=rate_hz, config=None if robot else config, flash=flash, paced=True,
+              plant=robot) as sitl, Link(sitl.port) as link:
         sitl.attach(link)
         link.handshake()
         if blob is not None:
@@ -83,11 +88,13 @@ def provision_flash(flash: Path, program, rate_hz: int, config, blob: bytes | No
 
 
 def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed: int, minutes: float,
-              home_mm: np.ndarray, threshold_mm: float = THRESHOLD_MM) -> dict:
+              home_mm: np.ndarray, threshold_mm: float = THRESHOLD_MM, plant: str | None = None) -> dict:
     """Boot a fresh robot and firmware from a copy of the provisioned flash and let it rest `minutes` of robot time.
 
-    robot_config: a TOML path (None: the default robot), loaded here so a worker process can run this."""
-    config = load_config(robot_config)
+    robot_config: a TOML path (None: the default robot), loaded here so a worker process can run this; plant: a
+    --plant spec instead, made here for the same reason."""
+    robot = plant_at(plant, seed, rate_hz) if plant else None
+    config = None if robot else load_config(robot_config)
     ticks = int(round(minutes * 60 * rate_hz))
     recorder = ServoRecorder(ticks)
     with tempfile.TemporaryDirectory() as tmp:
@@ -95,7 +102,7 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
         shutil.copyfile(flash, own_flash)  # each boot starts from the same stored state, whatever a run writes
         started = time.perf_counter()
         with Sitl(program, rate_hz=rate_hz, seed=seed, config=config, flash=own_flash, scenario=recorder,
-                  paced=True) as sitl, Link(sitl.port) as link:
+                  paced=True, plant=robot) as sitl, Link(sitl.port) as link:
             sitl.attach(link)  # nothing is ever written: the firmware runs from power-on on its own
             sitl.advance(ticks)
             telemetry = link.telemetry_through(ticks - ticks % TELEMETRY_EVERY)
@@ -147,11 +154,11 @@ def run_cases(cases: list[RestCase], seeds, minutes: float, rate_hz: int = 100, 
             flash = Path(tmp) / f"case{i}.bin"
             try:
                 home, model_id = provision_flash(flash, program, rate_hz, load_config(case.robot_config), case.blob,
-                                                 lambda_N=lambda_N)
-            except RuntimeError as exc:  # LinkError, SitlError: the firmware refused the weights or stopped
+                                                 lambda_N=lambda_N, plant=case.plant)
+            except (RuntimeError, PlantSpecError) as exc:  # LinkError, SitlError: refused weights, a stop; a bad plant
                 raise RestError(f"case '{case.name}': {exc}") from None
             flashes.append(model_id)
-            tasks += [(i, (flash, program, rate_hz, case.robot_config, seed, minutes, home, threshold_mm))
+            tasks += [(i, (flash, program, rate_hz, case.robot_config, seed, minutes, home, threshold_mm, case.plant))
                       for seed in seeds]
         rows: dict[tuple[int, int], dict] = {}
 
@@ -195,7 +202,7 @@ def summarize_case(case: RestCase, rows: list[dict], threshold_mm: float = THRES
     worst = max(rows, key=lambda r: r["max_excursion_mm"])
     over = [r["seed"] for r in rows if r["max_excursion_mm"] > threshold_mm]
     limit = [r["seed"] for r in rows if r["travel_limit_reached"]]
-    return {"name": case.name, "robot_config": case.robot_config, "weights": case.weights or "compiled-in",
+    return {"name": case.name, "robot_config": case.robot_config, "plant": case.plant, "weights": case.weights or "compiled-in",
             "median_max_excursion_mm": statistics.median(r["max_excursion_mm"] for r in rows),
             "worst_max_excursion_mm": worst["max_excursion_mm"], "worst_seed": worst["seed"],
             "seeds_over_threshold": over, "seeds_at_travel_limit": limit, "passed": not over and not limit,

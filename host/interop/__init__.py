@@ -1,0 +1,1 @@
+"""Interoperability with the tools roboticists use: MCAP and CSV files, a live view."""

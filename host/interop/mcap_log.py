@@ -1,0 +1,622 @@
+"""MCAP files of recordings and live telemetry in ROS 2 and Foxglove schemas, which Foxglove and PlotJuggler open as they are.
+
+What a file holds (SI units, as ROS has them: m, N, s; the cables are the joints cable_1..3 of a
+sensor_msgs/msg/JointState, position = cable take-up, effort = tension):
+
+  topic             schema (encoding)                              from
+  /cables/state     sensor_msgs/msg/JointState (ros2msg, cdr)      position: take-up at the wheel (recording: the
+                                                                   simulator's, telemetry: the board's position_nm),
+                                                                   effort: measured tension
+  /cables/command   sensor_msgs/msg/JointState                     position: commanded take-up
+  /cables/f_int     sensor_msgs/msg/JointState                     effort: the LSTM's internal tension (telemetry)
+  /cables/f_ext     sensor_msgs/msg/JointState                     effort: measured - internal (telemetry)
+  /sim/tension      sensor_msgs/msg/JointState                     effort: true tension (a simulated recording)
+  /sim/f_int        sensor_msgs/msg/JointState                     effort: true internal tension (simulated)
+  /sim/f_ext        sensor_msgs/msg/JointState                     effort: true external tension (simulated)
+  /collect/status   tendon_compliance/msg/CollectStatus            run, segment, sleeping, band violation, (x, y, c)
+  /firmware/status  tendon_compliance/msg/FirmwareStatus           tick, mode, faults, loop work, counters, raw gauges
+  /robot/scene      foxglove.SceneUpdate (protobuf)                backbone and disks in 3-D (SITL telemetry only)
+  /tf               foxglove.FrameTransforms (protobuf)            world -> tip (SITL telemetry only)
+  /log              foxglove.Log (protobuf)                        mode and fault changes; collection events
+
+A channel whose source column holds no number (a board's recording has no true tension) is left out. Metadata
+records carry the recording's meta.json or the firmware's handshake.
+
+Crash safety: chunks are closed and flushed every `flush_seconds` of wall time (and at CHUNK_SIZE bytes), each one
+complete with its schemas and channels before it, so a file cut anywhere, without its footer, reads back with every
+chunk before the cut: `read_mcap` reads it as a stream and stops at the cut. What is lost is the chunk being filled,
+at most `flush_seconds` of telemetry.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from mcap.exceptions import McapError
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Schema
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+# mcap-ros2-support's own Writer encodes with this (it owns its file and claims the ros2 profile for every channel,
+# which the protobuf channels here would break); pinned exactly, and the tests read every message back
+from mcap_ros2._dynamic import serialize_dynamic
+from zstandard import ZstdError
+
+from host.interop.csv_export import FLUSH_SECONDS, ExportError, open_new
+
+CABLES = ("cable_1", "cable_2", "cable_3")
+CHUNK_SIZE = 64 * 1024  # bytes of messages a recording's chunk holds at most: 0.8 s of 100 Hz telemetry
+EXPORT_CHUNK_SIZE = 1024 * 1024  # an export is written whole or not at all: big chunks compress best
+SCENE_HZ = 20.0  # 3-D scenes per second of robot time (every telemetry frame gets the signals)
+FRAME = "world"
+
+# ROS 2 message definitions, concatenated with their dependencies as ROS 2 bags store them in MCAP
+_HEADER_DEFS = """
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+JOINT_STATE = "sensor_msgs/msg/JointState"
+JOINT_STATE_DEF = """std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+""" + _HEADER_DEFS
+COLLECT_STATUS = "tendon_compliance/msg/CollectStatus"
+COLLECT_STATUS_DEF = """# one tick of a recording made by host collect
+std_msgs/Header header
+int16 run  # power cycle (run) the tick belongs to
+int32 segment  # 20 s motion segment
+bool sleeping  # a random pause of the motion
+bool band_violation  # a measured tension outside the tension band
+float32 x  # the command as offsets from home in the collector's (x, y, c) cable coordinates, mm
+float32 y
+float32 c  # the common take-up, mm
+""" + _HEADER_DEFS
+
+
+def _firmware_status_def() -> str:
+    from host.protocol import messages as pm
+
+    consts = [f"uint8 MODE_{m.name}={m.value}" for m in pm.Mode] + [f"uint16 FAULT_{f.name}={f.value}" for f in pm.Fault] \
+        + [f"uint8 SERVO_{s.name}={s.value}" for s in pm.Servo]
+    return "# one telemetry frame of the firmware (firmware/protocol/messages.toml)\n" + "\n".join(consts) + """
+std_msgs/Header header
+uint32 tick  # control tick since boot
+uint8 mode
+string mode_name
+uint16 faults  # FAULT_ bits, reported until clear_fault
+uint32 loop_cycles  # work of the last tick (cycles; SITL: ns)
+uint16 overruns
+uint16 bad_frames
+uint16 queued  # setpoints waiting
+uint8 servo
+uint16[3] gauge_q2  # each cable's filtered gauge reading before calibration, counts x 4
+""" + _HEADER_DEFS
+
+
+FIRMWARE_STATUS = "tendon_compliance/msg/FirmwareStatus"
+
+# signals of a recording: topic -> (position column, effort column); None: that field stays empty
+RECORDING_JOINTS = {
+    "/cables/state": ("cable", "tension"),
+    "/cables/command": ("command", None),
+    "/sim/tension": (None, "tension_true"),
+    "/sim/f_int": (None, "tension_internal"),
+    "/sim/f_ext": (None, "tension_external"),
+}
+# signals of telemetry: topic -> (position field in nm, effort field in mN)
+TELEMETRY_JOINTS = {
+    "/cables/state": ("position_nm", "tension_mN"),
+    "/cables/command": ("command_nm", None),
+    "/cables/f_int": (None, "f_int_mN"),
+    "/cables/f_ext": (None, "f_ext_mN"),
+}
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+
+
+def _header(ns: int, frame_id: str = "") -> dict:
+    return {"stamp": _stamp(ns), "frame_id": frame_id}
+
+
+class McapSink:
+    """An MCAP file being written: ROS 2 (CDR) and protobuf channels on first use, a chunk closed and flushed on
+    flush(), fsynced too when asked (a power cut keeps what was flushed)."""
+
+    def __init__(self, stream, chunk_size: int = CHUNK_SIZE, fsync: bool = False):
+        from host import __version__
+
+        self._stream = stream
+        self._fsync = fsync
+        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=f"tendon-compliance {__version__}; {LIBRARY_IDENTIFIER}")
+        self._channels: dict[str, tuple[int, object]] = {}
+        self._schemas: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.pending = 0  # message bytes since the last flush
+        self.closed = False
+
+    def _ros2_channel(self, topic: str, datatype: str, msgdef: str):
+        known = self._channels.get(topic)
+        if known is None:
+            schema = self._schemas.get(datatype)
+            if schema is None:
+                schema = self._schemas[datatype] = self._writer.register_schema(datatype, "ros2msg", msgdef.encode())
+            encoder = serialize_dynamic(datatype, msgdef)[datatype]
+            known = self._channels[topic] = (self._writer.register_channel(topic, "cdr", schema), encoder)
+            self.counts[topic] = 0
+        return known
+
+    def _proto_channel(self, topic: str, cls):
+        known = self._channels.get(topic)
+        if known is None:
+            name = cls.DESCRIPTOR.full_name
+            schema = self._schemas.get(name)
+            if schema is None:
+                data = build_file_descriptor_set(cls).SerializeToString()
+                schema = self._schemas[name] = self._writer.register_schema(name, "protobuf", data)
+            known = self._channels[topic] = (self._writer.register_channel(topic, "protobuf", schema), None)
+            self.counts[topic] = 0
+        return known
+
+    def ros2(self, topic: str, datatype: str, msgdef: str, message: dict, log_ns: int, publish_ns: int | None = None):
+        channel, encoder = self._ros2_channel(topic, datatype, msgdef)
+        data = encoder(message)
+        self._writer.add_message(channel, log_ns, data, log_ns if publish_ns is None else publish_ns)
+        self.counts[topic] += 1
+        self.pending += len(data)
+
+    def proto(self, topic: str, message, log_ns: int, publish_ns: int | None = None):
+        channel, _ = self._proto_channel(topic, type(message))
+        data = message.SerializeToString()
+        self._writer.add_message(channel, log_ns, data, log_ns if publish_ns is None else publish_ns)
+        self.counts[topic] += 1
+        self.pending += len(data)
+
+    def joints(self, topic: str, log_ns: int, position=None, effort=None, publish_ns: int | None = None):
+        self.ros2(topic, JOINT_STATE, JOINT_STATE_DEF,
+                  {"header": _header(log_ns), "name": list(CABLES),
+                   "position": [] if position is None else position, "velocity": [],
+                   "effort": [] if effort is None else effort}, log_ns, publish_ns)
+
+    def log(self, log_ns: int, level: int, name: str, message: str):
+        entry = Log(level=level, name=name, message=message)
+        entry.timestamp.FromNanoseconds(log_ns)
+        self.proto("/log", entry, log_ns)
+
+    def metadata(self, name: str, data: dict) -> None:
+        self._writer.add_metadata(name, {str(k): v if isinstance(v, str) else _json(v) for k, v in data.items()})
+
+    def flush(self) -> None:
+        """Close the chunk being filled and hand it to the OS (and the disk with fsync)."""
+        self._writer.flush()
+        self.pending = 0
+        if self._fsync:
+            os.fsync(self._stream.fileno())
+
+    def close(self) -> None:
+        """The summary and footer: the file is whole (a reader seeks straight to any time)."""
+        if self.closed:
+            return
+        self.closed = True
+        self._writer.finish()
+        self._stream.flush()
+        if self._fsync:
+            os.fsync(self._stream.fileno())
+        self._stream.close()
+
+
+def _json(value) -> str:
+    import json
+
+    return json.dumps(value, sort_keys=True)
+
+
+# ---------------------------------------------------------------------------------------------------- recordings
+def _anchor_ns(meta: dict) -> int:
+    """Unix time (ns) of the recording's robot time 0: when it was created; 0 when it does not say."""
+    try:
+        return int(_dt.datetime.fromisoformat(meta["created"]).timestamp()) * 1_000_000_000
+    except (KeyError, TypeError, ValueError):
+        return 0
+
+
+EVENT_LEVEL = {"band_violation": Log.WARNING, "resume": Log.INFO}
+
+
+def _event_text(event: dict) -> str:
+    kind = event.get("kind", "event")
+    rest = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in event.items()
+                     if k not in ("kind", "t"))
+    return f"{kind}: {rest}" if rest else kind
+
+
+@dataclass
+class ExportSummary:
+    path: Path
+    ticks: int
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def export_recording(rec, out: Path, overwrite: bool = False, progress=None) -> ExportSummary:
+    """Write an opened recording (host.data.recording.Recording) to an MCAP file; written to OUT.partial, then renamed, so
+    OUT is whole or untouched (an old OUT stays until the new one is complete)."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ExportError(f"'{out}' exists; give --overwrite to replace it")
+    partial = out.with_name(out.name + ".partial")
+    stream = open_new(partial, overwrite=True)
+    try:
+        sink = McapSink(stream, chunk_size=EXPORT_CHUNK_SIZE)
+        counts = _write_recording(sink, rec, progress)
+        sink.close()
+        os.replace(partial, out)
+    except BaseException:
+        stream.close()
+        partial.unlink(missing_ok=True)
+        raise
+    return ExportSummary(out, counts.pop("_ticks"), counts)
+
+
+def _write_recording(sink: McapSink, rec, progress) -> dict:
+    meta = rec.meta
+    anchor = _anchor_ns(meta)
+    sink.metadata("recording", {**{k: v for k, v in meta.items()}, "path": str(rec.root)})
+    table = rec.table()
+    n = table.num_rows
+    col = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+
+    def cables(name):
+        return np.column_stack([col[f"{name}_{i}"] for i in (1, 2, 3)]).astype(np.float64)
+
+    scale = {"cable": 1e-3, "command": 1e-3}  # mm -> m; tensions are N already
+    joints = {}
+    for topic, (pos, eff) in RECORDING_JOINTS.items():
+        p = cables(pos) * scale[pos] if pos else None
+        e = cables(eff) if eff else None
+        if p is not None and not np.isfinite(p).any():
+            p = None  # e.g. a board without position sensing: the field stays empty
+        if e is not None and not np.isfinite(e).any():
+            e = None
+        if p is None and e is None:
+            continue  # nothing this plant knows
+        joints[topic] = (p, e)
+    t_ns = anchor + np.round(col["t"].astype(np.float64) * 1e9).astype(np.int64)
+    # events and segment starts go in with the ticks, in time order
+    notes = []
+    for seg in rec.segments:
+        detail = ", ".join(f"{k} {v:.4g}" for k, v in seg.items() if isinstance(v, float) and k != "t_start")
+        notes.append((float(seg.get("t_start", 0.0)), Log.INFO, "collect",
+                      f"segment {seg.get('segment')} of run {seg.get('run')}: {seg.get('kind')}"
+                      + (f" ({detail})" if detail else "")))
+    for event in rec.events:
+        notes.append((float(event.get("t", 0.0)), EVENT_LEVEL.get(event.get("kind"), Log.WARNING), "collect",
+                      _event_text(event)))
+    notes.sort(key=lambda note: note[0])
+    k = 0
+    for i in range(n):
+        ns = int(t_ns[i])
+        while k < len(notes) and anchor + round(notes[k][0] * 1e9) <= ns:
+            sink.log(anchor + round(notes[k][0] * 1e9), *notes[k][1:])
+            k += 1
+        for topic, (p, e) in joints.items():
+            sink.joints(topic, ns, None if p is None else p[i].tolist(), None if e is None else e[i].tolist())
+        sink.ros2("/collect/status", COLLECT_STATUS, COLLECT_STATUS_DEF,
+                  {"header": _header(ns), "run": int(col["run"][i]), "segment": int(col["segment"][i]),
+                   "sleeping": bool(col["sleeping"][i]), "band_violation": bool(col["band_violation"][i]),
+                   "x": float(col["x"][i]), "y": float(col["y"][i]), "c": float(col["c"][i])}, ns)
+        if progress and i % 10_000 == 9_999:
+            progress(i + 1, n)
+    for note in notes[k:]:
+        sink.log(anchor + round(note[0] * 1e9), *note[1:])
+    return {**sink.counts, "_ticks": n}
+
+
+# ---------------------------------------------------------------------------------------------------- telemetry
+class ShapeProbe:
+    """The simulated robot's shape as SITL runs it, for the 3-D scene: a host.firmware.sitl.Scenario's record() hook keeps
+    the disk frames of every tick the scene is drawn for. Give it to Sitl(scenario=...) and set `robot` to
+    sitl.robot; wraps another scenario (`inner`) if there is one."""
+
+    def __init__(self, step_ticks: int, inner=None, keep: int = 4096):
+        self.step = max(1, int(step_ticks))
+        self.inner = inner
+        self.robot = None
+        self.keep = keep
+        self._shapes: dict[int, tuple] = {}
+
+    # the Scenario interface, delegated
+    def inputs(self, tick):
+        return self.inner.inputs(tick) if self.inner else (None, None)
+
+    def overrun(self, tick):
+        return self.inner.overrun(tick) if self.inner else False
+
+    def gauge_tension(self, tick, tension_N):
+        return self.inner.gauge_tension(tick, tension_N) if self.inner else tension_N
+
+    def record(self, tick, samples, command_nm, mode, faults):
+        if self.inner:
+            self.inner.record(tick, samples, command_nm, mode, faults)
+        # the firmware's telemetry for SITL's tick k carries tick k + 1 (it counts the tick it just ran)
+        fw_tick = tick + 1
+        robot = self.robot
+        if robot is None or fw_tick % self.step:
+            return
+        self._shapes[fw_tick] = (robot.b[0].copy(), samples.tip[0].copy(), float(samples.stage[0]))
+        if len(self._shapes) > self.keep:
+            self._shapes.pop(next(iter(self._shapes)))
+
+    def frames(self, fw_tick: int):
+        """(origins (n+1, 3) in m, rotations (n+1, 3, 3)) of the disks at that tick, None when not kept."""
+        shape = self._shapes.pop(fw_tick, None)
+        if shape is None:
+            return None
+        from host.sim import kernel as K
+
+        b, tip_mm, stage_mm = shape
+        ns = b.shape[0]
+        origins = np.zeros((ns + 1, 3))
+        rots = np.zeros((ns + 1, 3, 3))
+        K._fk(b, 1.0, ns, 0.0, origins, rots)
+        # the disks' spacing h under the axial load is the simulator's: scale the unit chain onto its tip
+        rel = np.asarray(tip_mm) / 1000.0 - np.array([0.0, 0.0, stage_mm / 1000.0])
+        reach = np.linalg.norm(origins[-1])
+        origins = origins * (np.linalg.norm(rel) / reach if reach > 0 else 0.0)
+        origins[:, 2] += stage_mm / 1000.0
+        return origins, rots
+
+
+def _quaternion(r: np.ndarray) -> Quaternion:
+    """A rotation matrix as a unit quaternion (Shepperd's method)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        w, x, y, z = (r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        w, x, y, z = (r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        w, x, y, z = (r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+BACKBONE_COLOR = Color(r=0.95, g=0.6, b=0.1, a=1.0)
+DISK_COLOR = Color(r=0.3, g=0.55, b=0.9, a=0.8)
+
+
+def scene_messages(origins: np.ndarray, rots: np.ndarray, ns: int, disk_radius_m: float = 0.01):
+    """(SceneUpdate of the backbone line and its disks, FrameTransforms world -> tip) at time ns."""
+    entity = SceneEntity(frame_id=FRAME, id="robot", frame_locked=False)
+    entity.timestamp.FromNanoseconds(ns)
+    entity.lines.append(LinePrimitive(type=LinePrimitive.LINE_STRIP, thickness=0.003, scale_invariant=False,
+                                      points=[Point3(x=p[0], y=p[1], z=p[2]) for p in origins.tolist()],
+                                      color=BACKBONE_COLOR, pose=Pose(orientation=Quaternion(w=1.0))))
+    for p, r in zip(origins.tolist(), rots):
+        entity.cylinders.append(CylinderPrimitive(
+            pose=Pose(position=Vector3(x=p[0], y=p[1], z=p[2]), orientation=_quaternion(r)),
+            size=Vector3(x=2 * disk_radius_m, y=2 * disk_radius_m, z=0.002), bottom_scale=1.0, top_scale=1.0,
+            color=DISK_COLOR))
+    scene = SceneUpdate(entities=[entity])
+    tip = FrameTransform(parent_frame_id=FRAME, child_frame_id="tip",
+                         translation=Vector3(x=origins[-1, 0], y=origins[-1, 1], z=origins[-1, 2]),
+                         rotation=_quaternion(rots[-1]))
+    tip.timestamp.FromNanoseconds(ns)
+    return scene, FrameTransforms(transforms=[tip])
+
+
+class TelemetryRecorder:
+    """Writes every telemetry frame a Link receives to an MCAP file as it arrives (call poll() often; close() at the
+    end). Time is the board's: a frame's log time is the wall clock of the first frame plus its ticks since then at
+    the control rate (SITL's simulated time, which runs faster than real time); publish time is when it arrived."""
+
+    def __init__(self, path: Path, link, overwrite: bool = False, shapes: ShapeProbe | None = None,
+                 flush_seconds: float = FLUSH_SECONDS, chunk_size: int = CHUNK_SIZE, port: str = "",
+                 clock=time.monotonic):
+        self.path = Path(path)
+        hello = link.hello
+        self.rate_hz = float(hello.control_rate_hz or 100)
+        self.shapes = shapes
+        self.flush_seconds = flush_seconds
+        self.chunk_size = chunk_size
+        self._clock = clock
+        self._queue = link.subscribe()
+        self._link = link
+        # chunks are closed here, between whole frames, never by the writer in the middle of one
+        self.sink = McapSink(open_new(self.path, overwrite), chunk_size=1 << 40, fsync=True)
+        self._status_def = _firmware_status_def()
+        self._last_flush = clock()
+        self._tick0 = None
+        self._last_tick = None
+        self._unwrapped = 0
+        self._anchor = 0
+        self._mode = None
+        self._faults = 0
+        self._servo = None
+        self.frames = 0
+        self._write_meta(hello, port)
+
+    def _write_meta(self, hello, port):
+        from host.protocol.link import version_text
+
+        self.sink.metadata("firmware", {
+            "port": port, "firmware_version": version_text(hello.firmware_version),
+            "protocol_version": str(hello.protocol_version), "schema_hash": f"{hello.schema_hash:08x}",
+            "model_id": bytes(hello.model_id).hex(), "hidden": str(hello.hidden),
+            "control_rate_hz": str(hello.control_rate_hz), "sample_rate_hz": str(hello.sample_rate_hz),
+            "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
+
+    def _time_ns(self, tick: int, arrived_ns: int) -> int:
+        if self._tick0 is None:
+            self._tick0 = self._last_tick = tick
+            self._anchor = arrived_ns
+        step = (tick - self._last_tick) & 0xFFFFFFFF  # u32 tick counter wraps after 497 days at 100 Hz
+        if step > 0x7FFFFFFF:  # went back: the board restarted; carry on from here
+            self._tick0, self._unwrapped, step = tick, 0, 0
+            self._anchor = arrived_ns
+        self._unwrapped += step
+        self._last_tick = tick
+        return self._anchor + round(self._unwrapped * 1e9 / self.rate_hz)
+
+    def write(self, t, arrived_ns: int | None = None) -> None:
+        """One telemetry frame (host.protocol_messages.Telemetry)."""
+        from host.protocol import messages as pm
+        from host.protocol.commands import fault_names
+
+        arrived = time.time_ns() if arrived_ns is None else arrived_ns
+        ns = self._time_ns(t.tick, arrived)
+        sink = self.sink
+        for topic, (pos, eff) in TELEMETRY_JOINTS.items():
+            sink.joints(topic, ns, [v * 1e-9 for v in getattr(t, pos)] if pos else None,
+                        [v * 1e-3 for v in getattr(t, eff)] if eff else None, publish_ns=arrived)
+        mode_name = pm.Mode(t.mode).name.lower() if t.mode in pm.Mode._value2member_map_ else str(t.mode)
+        sink.ros2("/firmware/status", FIRMWARE_STATUS, self._status_def,
+                  {"header": _header(ns), "tick": t.tick, "mode": t.mode, "mode_name": mode_name, "faults": t.faults,
+                   "loop_cycles": t.loop_cycles, "overruns": t.overruns, "bad_frames": t.bad_frames,
+                   "queued": t.queued, "servo": t.servo, "gauge_q2": list(t.gauge_q2)}, ns, arrived)
+        if t.mode != self._mode:
+            level = Log.ERROR if t.mode == pm.Mode.FAULT else Log.INFO
+            sink.log(ns, level, "firmware", f"mode {mode_name}" + ("" if self._mode is None else
+                     f" (was {pm.Mode(self._mode).name.lower() if self._mode in pm.Mode._value2member_map_ else self._mode})"))
+            self._mode = t.mode
+        if t.servo != self._servo:
+            sink.log(ns, Log.INFO, "firmware", f"servos {pm.Servo(t.servo).name.lower() if t.servo in pm.Servo._value2member_map_ else t.servo}")
+            self._servo = t.servo
+        if t.faults != self._faults:
+            new, gone = t.faults & ~self._faults, self._faults & ~t.faults
+            if new:
+                sink.log(ns, Log.WARNING if t.mode != pm.Mode.FAULT else Log.ERROR, "firmware",
+                         f"fault {fault_names(new)} (faults now {fault_names(t.faults) or 'none'})")
+            if gone:
+                sink.log(ns, Log.INFO, "firmware", f"cleared {fault_names(gone)}")
+            self._faults = t.faults
+        if self.shapes is not None:
+            frames = self.shapes.frames(t.tick)
+            if frames is not None:
+                scene, tf = scene_messages(*frames, ns)
+                sink.proto("/robot/scene", scene, ns, arrived)
+                sink.proto("/tf", tf, ns, arrived)
+        self.frames += 1
+
+    def poll(self) -> int:
+        """Write the frames that arrived before this call, closing a chunk after chunk_size bytes or flush_seconds.
+        Bounded: a source faster than the writer (a free-running SITL) cannot keep it here for ever."""
+        n = self._queue.qsize()
+        for _ in range(n):
+            self.write(self._queue.get())
+            self._maybe_flush()
+        self._maybe_flush()
+        return n
+
+    def _maybe_flush(self) -> None:
+        if self.sink.pending and (self.sink.pending >= self.chunk_size
+                                  or self._clock() - self._last_flush >= self.flush_seconds):
+            self.sink.flush()
+            self._last_flush = self._clock()
+
+    def close(self) -> None:
+        if self.sink.closed:
+            return
+        try:
+            self.poll()
+        finally:
+            self.sink.close()
+
+
+def scene_step(rate_hz: float) -> int:
+    """Ticks between 3-D scenes at the control rate."""
+    return max(1, round(rate_hz / SCENE_HZ))
+
+
+# ---------------------------------------------------------------------------------------------------- reading
+@dataclass
+class McapContents:
+    """What an MCAP file held: each topic's schema and decoded messages in file order, and whether it ended whole."""
+
+    schemas: dict[str, tuple[str, str]]  # topic -> (schema name, schema encoding)
+    messages: dict[str, list[tuple[int, object]]]  # topic -> [(log time ns, decoded message)]
+    metadata: dict[str, dict[str, str]]
+    complete: bool  # the footer was read: nothing was cut
+    error: str | None = None  # why reading stopped early
+
+
+def read_mcap(path: Path, decode: bool = True) -> McapContents:
+    """Every message of an MCAP file, read front to back as a stream (no summary or index needed), so a file cut by a
+    crash gives every chunk that was whole; complete says whether the file ended with its footer."""
+    from mcap.records import Footer, Metadata
+    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+
+    factories = (Ros2Decoders(), ProtobufDecoders())
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    decoders: dict[int, object] = {}
+    messages: dict[str, list] = {}
+    metadata: dict[str, dict] = {}
+    complete, footer, error = False, False, None
+    try:
+        with open(path, "rb") as fh:
+            for record in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                    messages.setdefault(record.topic, [])
+                elif isinstance(record, Message):
+                    channel = channels[record.channel_id]
+                    value = record.data
+                    if decode:
+                        decoder = decoders.get(channel.id)
+                        if decoder is None:
+                            schema = schemas.get(channel.schema_id)
+                            for factory in factories:
+                                decoder = factory.decoder_for(channel.message_encoding, schema)
+                                if decoder is not None:
+                                    break
+                            decoders[channel.id] = decoder
+                        value = decoder(record.data) if decoder else record.data
+                    messages[channel.topic].append((record.log_time, value))
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    footer = True
+        complete = footer
+    except FileNotFoundError:
+        raise ExportError(f"'{path}' does not exist") from None
+    except (McapError, EOFError, struct.error, ValueError, KeyError, RuntimeError, ZstdError) as exc:
+        # a cut chunk fails its length, its decompression or its CRC: the chunks before it stand
+        error = f"cut short or damaged after {sum(len(v) for v in messages.values())} messages ({exc or type(exc).__name__})"
+    return McapContents({channels[c].topic: (schemas[channels[c].schema_id].name, schemas[channels[c].schema_id].encoding)
+                         for c in channels if channels[c].schema_id in schemas}, messages, metadata, complete, error)
