@@ -21,7 +21,7 @@ from host.protocol.commands import params_message, set_mode
 from host.board.gauges import (STANDARD_GRAVITY, CalibrationError, SimulatedRig, board_calibration, calibrate_gauges,
                          calibration_q16, gauge_message, parse_loads, read_gauges, save_calibration, tare)
 from host.protocol.link import Link
-from host.sim import load_config
+from host.sim import home_cables, load_config
 from host.firmware.sitl import GaugeRig, Sitl
 
 # the firmware's defaults (app.cpp default_params): the simulator's nominal amplifier, and the railed thresholds
@@ -266,9 +266,12 @@ def _flash_with_record(record: bytes) -> bytes:
 
 
 def test_a_version_2_parameter_record_is_read_after_the_update(program, tmp_path):
-    # firmware 0.5's record: version 2, no railed thresholds; home 20 mm, boot mode hold, its own calibration
-    record = struct.pack("<I3iiiii3iiHHBBHi3i3i", 2, 0, 0, 0, 327, 200000, 0, 60000000, 20000000, 20000000,
-                         20000000, 65000, 20, 1, 3, 0, 10, 500, 25 << 16, 26 << 16, 27 << 16, 210 << 16, 220 << 16,
+    # firmware 0.5's record: version 2, no railed thresholds; boot mode hold at the robot's own home (a home away
+    # from where the robot sits would over-tension it within a few ticks and latch a fault, racing the handshake),
+    # and its own calibration
+    home_nm = [int(round(v * 1e6)) for v in home_cables(load_config())]
+    record = struct.pack("<I3iiiii3iiHHBBHi3i3i", 2, 0, 0, 0, 327, 200000, 0, 60000000, *home_nm,
+                         65000, 20, 1, 3, 0, 10, 500, 25 << 16, 26 << 16, 27 << 16, 210 << 16, 220 << 16,
                          230 << 16)
     assert len(record) == 84  # app.h kParamsV2Bytes
     flash = tmp_path / "flash.bin"
