@@ -10,10 +10,16 @@ DIST = "tendon-compliance"  # the name pip knows the project by (pyproject.toml)
 EXTRA_OF = {
     "platformio": "firmware", "SCons": "firmware", "unicorn": "firmware", "elftools": "firmware",
     "mkdocs": "docs", "material": "docs",
+    "mcap": "mcap", "mcap_ros2": "mcap", "mcap_protobuf": "mcap", "foxglove_schemas_protobuf": "mcap",
+    "rerun": "view", "rerun_bindings": "view",
+    "ray": "cluster",
 }
 
 # what to name in the message where the import name is not the package pip installs (mkdocs comes with the theme)
-PIP_NAME = {"elftools": "pyelftools", "SCons": "scons", "material": "mkdocs-material", "mkdocs": "mkdocs-material"}
+PIP_NAME = {"elftools": "pyelftools", "SCons": "scons", "material": "mkdocs-material", "mkdocs": "mkdocs-material",
+            "mcap_ros2": "mcap-ros2-support", "mcap_protobuf": "mcap-protobuf-support",
+            "foxglove_schemas_protobuf": "foxglove-schemas-protobuf", "rerun": "rerun-sdk",
+            "rerun_bindings": "rerun-sdk"}
 
 
 class Unavailable(Exception):

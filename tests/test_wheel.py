@@ -170,8 +170,10 @@ def test_every_optional_module_the_cli_explains_belongs_to_an_extra_that_brings_
         assert dist in _names(extras[extra]), f"'{extra}' does not bring {dist}, yet the CLI says it does"
         assert dist not in core, f"{dist} is a core dependency, so no command can lack it"
     assert set(EXTRA_OF.values()) | {"dev"} == set(extras)
-    assert {"tendon-compliance[firmware,docs]", "pytest", "hypothesis"} <= \
-        {r.split(">")[0].split("=")[0].strip() for r in extras["dev"]}  # make test installs the whole union
+    # make test installs the whole union: dev names every other extra
+    union = [r for r in extras["dev"] if r.startswith("tendon-compliance[")]
+    assert len(union) == 1 and set(union[0].split("[")[1].rstrip("]").split(",")) == set(extras) - {"dev"}
+    assert {"pytest", "hypothesis"} <= _names(extras["dev"])
 
 
 def test_the_installed_package_collects_trains_evaluates_and_exports_outside_the_checkout(installed, tmp_path):

@@ -15,6 +15,7 @@ command -v arm-none-eabi-g++ >/dev/null || need_apt+=(gcc-arm-none-eabi)  # the 
     || need_apt+=(libnewlib-arm-none-eabi)
 command -v qemu-system-arm >/dev/null || need_apt+=(qemu-system-arm)  # the STM32F405 image under emulation
 command -v clang++ >/dev/null || need_apt+=(clang)  # libFuzzer with ASan/UBSan for `host fuzz`
+command -v chromium >/dev/null || need_apt+=(chromium)  # the live view's screenshot test (Playwright drives it)
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     $SUDO apt-get update -qq

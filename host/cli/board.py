@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.cli.common import UserError, _at_least, _baud, _check_port, _connected, _motion, _motion_given, _positive, _read_blob, _robot_config, _warn, _writable_file, baud_arg, gauge_port_args, motion_args
+from host.cli.common import UserError, _at_least, _baud, _check_port, _connected, _deadband, _motion, _motion_given, _positive, _read_blob, _robot_config, _warn, _writable_file, baud_arg, gauge_port_args, motion_args
 
 
 def cmd_upload_weights(args) -> int:
@@ -72,6 +72,59 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _record_target(args):
+    """monitor --record's file and format ('mcap' or 'csv'), checked before anything connects; (None, None) without."""
+    if not args.record:
+        if args.overwrite:
+            raise UserError("--overwrite replaces --record's file: give --record OUT.mcap or OUT.csv")
+        return None, None
+    path = Path(args.record)
+    kind = path.suffix.lower().lstrip(".")
+    if kind not in ("mcap", "csv"):
+        raise UserError(f"--record writes a .mcap or a .csv file, not '{path.name}'")
+    if kind == "mcap":
+        from host.interop import mcap_log  # noqa: F401  (the mcap extra, said in one line before connecting)
+    if path.exists() and not args.overwrite:
+        raise UserError(f"'{path}' exists; give --overwrite to replace it")
+    return _writable_file(path), kind
+
+
+def _telemetry_recorder(path, kind, link, args, shapes):
+    """What monitor --record writes with: every telemetry frame, as it arrives (poll() it, close() it)."""
+    from host.interop.csv_export import ExportError
+
+    try:
+        if kind == "csv":
+            from host.interop.csv_export import TelemetryCsv
+
+            return TelemetryCsv(path, link, overwrite=args.overwrite)
+        from host.interop.mcap_log import TelemetryRecorder
+
+        return TelemetryRecorder(path, link, overwrite=args.overwrite, shapes=shapes, port=args.port)
+    except ExportError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _live_view(args):
+    """monitor --view's rerun View, made before anything connects (a missing 'view' extra is said first); None
+    without --view."""
+    if not args.view:
+        given = [flag for flag, value in (("--rrd", args.rrd), ("--web-port", args.web_port), ("--open", args.open),
+                                          ("--lambda", args.deadband)) if value]
+        if given:
+            raise UserError(f"{', '.join(given)} {'goes' if len(given) == 1 else 'go'} with --view")
+        return None
+    from host.interop.rerun_view import View
+
+    if args.rrd:
+        _writable_file(Path(args.rrd))
+    view = View(f"host monitor {args.port}", shape=args.port == "sitl", live=True, save=args.rrd,
+                web_port=args.web_port, open_browser=args.open, subject="host monitor --view")
+    print(f"live view: {view.url} (rerun's web viewer, served while this command runs"
+          + (f"; also saved to {args.rrd})" if args.rrd else ")"), flush=True)
+    return view
+
+
 def cmd_monitor(args) -> int:
     import time
 
@@ -82,7 +135,21 @@ def cmd_monitor(args) -> int:
     def row(values, scale, fmt):
         return " ".join(format(v / scale, fmt) for v in values)
 
-    with _connected(args.port, _baud(args)) as (link, _):
+    record, kind = _record_target(args)
+    shapes = None
+    if kind == "mcap" and args.port == "sitl":  # SITL knows its robot's shape: the file gets the robot in 3-D too
+        from host.interop.mcap_log import ShapeProbe
+
+        shapes = ShapeProbe(1)
+    recorder = None
+    view, streamer = _live_view(args), None
+    with _connected(args.port, _baud(args), scenario=shapes) as (link, sitl):
+        if shapes is not None:
+            from host.interop.mcap_log import scene_step
+
+            shapes.step, shapes.robot = scene_step(link.hello.control_rate_hz), sitl.robot
+        if record is not None:
+            recorder = _telemetry_recorder(record, kind, link, args, shapes)
         hello = link.hello
         print(f"firmware {version_text(hello.firmware_version)}, LSTM-{hello.hidden}, {hello.control_rate_hz} Hz, "
               f"model {bytes(hello.model_id).hex()[:12]}, "
@@ -91,6 +158,10 @@ def cmd_monitor(args) -> int:
             print("servos off: no home pose stored, so no pulses until one is set (host run idle --home A,B,C --save)")
         print(f"{'tick':>9} {'mode':>9} {'faults':>6} | {'tension [N]':^20} | {'F_int [N]':^20} | {'F_ext [N]':^20} | "
               f"{'command [mm]':^23} | flags (region: a move out of the training region held)")
+        if view is not None:  # every frame to the view, from a thread; the lines below go on as they are
+            from host.interop.rerun_view import Streamer
+
+            streamer = Streamer(link, view, plant=sitl.robot if sitl else None, deadband_N=args.deadband)
         started = time.monotonic()
         try:
             while args.seconds is None or time.monotonic() - started < args.seconds:
@@ -99,10 +170,30 @@ def cmd_monitor(args) -> int:
                         f"{row(t.tension_mN, 1e3, '6.2f')} | {row(t.f_int_mN, 1e3, '6.2f')} | "
                         f"{row(t.f_ext_mN, 1e3, '6.2f')} | {row(t.command_nm, 1e6, '7.3f')} | {fault_names(t.faults)}")
                 print(line, end="\r" if sys.stdout.isatty() else "\n", flush=True)
+                if recorder is not None:
+                    try:
+                        recorder.poll()
+                    except OSError as exc:  # a full or vanished disk: what was flushed stays readable
+                        raise UserError(f"recording to '{record}' stopped: {exc.strerror or exc}") from None
                 time.sleep(args.interval)
         except KeyboardInterrupt:
             pass
+        finally:
+            unclosed = None
+            if recorder is not None:
+                try:
+                    recorder.close()
+                except OSError as exc:  # said below, unless another error is already on its way out
+                    unclosed = exc
+            if streamer is not None:
+                streamer.stop()
+                view.close()
+        if unclosed is not None:
+            raise UserError(f"closing '{record}' failed: {unclosed.strerror or unclosed}; its flushed chunks stay "
+                            "readable (host data recover)")
     print()
+    if recorder is not None:
+        print(f"recorded {recorder.frames} telemetry frames to {record}")
     return 0
 
 
@@ -245,6 +336,18 @@ def register(sub) -> None:
     baud_arg(mo)
     mo.add_argument("--seconds", type=_positive(float), help="stop after this many seconds")
     mo.add_argument("--interval", type=_positive(float), default=0.2, help="seconds between lines")
+    mo.add_argument("--record", metavar="OUT", help="also write every telemetry frame, as it arrives, to OUT.mcap "
+                    "(ROS 2 and Foxglove schemas for Foxglove and PlotJuggler; from 'sitl' with the robot in 3-D; "
+                    "needs the 'mcap' extra) or OUT.csv")
+    mo.add_argument("--overwrite", action="store_true", help="replace --record's file if it exists")
+    mo.add_argument("--view", action="store_true", help="stream every frame to rerun's web viewer, served on this "
+                    "machine: per cable tension, F_int, F_ext, command and deadband, the mode and faults as events; "
+                    "from 'sitl' the robot's backbone in 3-D too (needs the 'view' extra)")
+    mo.add_argument("--rrd", metavar="FILE", help="with --view, also save the stream to FILE (.rrd: `rerun FILE`)")
+    mo.add_argument("--web-port", type=_positive(int), metavar="PORT", help="with --view, the web viewer's port (default: a free one)")
+    mo.add_argument("--open", action="store_true", help="with --view, open the viewer in this machine's browser")
+    mo.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="with --view, the deadband "
+                    "to draw around F_ext, N per cable (one value: all three); the board does not report it")
     mo.set_defaults(func=cmd_monitor)
     dr = sub.add_parser("doctor", help="wiring and sanity check of a board in idle mode: each servo moves a little "
                         "and its own gauge must answer with the right sign; gauge noise and range, loop timing, "

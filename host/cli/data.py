@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import UserError, _band, _output_dir, _positive, _robot_config, baud_arg, motion_args, plant_arg, plant_factory_for, robot_config_arg
+from host.cli.common import UserError, _band, _deadband, _output_dir, _positive, _robot_config, _warn, _writable_file, baud_arg, motion_args, plant_arg, plant_factory_for, robot_config_arg
 
 
 def cmd_collect(args) -> int:
@@ -52,6 +52,93 @@ def cmd_data_info(args) -> int:
     return 0
 
 
+def cmd_data_export(args) -> int:
+    from host.data.recording import RecordingError, open_recording
+    from host.interop.csv_export import ExportError
+
+    outs = [Path(p) for p in (args.mcap, args.csv) if p]
+    if not outs:
+        raise UserError("give --mcap OUT.mcap, --csv OUT.csv or both")
+    if len(outs) == 2 and outs[0].resolve() == outs[1].resolve():
+        raise UserError("--mcap and --csv name the same file")
+    if args.mcap:
+        from host.interop.mcap_log import export_recording  # the mcap extra, said in one line before any work
+    for out in outs:
+        if out.exists() and not args.overwrite and not out.is_dir():
+            raise UserError(f"'{out}' exists; give --overwrite to replace it")
+        _writable_file(out)
+    try:
+        rec = open_recording(args.recording)
+        for line in rec.damage:
+            _warn(line)
+        if args.mcap:
+            summary = export_recording(rec, Path(args.mcap), overwrite=args.overwrite)
+            print(f"wrote {args.mcap}: {summary.ticks} ticks, {sum(summary.counts.values())} messages on "
+                  f"{len(summary.counts)} topics ({', '.join(sorted(summary.counts))})")
+        if args.csv:
+            from host.interop.csv_export import export_recording_csv
+
+            rows = export_recording_csv(rec, Path(args.csv), overwrite=args.overwrite)
+            print(f"wrote {args.csv}: {rows} rows")
+    except (RecordingError, ExportError) as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:  # a full disk: the file it would have replaced is as it was
+        raise UserError(f"export stopped: {exc.strerror or exc}") from None
+    return 0
+
+
+def cmd_data_view(args) -> int:
+    import time
+
+    from host.data.recording import RecordingError, open_recording
+    from host.interop.rerun_view import View, import_rerun, log_recording
+
+    import_rerun("host data view")  # the 'view' extra, said in one line before the recording is read
+    if args.rrd and (args.web_port or args.open or args.seconds):
+        raise UserError("--rrd writes a file and serves nothing: --web-port, --open and --seconds go without it")
+    if args.rrd:
+        _writable_file(Path(args.rrd))
+    try:
+        rec = open_recording(args.recording)
+    except RecordingError as exc:
+        raise UserError(str(exc)) from None
+    for line in rec.damage:
+        _warn(line)
+    view = View(f"{Path(args.recording).name} (recording)", live=False, serve=not args.rrd, save=args.rrd,
+                web_port=args.web_port, open_browser=args.open, subject="host data view")
+    rows = log_recording(view, rec, deadband_N=args.deadband)
+    view.close()
+    if args.rrd:
+        print(f"wrote {args.rrd}: {rows} rows of {args.recording} (open it with `rerun {args.rrd}`)")
+        return 0
+    print(f"{rows} rows of {args.recording} in rerun's web viewer: {view.url}\nserved until "
+          + (f"{args.seconds:g} s have passed" if args.seconds else "Ctrl-C"), flush=True)
+    until = time.monotonic() + args.seconds if args.seconds else None
+    try:  # rerun's server runs in its own threads; this one only waits
+        while until is None or time.monotonic() < until:
+            time.sleep(0.2 if until is None else max(0.0, min(0.2, until - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def cmd_data_recover(args) -> int:
+    from host.interop.csv_export import ExportError
+    from host.interop.mcap_log import recover_mcap
+
+    out = Path(args.out)
+    if out.exists() and not args.overwrite and not out.is_dir():
+        raise UserError(f"'{out}' exists; give --overwrite to replace it")
+    _writable_file(out)
+    try:
+        kept, error = recover_mcap(Path(args.file), out, overwrite=args.overwrite)
+    except ExportError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {out}: {kept} messages, " + (f"all the whole chunks of {args.file} ({error})" if error else
+                                                f"{args.file} was whole"))
+    return 0
+
+
 def register(sub) -> None:
     """Adds this group's commands to `host`'s subcommands."""
     col = sub.add_parser("collect", help="record training data (paper Sec. V-C) from the simulator or a robot")
@@ -81,3 +168,27 @@ def register(sub) -> None:
     info.add_argument("recording", help="recording directory")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.set_defaults(func=cmd_data_info)
+    dx = data.add_parser("export", help="write a recording as MCAP (ROS 2 and Foxglove schemas, for Foxglove and "
+                         "PlotJuggler) or CSV")
+    dx.add_argument("recording", help="recording directory")
+    dx.add_argument("--mcap", metavar="OUT", help="write it to OUT as MCAP: the cables as sensor_msgs/JointState, "
+                    "events as foxglove.Log (needs the 'mcap' extra)")
+    dx.add_argument("--csv", metavar="OUT", help="write it to OUT as CSV: the recording's columns, one row per tick")
+    dx.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    dx.set_defaults(func=cmd_data_export)
+    dr = data.add_parser("recover", help="rewrite an MCAP file cut by a crash (monitor --record) as a whole one, "
+                         "with its index, for tools that need one")
+    dr.add_argument("file", help="the cut .mcap file (left as it is)")
+    dr.add_argument("--out", required=True, help="the whole .mcap file to write")
+    dr.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    dr.set_defaults(func=cmd_data_recover)
+    dv = data.add_parser("view", help="show a recording in rerun's web viewer, served on this machine: per cable "
+                         "tension, F_int, F_ext, command and cable, runs, segments and events (needs the 'view' extra)")
+    dv.add_argument("recording", help="recording directory")
+    dv.add_argument("--rrd", metavar="FILE", help="write FILE (.rrd, for `rerun FILE`) instead of serving")
+    dv.add_argument("--web-port", type=_positive(int), metavar="PORT", help="the web viewer's port (default: a free one)")
+    dv.add_argument("--open", action="store_true", help="open the viewer in this machine's browser")
+    dv.add_argument("--seconds", type=_positive(float), help="serve this long, then stop (default: until Ctrl-C)")
+    dv.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="a deadband to draw around "
+                    "F_ext, N per cable (one value: all three); a recording has none of its own")
+    dv.set_defaults(func=cmd_data_view)

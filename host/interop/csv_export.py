@@ -1,10 +1,10 @@
-"""CSV files of recordings and live telemetry (one row per tick, time first, as PlotJuggler and pandas read them); the output-file rules of every export.
+"""CSV files of recordings and live telemetry, a row per tick as PlotJuggler and pandas read them; export file rules.
 
 A recording's CSV has the recording's own columns and units (t in s, cable positions in mm, tensions in N; the
-flags as 0/1, NaN where the plant does not know a value). Telemetry's has time (board time in s since the first
-frame), the frame's fields in mm and N, and the raw counters. Both are written to OUT.partial and renamed
-when whole (an export), or flushed every second as they grow (monitor --record), so a crash cuts at most the last
-line and the last second.
+flags as 0/1, nan where the plant does not know a value). Telemetry's has time (board time in s since the first
+frame: ticks at the control rate), the frame's fields in mm and N, and the raw counters. An export is written to
+OUT.partial and renamed when whole, so OUT is whole or as it was; monitor --record's file grows a line per frame,
+flushed and fsynced every second, so a crash cuts at most that second and a last line.
 """
 
 from __future__ import annotations

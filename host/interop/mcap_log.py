@@ -1,4 +1,4 @@
-"""MCAP files of recordings and live telemetry in ROS 2 and Foxglove schemas, which Foxglove and PlotJuggler open as they are.
+"""MCAP files of recordings and live telemetry in ROS 2 and Foxglove schemas, which Foxglove and PlotJuggler open as is.
 
 What a file holds (SI units, as ROS has them: m, N, s; the cables are the joints cable_1..3 of a
 sensor_msgs/msg/JointState, position = cable take-up, effort = tension):
@@ -17,15 +17,19 @@ sensor_msgs/msg/JointState, position = cable take-up, effort = tension):
   /firmware/status  tendon_compliance/msg/FirmwareStatus           tick, mode, faults, loop work, counters, raw gauges
   /robot/scene      foxglove.SceneUpdate (protobuf)                backbone and disks in 3-D (SITL telemetry only)
   /tf               foxglove.FrameTransforms (protobuf)            world -> tip (SITL telemetry only)
-  /log              foxglove.Log (protobuf)                        mode and fault changes; collection events
+  /log              foxglove.Log (protobuf)                        mode, servo and fault changes; collection events
 
-A channel whose source column holds no number (a board's recording has no true tension) is left out. Metadata
-records carry the recording's meta.json or the firmware's handshake.
+A channel whose source holds no number (a board's recording has no true tension) is left out; a JointState field
+without one is NaN for each cable (velocity always; position on a board without position sensing). Metadata records
+carry the recording's meta.json or the firmware's handshake. Times: a recording's ticks at its creation time plus
+robot time; telemetry at the wall clock of its first frame plus board time (ticks at the control rate), with the
+arrival time as publish time.
 
-Crash safety: chunks are closed and flushed every `flush_seconds` of wall time (and at CHUNK_SIZE bytes), each one
-complete with its schemas and channels before it, so a file cut anywhere, without its footer, reads back with every
-chunk before the cut: `read_mcap` reads it as a stream and stops at the cut. What is lost is the chunk being filled,
-at most `flush_seconds` of telemetry.
+Crash safety (monitor --record): a chunk is closed between two frames once it holds CHUNK_SIZE bytes or is
+FLUSH_SECONDS old, written, flushed and fsynced; it carries the schemas and channels it needs before it. A file cut
+anywhere, footer gone, reads back as a stream (read_mcap, or any MCAP stream reader) with every chunk that lies
+before the cut: a crash loses the open chunk, at most 64 KiB of messages (about 1 s of 100 Hz telemetry) or 1 s, plus
+the frames not yet taken from the link (monitor's --interval).
 """
 
 from __future__ import annotations
@@ -64,7 +68,8 @@ from zstandard import ZstdError
 from host.interop.csv_export import FLUSH_SECONDS, ExportError, open_new
 
 CABLES = ("cable_1", "cable_2", "cable_3")
-CHUNK_SIZE = 64 * 1024  # bytes of messages a recording's chunk holds at most: 0.8 s of 100 Hz telemetry
+CHUNK_SIZE = 64 * 1024  # bytes of messages a recording's chunk holds at most: about 1 s of 100 Hz telemetry
+MESSAGE_RECORD_BYTES = 31  # a Message record's opcode, length, channel, sequence and two times, around its data
 EXPORT_CHUNK_SIZE = 1024 * 1024  # an export is written whole or not at all: big chunks compress best
 SCENE_HZ = 20.0  # 3-D scenes per second of robot time (every telemetry frame gets the signals)
 FRAME = "world"
@@ -103,8 +108,8 @@ float32 c  # the common take-up, mm
 def _firmware_status_def() -> str:
     from host.protocol import messages as pm
 
-    consts = [f"uint8 MODE_{m.name}={m.value}" for m in pm.Mode] + [f"uint16 FAULT_{f.name}={f.value}" for f in pm.Fault] \
-        + [f"uint8 SERVO_{s.name}={s.value}" for s in pm.Servo]
+    consts = ([f"uint8 MODE_{m.name}={m.value}" for m in pm.Mode] + [f"uint16 FAULT_{f.name}={f.value}" for f in pm.Fault]
+              + [f"uint8 SERVO_{s.name}={s.value}" for s in pm.Servo])
     return "# one telemetry frame of the firmware (firmware/protocol/messages.toml)\n" + "\n".join(consts) + """
 std_msgs/Header header
 uint32 tick  # control tick since boot
@@ -147,9 +152,13 @@ def _header(ns: int, frame_id: str = "") -> dict:
     return {"stamp": _stamp(ns), "frame_id": frame_id}
 
 
+_UNKNOWN = [math.nan] * len(CABLES)
+
+
 class McapSink:
     """An MCAP file being written: ROS 2 (CDR) and protobuf channels on first use, a chunk closed and flushed on
-    flush(), fsynced too when asked (a power cut keeps what was flushed)."""
+    flush(), fsynced too when asked (a power cut keeps what was flushed). No profile in the header: the file mixes
+    ROS 2 and protobuf channels, which the ros2 profile does not allow."""
 
     def __init__(self, stream, chunk_size: int = CHUNK_SIZE, fsync: bool = False):
         from host import __version__
@@ -192,20 +201,22 @@ class McapSink:
         data = encoder(message)
         self._writer.add_message(channel, log_ns, data, log_ns if publish_ns is None else publish_ns)
         self.counts[topic] += 1
-        self.pending += len(data)
+        self.pending += len(data) + MESSAGE_RECORD_BYTES
 
     def proto(self, topic: str, message, log_ns: int, publish_ns: int | None = None):
         channel, _ = self._proto_channel(topic, type(message))
         data = message.SerializeToString()
         self._writer.add_message(channel, log_ns, data, log_ns if publish_ns is None else publish_ns)
         self.counts[topic] += 1
-        self.pending += len(data)
+        self.pending += len(data) + MESSAGE_RECORD_BYTES
 
     def joints(self, topic: str, log_ns: int, position=None, effort=None, publish_ns: int | None = None):
+        """A JointState of the three cables; a field not given is NaN, one per cable: ROS allows it empty, but
+        PlotJuggler 3's JointState parser reads one value per name from every array, past the end of an empty one."""
         self.ros2(topic, JOINT_STATE, JOINT_STATE_DEF,
                   {"header": _header(log_ns), "name": list(CABLES),
-                   "position": [] if position is None else position, "velocity": [],
-                   "effort": [] if effort is None else effort}, log_ns, publish_ns)
+                   "position": _UNKNOWN if position is None else position, "velocity": _UNKNOWN,
+                   "effort": _UNKNOWN if effort is None else effort}, log_ns, publish_ns)
 
     def log(self, log_ns: int, level: int, name: str, message: str):
         entry = Log(level=level, name=name, message=message)
@@ -227,11 +238,16 @@ class McapSink:
         if self.closed:
             return
         self.closed = True
-        self._writer.finish()
-        self._stream.flush()
-        if self._fsync:
-            os.fsync(self._stream.fileno())
-        self._stream.close()
+        try:
+            self._writer.finish()
+            self._stream.flush()
+            if self._fsync:
+                os.fsync(self._stream.fileno())
+        finally:
+            try:
+                self._stream.close()
+            except OSError:
+                pass  # the error that matters was raised above
 
 
 def _json(value) -> str:
@@ -267,8 +283,8 @@ class ExportSummary:
 
 
 def export_recording(rec, out: Path, overwrite: bool = False, progress=None) -> ExportSummary:
-    """Write an opened recording (host.data.recording.Recording) to an MCAP file; written to OUT.partial, then renamed, so
-    OUT is whole or untouched (an old OUT stays until the new one is complete)."""
+    """Write an opened recording (host.data.recording.Recording) to an MCAP file, by way of OUT.partial renamed when
+    whole: OUT is whole or as it was (an old OUT stays until the new one is complete)."""
     out = Path(out)
     if out.exists() and not overwrite:
         raise ExportError(f"'{out}' exists; give --overwrite to replace it")
@@ -289,7 +305,7 @@ def export_recording(rec, out: Path, overwrite: bool = False, progress=None) -> 
 def _write_recording(sink: McapSink, rec, progress) -> dict:
     meta = rec.meta
     anchor = _anchor_ns(meta)
-    sink.metadata("recording", {**{k: v for k, v in meta.items()}, "path": str(rec.root)})
+    sink.metadata("recording", {**meta, "path": str(rec.root)})
     table = rec.table()
     n = table.num_rows
     col = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
@@ -303,7 +319,7 @@ def _write_recording(sink: McapSink, rec, progress) -> dict:
         p = cables(pos) * scale[pos] if pos else None
         e = cables(eff) if eff else None
         if p is not None and not np.isfinite(p).any():
-            p = None  # e.g. a board without position sensing: the field stays empty
+            p = None  # e.g. a board without position sensing: NaN
         if e is not None and not np.isfinite(e).any():
             e = None
         if p is None and e is None:
@@ -342,8 +358,8 @@ def _write_recording(sink: McapSink, rec, progress) -> dict:
 
 # ---------------------------------------------------------------------------------------------------- telemetry
 class ShapeProbe:
-    """The simulated robot's shape as SITL runs it, for the 3-D scene: a host.firmware.sitl.Scenario's record() hook keeps
-    the disk frames of every tick the scene is drawn for. Give it to Sitl(scenario=...) and set `robot` to
+    """The simulated robot's shape as SITL runs it, for the 3-D scene: as a host.firmware.sitl.Scenario, its record()
+    hook keeps the disk frames of every tick the scene is drawn for. Give it to Sitl(scenario=...) and set `robot` to
     sitl.robot; wraps another scenario (`inner`) if there is one."""
 
     def __init__(self, step_ticks: int, inner=None, keep: int = 4096):
@@ -369,30 +385,15 @@ class ShapeProbe:
         # the firmware's telemetry for SITL's tick k carries tick k + 1 (it counts the tick it just ran)
         fw_tick = tick + 1
         robot = self.robot
-        if robot is None or fw_tick % self.step:
+        if robot is None or fw_tick % self.step or not hasattr(robot, "backbone"):  # a plant with no known shape
             return
-        self._shapes[fw_tick] = (robot.b[0].copy(), samples.tip[0].copy(), float(samples.stage[0]))
+        self._shapes[fw_tick] = robot.backbone()
         if len(self._shapes) > self.keep:
             self._shapes.pop(next(iter(self._shapes)))
 
     def frames(self, fw_tick: int):
         """(origins (n+1, 3) in m, rotations (n+1, 3, 3)) of the disks at that tick, None when not kept."""
-        shape = self._shapes.pop(fw_tick, None)
-        if shape is None:
-            return None
-        from host.sim import kernel as K
-
-        b, tip_mm, stage_mm = shape
-        ns = b.shape[0]
-        origins = np.zeros((ns + 1, 3))
-        rots = np.zeros((ns + 1, 3, 3))
-        K._fk(b, 1.0, ns, 0.0, origins, rots)
-        # the disks' spacing h under the axial load is the simulator's: scale the unit chain onto its tip
-        rel = np.asarray(tip_mm) / 1000.0 - np.array([0.0, 0.0, stage_mm / 1000.0])
-        reach = np.linalg.norm(origins[-1])
-        origins = origins * (np.linalg.norm(rel) / reach if reach > 0 else 0.0)
-        origins[:, 2] += stage_mm / 1000.0
-        return origins, rots
+        return self._shapes.pop(fw_tick, None)
 
 
 def _quaternion(r: np.ndarray) -> Quaternion:
@@ -435,6 +436,11 @@ def scene_messages(origins: np.ndarray, rots: np.ndarray, ns: int, disk_radius_m
                          rotation=_quaternion(rots[-1]))
     tip.timestamp.FromNanoseconds(ns)
     return scene, FrameTransforms(transforms=[tip])
+
+
+def _name(enum, value: int) -> str:
+    """An enum value's name in lower case; the number itself when a newer firmware sends one this host lacks."""
+    return enum(value).name.lower() if value in enum._value2member_map_ else str(value)
 
 
 class TelemetryRecorder:
@@ -501,18 +507,18 @@ class TelemetryRecorder:
         for topic, (pos, eff) in TELEMETRY_JOINTS.items():
             sink.joints(topic, ns, [v * 1e-9 for v in getattr(t, pos)] if pos else None,
                         [v * 1e-3 for v in getattr(t, eff)] if eff else None, publish_ns=arrived)
-        mode_name = pm.Mode(t.mode).name.lower() if t.mode in pm.Mode._value2member_map_ else str(t.mode)
+        mode_name = _name(pm.Mode, t.mode)
         sink.ros2("/firmware/status", FIRMWARE_STATUS, self._status_def,
                   {"header": _header(ns), "tick": t.tick, "mode": t.mode, "mode_name": mode_name, "faults": t.faults,
                    "loop_cycles": t.loop_cycles, "overruns": t.overruns, "bad_frames": t.bad_frames,
                    "queued": t.queued, "servo": t.servo, "gauge_q2": list(t.gauge_q2)}, ns, arrived)
         if t.mode != self._mode:
             level = Log.ERROR if t.mode == pm.Mode.FAULT else Log.INFO
-            sink.log(ns, level, "firmware", f"mode {mode_name}" + ("" if self._mode is None else
-                     f" (was {pm.Mode(self._mode).name.lower() if self._mode in pm.Mode._value2member_map_ else self._mode})"))
+            was = "" if self._mode is None else f" (was {_name(pm.Mode, self._mode)})"
+            sink.log(ns, level, "firmware", f"mode {mode_name}{was}")
             self._mode = t.mode
         if t.servo != self._servo:
-            sink.log(ns, Log.INFO, "firmware", f"servos {pm.Servo(t.servo).name.lower() if t.servo in pm.Servo._value2member_map_ else t.servo}")
+            sink.log(ns, Log.INFO, "firmware", f"servos {_name(pm.Servo, t.servo)}")
             self._servo = t.servo
         if t.faults != self._faults:
             new, gone = t.faults & ~self._faults, self._faults & ~t.faults
@@ -572,10 +578,32 @@ class McapContents:
     error: str | None = None  # why reading stopped early
 
 
+def _read_records(path: Path, handle) -> tuple[bool, str | None]:
+    """Hand every record of an MCAP file to handle(), front to back as a stream (no summary or index needed), up to
+    where the file is cut or damaged; (whether it ended whole with its footer, why it stopped early)."""
+    from mcap.records import Footer
+
+    footer, count = False, 0
+    try:
+        with open(path, "rb") as fh:
+            for record in StreamReader(fh, validate_crcs=True).records:
+                handle(record)
+                count += isinstance(record, Message)
+                footer = footer or isinstance(record, Footer)
+    except FileNotFoundError:
+        raise ExportError(f"'{path}' does not exist") from None
+    except IsADirectoryError:
+        raise ExportError(f"'{path}' is a directory, not an MCAP file") from None
+    except (McapError, EOFError, struct.error, ValueError, KeyError, RuntimeError, ZstdError) as exc:
+        # a cut chunk fails its length, its decompression or its CRC: the chunks before it stand
+        return False, f"cut short or damaged after {count} messages ({exc or type(exc).__name__})"
+    return footer, None
+
+
 def read_mcap(path: Path, decode: bool = True) -> McapContents:
-    """Every message of an MCAP file, read front to back as a stream (no summary or index needed), so a file cut by a
-    crash gives every chunk that was whole; complete says whether the file ended with its footer."""
-    from mcap.records import Footer, Metadata
+    """Every message of an MCAP file, read as a stream, so a file cut by a crash gives every chunk that was whole;
+    complete says whether it ended with its footer."""
+    from mcap.records import Metadata
     from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
     from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 
@@ -585,38 +613,82 @@ def read_mcap(path: Path, decode: bool = True) -> McapContents:
     decoders: dict[int, object] = {}
     messages: dict[str, list] = {}
     metadata: dict[str, dict] = {}
-    complete, footer, error = False, False, None
+
+    def handle(record):
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+            messages.setdefault(record.topic, [])
+        elif isinstance(record, Message):
+            channel = channels[record.channel_id]
+            value = record.data
+            if decode:
+                if channel.id not in decoders:
+                    schema = schemas.get(channel.schema_id)
+                    decoders[channel.id] = next((d for d in (f.decoder_for(channel.message_encoding, schema)
+                                                             for f in factories) if d is not None), None)
+                decoder = decoders[channel.id]
+                value = decoder(record.data) if decoder else record.data
+            messages[channel.topic].append((record.log_time, value))
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+
+    complete, error = _read_records(path, handle)
+    named = {c.topic: (schemas[c.schema_id].name, schemas[c.schema_id].encoding) for c in channels.values()
+             if c.schema_id in schemas}
+    return McapContents(named, messages, metadata, complete, error)
+
+
+def recover_mcap(src: Path, out: Path, overwrite: bool = False) -> tuple[int, str | None]:
+    """Rewrite what a cut MCAP file holds (every whole chunk) as a whole file, summary and index included, for tools
+    that insist on them; like `mcap recover`. Returns (messages kept, why the source stopped early or None)."""
+    from mcap.records import Header, Metadata
+
+    out = Path(out)
+    if out.exists() and Path(src).resolve() == out.resolve():
+        raise ExportError("give the recovered file another name than the cut one")
+    if out.exists() and not overwrite:
+        raise ExportError(f"'{out}' exists; give --overwrite to replace it")
+    partial = out.with_name(out.name + ".partial")
+    stream = open_new(partial, overwrite=True)
+    writer = Writer(stream, chunk_size=EXPORT_CHUNK_SIZE, compression=CompressionType.ZSTD)
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    kept = [0]
+    started = [False]
+
+    def start(profile: str = "") -> None:
+        if not started[0]:
+            writer.start(profile=profile, library=f"{LIBRARY_IDENTIFIER} (recovered)")
+            started[0] = True
+
+    def handle(record):
+        if isinstance(record, Header):
+            start(record.profile)
+            return
+        start()
+        if isinstance(record, Schema) and record.id not in schema_ids:
+            schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+        elif isinstance(record, Channel) and record.id not in channel_ids:
+            channel_ids[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                             schema_ids.get(record.schema_id, 0), record.metadata)
+        elif isinstance(record, Message):
+            writer.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
+                               record.sequence)
+            kept[0] += 1
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, dict(record.metadata))
+
     try:
-        with open(path, "rb") as fh:
-            for record in StreamReader(fh, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    messages.setdefault(record.topic, [])
-                elif isinstance(record, Message):
-                    channel = channels[record.channel_id]
-                    value = record.data
-                    if decode:
-                        decoder = decoders.get(channel.id)
-                        if decoder is None:
-                            schema = schemas.get(channel.schema_id)
-                            for factory in factories:
-                                decoder = factory.decoder_for(channel.message_encoding, schema)
-                                if decoder is not None:
-                                    break
-                            decoders[channel.id] = decoder
-                        value = decoder(record.data) if decoder else record.data
-                    messages[channel.topic].append((record.log_time, value))
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Footer):
-                    footer = True
-        complete = footer
-    except FileNotFoundError:
-        raise ExportError(f"'{path}' does not exist") from None
-    except (McapError, EOFError, struct.error, ValueError, KeyError, RuntimeError, ZstdError) as exc:
-        # a cut chunk fails its length, its decompression or its CRC: the chunks before it stand
-        error = f"cut short or damaged after {sum(len(v) for v in messages.values())} messages ({exc or type(exc).__name__})"
-    return McapContents({channels[c].topic: (schemas[channels[c].schema_id].name, schemas[channels[c].schema_id].encoding)
-                         for c in channels if channels[c].schema_id in schemas}, messages, metadata, complete, error)
+        _, error = _read_records(Path(src), handle)
+        if not started[0]:
+            raise ExportError(f"'{src}' is not an MCAP file ({error})")
+        writer.finish()
+        stream.close()
+        os.replace(partial, out)
+    except BaseException:
+        stream.close()
+        partial.unlink(missing_ok=True)
+        raise
+    return kept[0], error

@@ -272,6 +272,26 @@ class SimulatedRobot(Plant):
         servo = self.config.as_document()["servo"]
         return PlantLimits((0.0, float(servo["travel"]["value"])), float(servo["max_safe_force"]["value"]))
 
+    # ----------------------------------------------------------------- the shape, for drawings
+    def backbone(self, subdivide: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """The backbone now, base first: frame origins (ns*subdivide + 1, 3) in m and rotations (…, 3, 3), the
+        disks at every `subdivide`-th row. The kernel's forward kinematics of the bending state and the stage, each
+        constant-curvature sub-segment cut into `subdivide` equal arcs; the chain is scaled onto the last tick's tip,
+        since the disks' spacing under the cables' axial load lives only inside the kernel."""
+        m = max(1, int(subdivide))
+        bend = np.ascontiguousarray(np.repeat(np.asarray(self.b[0], float) / m, m, axis=0))
+        n = len(bend)
+        origins, rots = np.zeros((n + 1, 3)), np.zeros((n + 1, 3, 3))
+        stage_z = float(self.clock[3])
+        K._fk(bend, float(self.P[K.P_H]) / m, n, stage_z, origins, rots)
+        tip = getattr(self, "_tip_m", None)
+        if tip is not None:
+            base = np.array([0.0, 0.0, stage_z])
+            reach, wanted = np.linalg.norm(origins[-1] - base), np.linalg.norm(tip - base)
+            if reach > 0:
+                origins = base + (origins - base) * (wanted / reach)
+        return origins, rots
+
     # ----------------------------------------------------------------- SITL (host.plant.AnalogGauges)
     @property
     def adc_bits(self) -> int:
@@ -362,6 +382,7 @@ class SimulatedRobot(Plant):
             self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg,
             self.y_clean, out_clean,
         )
+        self._tip_m = out_tip[-1].copy()  # fixes the disks' spacing under axial load for backbone()
         return PlantSamples(
             time=(t_start + 1 + np.arange(n)) / self.rate_hz,
             command=cables.copy(),
