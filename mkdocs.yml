@@ -36,6 +36,7 @@ nav:
       - Training: training.md
       - Evaluation: evaluation.md
       - Experiments: experiments.md
+      - Sweeps on Ray: cluster.md
       - Seeing the robot: viewing.md
   - Firmware:
       - Fixed point and the core: firmware.md

@@ -12,7 +12,7 @@ import re
 import sys
 
 from host.cli.common import EXIT_USAGE, UserError
-from host.cli import bench, board, data, experiments, firmware, learn, sim
+from host.cli import bench, board, cluster, data, experiments, firmware, learn, sim
 
 
 class _HelpFormatter(argparse.HelpFormatter):
@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=_version_text(),
                         help="print the package's version and the serial protocol's, and exit")
     sub = parser.add_subparsers(dest="command", required=True)
-    for group in (sim, data, learn, firmware, board, experiments, bench):
+    for group in (sim, data, learn, cluster, firmware, board, experiments, bench):
         group.register(sub)
     _show_defaults(parser)
     return parser

@@ -195,3 +195,6 @@ def register(sub) -> None:
     btr.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own choice")
     btr.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     btr.set_defaults(func=cmd_bench_train)
+    from host.cli.cluster import register_bench  # `host bench sweep`: its code lives with the Ray engine
+
+    register_bench(bench)

@@ -9,13 +9,17 @@ from host.cli.common import UserError, _load_model_for, _make_plant, _model_file
 
 
 def cmd_train(args) -> int:
-    from host.learn.train import DataError, TrainConfig, load_dataset, train
+    from host.learn.train import DataError, DeviceError, TrainConfig, load_dataset, resolve_device, train
 
     cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
                       optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema,
                       deadband=args.deadband, state_noise=args.state_noise)
     if args.ema is not None and not 0.0 <= args.ema < 1.0:
         raise UserError(f"--ema must be in [0, 1), got {args.ema}")
+    try:
+        device = resolve_device(args.device)  # before anything is loaded or created
+    except DeviceError as exc:
+        raise UserError(str(exc)) from None
     out = _model_out(args.out)
     ckpt = out.with_suffix(".ckpt")  # where train() checkpoints every epoch
     if args.resume and args.overwrite:
@@ -36,14 +40,15 @@ def cmd_train(args) -> int:
             for w in data.warnings:
                 print(f"host: warning: {w}", file=sys.stderr)
             independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
-            file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent)
+            file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent,
+                         device=device.type)
         except DataError as exc:
             raise UserError(str(exc)) from None
     v = file["validation"]
     print(f"{cfg.arch}-{cfg.hidden} seq {cfg.seq}: validation MAE streaming {v['streaming']['mae_N']:.3f} N "
           f"({v['streaming']['mae_kg']:.4f} kg), windowed {v['windowed']['mae_N']:.3f} N; "
           f"deadband {', '.join(f'{x:.2f}' for x in file['deadband_N'])} N ({file['deadband']['method']}); "
-          f"{file['train_seconds']:.0f} s")
+          f"{file['train_seconds']:.0f} s" + (f" on {device.type}" if device.type != "cpu" else ""))
     for other in file["independent_validation"]:
         print(f"independent recording {other['recording']['path']}: streaming MAE {other['mae_N']:.3f} N "
               f"({other['mae_N'] / v['streaming']['mae_N']:.2f}x the validation block)")
@@ -54,6 +59,7 @@ def cmd_train(args) -> int:
 def cmd_compare(args) -> int:
     import tempfile
 
+    from host.cli.cluster import _joined, engine_from
     from host.learn.compare import ROWS, markdown_table, run_compare, selects, write_outputs
     from host.learn.train import DataError, load_dataset
 
@@ -62,11 +68,20 @@ def cmd_compare(args) -> int:
             names = dict.fromkeys([r.name for r in ROWS] + [r.arch for r in ROWS])
             raise UserError(f"--only '{word}' names no row; rows are named {', '.join(map(repr, names))}")
     _writable_file(Path(args.json))
+    engine = engine_from(args, "host compare")  # None: one row after another here, without Ray
+    if engine is not None and args.threads < 1:
+        raise UserError("--threads must be at least 1 with --workers or --address: each job gets that many CPUs")
     try:
         data = load_dataset(args.data)
         with tempfile.TemporaryDirectory() as tmp:
-            result = run_compare(data, Path(tmp), epochs_scale=args.epochs_scale, only=args.only, seed=args.seed,
-                                 threads=args.threads, progress=not args.quiet)
+            if engine is None:
+                result = run_compare(data, Path(tmp), epochs_scale=args.epochs_scale, only=args.only, seed=args.seed,
+                                     threads=args.threads, progress=not args.quiet)
+            else:
+                with _joined(engine):
+                    result = run_compare(data, Path(tmp), epochs_scale=args.epochs_scale, only=args.only,
+                                         seed=args.seed, threads=args.threads, progress=False, engine=engine,
+                                         on_row=None if args.quiet else _row_line)
     except DataError as exc:
         raise UserError(str(exc)) from None
     result["command"] = "host " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("host") else None
@@ -74,6 +89,10 @@ def cmd_compare(args) -> int:
     print(markdown_table(result))
     print(f"wrote {args.json}, {png}")
     return 0
+
+
+def _row_line(row: dict) -> None:
+    print(f"{row['label']}: {row['mae_N']:.3f} N in {row['train_seconds']:.0f} s", file=sys.stderr)
 
 
 def cmd_plot_predictions(args) -> int:
@@ -218,6 +237,9 @@ def register(sub) -> None:
                     "afresh over an unfinished run's OUT.ckpt)")
     tr.add_argument("--out", required=True, help="model file, e.g. models/lstm64 (.pt is added unless the name "
                     "ends in it)")
+    tr.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu",
+                    help="where the weights are updated: cpu, cuda (a GPU; needs torch's CUDA build, see "
+                         "docs/installation.md) or auto (cuda where torch sees one, else cpu)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
     cmp_ = sub.add_parser("compare", help="the paper's Table I on a recording, with baselines and the noise floor")
@@ -230,6 +252,9 @@ def register(sub) -> None:
     cmp_.add_argument("--seed", type=int, default=0, help="training seed of every row")
     cmp_.add_argument("--threads", type=int, default=1, help="torch threads; 0: torch's own choice")
     cmp_.add_argument("--quiet", action="store_true", help="no progress bars")
+    from host.cli.cluster import cluster_args
+
+    cluster_args(cmp_, "rows", "one after another, without Ray; either way the same seed gives the same rows")
     cmp_.set_defaults(func=cmd_compare)
     plot = sub.add_parser("plot", help="figures").add_subparsers(dest="plot_command", required=True)
     pp = plot.add_parser("predictions", help="recorded and predicted tension over time (paper Fig. 3)")

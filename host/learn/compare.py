@@ -20,6 +20,11 @@ class Row:
     source: str  # "paper" or "added"
 
 
+# seconds per epoch of each row on REFERENCE_SECONDS, one core (docs/training.md's table / epochs): parallel jobs
+# start costliest first, so the CNNs do not finish alone at the end
+SECONDS_PER_EPOCH = {("lstm", 32, 100): 3.0, ("lstm", 32, 200): 2.4, ("lstm", 64, 100): 4.1, ("lstm", 64, 200): 5.7,
+                     ("cnn", 32, 100): 39.0, ("cnn", 32, 200): 42.0, ("cnn", 64, 100): 65.0, ("cnn", 64, 200): 67.0,
+                     ("mlp", 64, 200): 1.8, ("window-mlp", 64, 200): 13.0, ("gru", 64, 200): 9.3}
 COMPARE_BATCH = 64  # streams per batch; the README's table was made with it
 # the recording length the rows' epochs were chosen for: on another length each row keeps its number of weight
 # updates (epochs x length), not its number of epochs, so a 1 h recording is not trained six times less
@@ -77,24 +82,44 @@ def selects(word: str, row: Row) -> bool:
     return word.strip().lower() in {row_label(row).lower(), row.name.lower(), row.arch}
 
 
+def row_config(row: Row, data: Dataset, epochs_scale: float = 1.0, seed: int = 0, threads: int = 1) -> TrainConfig:
+    """The training recipe of one row on this recording."""
+    return TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=epochs_for(row, data, epochs_scale),
+                       batch=COMPARE_BATCH, seed=seed, threads=threads, ema=0.0,
+                       state_noise=0.0)  # Table I was measured without EMA or state noise
+
+
+def train_row(job: tuple[Row, TrainConfig, Path | None], data: Dataset, progress: bool = False) -> dict:
+    """Train one row, give its line of the table. `job` is (row, its config, the model file or None for a scratch
+    one): a function of its arguments alone, so a Ray worker runs it as this process does."""
+    import tempfile
+
+    row, cfg, out = job
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        file = train(cfg, data, out or Path(tmp) / "row", progress=progress)
+    v = file["validation"]
+    return {"name": row.name, "label": row_label(row), "arch": row.arch, "hidden": row.hidden, "seq": row.seq,
+            "source": row.source, "epochs": cfg.epochs,
+            "mae_kg": v["streaming"]["mae_kg"], "mae_N": v["streaming"]["mae_N"],
+            "rmse_N": v["streaming"]["rmse_N"], "windowed_mae_N": v["windowed"]["mae_N"],
+            "train_seconds": time.perf_counter() - started, "parameters": file["parameters"]}
+
+
 def run_compare(data: Dataset, workdir: Path, epochs_scale: float = 1.0, only: list[str] | None = None,
-                seed: int = 0, threads: int = 1, progress: bool = True) -> dict:
-    rows = []
-    for row in ROWS:
-        label = row_label(row)
-        if only and not any(selects(o, row) for o in only):
-            continue
-        cfg = TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=epochs_for(row, data, epochs_scale),
-                          batch=COMPARE_BATCH, seed=seed, threads=threads, ema=0.0,
-                          state_noise=0.0)  # Table I was measured without EMA or state noise
-        started = time.perf_counter()
-        file = train(cfg, data, workdir / f"{row.arch}-{row.hidden}-{row.seq}", progress=progress)
-        v = file["validation"]
-        rows.append({"name": row.name, "label": label, "arch": row.arch, "hidden": row.hidden, "seq": row.seq,
-                     "source": row.source, "epochs": cfg.epochs,
-                     "mae_kg": v["streaming"]["mae_kg"], "mae_N": v["streaming"]["mae_N"],
-                     "rmse_N": v["streaming"]["rmse_N"], "windowed_mae_N": v["windowed"]["mae_N"],
-                     "train_seconds": time.perf_counter() - started, "parameters": file["parameters"]})
+                seed: int = 0, threads: int = 1, progress: bool = True, engine=None, on_row=None) -> dict:
+    """Train the rows one after another here, or as parallel jobs of `engine` (a host.cluster Engine, costliest
+    first; `on_row(row)` sees each as it finishes). Each row uses `threads` torch threads either way, so the same
+    seed gives the same numbers."""
+    jobs = [(row, row_config(row, data, epochs_scale, seed, threads), workdir / f"{row.arch}-{row.hidden}-{row.seq}")
+            for row in ROWS if not only or any(selects(o, row) for o in only)]
+    if engine is None:
+        rows = [train_row(job, data, progress) for job in jobs]
+    else:
+        rows = engine.map(train_row, [(row, cfg, None) for row, cfg, _ in jobs], shared=data, cpus=max(1, threads),
+                          cost=lambda job: job[1].epochs * SECONDS_PER_EPOCH.get((job[0].arch, job[0].hidden,
+                                                                                   job[0].seq), 5.0),
+                          on_result=None if on_row is None else lambda _, row: on_row(row))
     return {"data": data.identity, "rows": rows, "noise_floor": noise_floor(data),
             "paper_table_I_kg": {"LSTM-32": [0.304, 0.282], "LSTM-64": [0.300, 0.258], "CNN-32": [0.287, 0.295],
                                  "CNN-64": [0.304, 0.270]}}

@@ -26,6 +26,25 @@ DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean err
 DEADBAND_METHODS = ("rest", "paper")
 DEADBAND_QUANTILE = 0.999  # "rest": lambda covers this fraction of the error while the robot stands still
 REST_AFTER_S = 0.1  # a tick counts as rest once the command has not moved for this long
+DEVICES = ("auto", "cpu", "cuda")  # `host train --device`: auto is cuda where torch sees a GPU, else cpu
+
+
+class DeviceError(ValueError):
+    """A --device this torch cannot train on; one line that says what to install."""
+
+
+def resolve_device(name: str = "cpu") -> torch.device:
+    """The torch device `name` stands for: cpu; cuda (refused with one line where torch sees no GPU); auto, cuda
+    where there is one, else cpu."""
+    if name not in DEVICES:
+        raise DeviceError(f"unknown device '{name}'; choose one of {', '.join(DEVICES)}")
+    if name == "cpu" or (name == "auto" and not torch.cuda.is_available()):
+        return torch.device("cpu")
+    if not torch.cuda.is_available():
+        why = (f"this torch ({torch.__version__}) is the CPU-only build: install the CUDA build (docs/installation.md)"
+               if torch.version.cuda is None else f"torch {torch.__version__} (CUDA {torch.version.cuda}) sees no GPU")
+        raise DeviceError(f"--device cuda: {why}, or train with --device cpu")
+    return torch.device("cuda")
 
 
 @dataclass
@@ -60,18 +79,19 @@ class TrainConfig:
 def predict_streaming(model, x: np.ndarray, chunk: int = 20000) -> np.ndarray:
     """Normalised predictions over one contiguous stretch, from zero state, as the firmware runs it."""
     model.eval()
+    device = next(model.parameters()).device
     out = np.empty_like(x)
     state = None
     receptive = getattr(model, "receptive", 1)
     for start in range(0, len(x), chunk):
         stop = min(len(x), start + chunk)
         if model.recurrent:
-            y, state = model(torch.from_numpy(x[None, start:stop]), state)
-            out[start:stop] = y[0].numpy()
+            y, state = model(torch.from_numpy(x[None, start:stop]).to(device), state)
+            out[start:stop] = y[0].cpu().numpy()
         else:
             context = max(0, start - (receptive - 1))
-            y, _ = model(torch.from_numpy(x[None, context:stop]))
-            out[start:stop] = y[0, start - context:].numpy()
+            y, _ = model(torch.from_numpy(x[None, context:stop]).to(device))
+            out[start:stop] = y[0, start - context:].cpu().numpy()
     return out
 
 
@@ -79,12 +99,13 @@ def predict_streaming(model, x: np.ndarray, chunk: int = 20000) -> np.ndarray:
 def predict_windowed(model, x: np.ndarray, ends: np.ndarray, window: int, batch: int = 2048) -> np.ndarray:
     """The paper's inference: zero state (or zero padding), the last `window` steps, the final output."""
     model.eval()
+    device = next(model.parameters()).device
     out = np.empty((len(ends), 3), np.float32)
     offsets = np.arange(-window + 1, 1)
     for start in range(0, len(ends), batch):
         idx = ends[start:start + batch, None] + offsets
-        y, _ = model(torch.from_numpy(x[idx]))
-        out[start:start + batch] = y[:, -1].numpy()
+        y, _ = model(torch.from_numpy(x[idx]).to(device))
+        out[start:start + batch] = y[:, -1].cpu().numpy()
     return out
 
 
@@ -257,8 +278,8 @@ def _perturb_state(state, scale: float, generator: torch.Generator):
     that forget a perturbation instead of carrying it for minutes."""
     if state is None or scale <= 0:
         return state
-    def noisy(s):
-        return s + scale * (1.0 + s.abs()) * torch.randn(s.shape, generator=generator)
+    def noisy(s):  # drawn from the CPU generator on any device: a GPU run is perturbed by the same numbers
+        return s + scale * (1.0 + s.abs()) * torch.randn(s.shape, generator=generator).to(s.device)
     return tuple(noisy(s) for s in state) if isinstance(state, tuple) else noisy(state)
 
 
@@ -267,6 +288,7 @@ def _zero_state_where(state, mask: np.ndarray):
     if state is None or not mask.any():
         return state
     keep = torch.from_numpy((~mask).astype(np.float32))[None, :, None]
+    keep = keep.to((state[0] if isinstance(state, tuple) else state).device)
     if isinstance(state, tuple):
         return tuple(s * keep for s in state)
     return state * keep
@@ -297,8 +319,11 @@ def _quick_val_error(model, data: Dataset, limit: int = 60000) -> float:
 
 def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, progress: bool = True,
           on_epoch: Callable[[int, float, float], None] | None = None, max_seconds: float | None = None,
-          independent: list[Dataset] = ()) -> dict:
+          independent: list[Dataset] = (), device: str = "cpu") -> dict:
     """Train, checkpoint every epoch to OUT.ckpt, write the model file OUT (.pt); returns its contents.
+
+    `device` (DEVICES) is where the weights are updated; the same recipe on cpu and cuda differs only by float
+    rounding. The model is scored, sized and saved on the CPU either way, as the firmware will run it.
 
     `independent`: recordings of the same robot the model never sees (other seeds), scored whole beside the
     in-recording validation block."""
@@ -308,10 +333,11 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     if out.suffix != ".pt":  # appended, not substituted: lstm64-lr1.5e-3 keeps its dots
         out = out.with_name(out.name + ".pt")
     ckpt_path = out.with_suffix(".ckpt")
+    where = resolve_device(device)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq)
+    model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq).to(where)  # built on the CPU: the same initial weights anywhere
     opt, sched = _optimizer(cfg, model)
     averaged = None
     if cfg.ema_decay():
@@ -320,7 +346,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     history: list[dict] = []
     start_epoch, elapsed = 0, 0.0
     if resume and ckpt_path.exists():
-        ck = torch.load(ckpt_path, weights_only=False)
+        ck = torch.load(ckpt_path, weights_only=False, map_location=where)
         if ck["config"] != asdict(cfg) or ck["data"] != data.identity["sha256"]:
             raise DataError(f"checkpoint '{ckpt_path}' was made with another configuration or recording")
         model.load_state_dict(ck["model"])
@@ -329,7 +355,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         if averaged is not None:
             averaged.load_state_dict(ck["averaged"])
         start_epoch, history, elapsed = ck["epoch"], ck["history"], ck["elapsed"]
-        torch.set_rng_state(ck["torch_rng"])
+        torch.set_rng_state(ck["torch_rng"].cpu())  # map_location moved it along with the weights
     x, y = data.normalise()
     context = 0 if model.recurrent else model.receptive - 1
     bar = tqdm(total=cfg.epochs, initial=start_epoch, desc=f"{cfg.arch}-{cfg.hidden}", disable=not progress,
@@ -341,7 +367,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         noise_rng = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
         streams = _streams(data, x, y, cfg.batch, cfg.seq, rng, WARMUP // 4 if model.recurrent else context,
                            score_power_on=model.recurrent)
-        xs, ys, w = streams.x, streams.y, streams.weight
+        xs, ys, w = streams.x.to(where), streams.y.to(where), streams.weight.to(where)
         state = None
         losses = []
         for k in range(0, xs.shape[1], cfg.seq):
@@ -381,6 +407,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     bar.close()
     if averaged is not None:
         model = averaged.module
+    model = model.cpu()
     window = cfg.seq if cfg.arch != "mlp" else 1
     result = evaluate(model, data, window)
     others = []
@@ -395,7 +422,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         "state_dict": model.state_dict(), "norm": data.norm, "config": asdict(cfg), "data": data.identity,
         "robot_config": data.robot_config, "robot": data.robot, "validation": result, "deadband_N": lam, "deadband": deadband,
         "region": data.region, "independent_validation": others,
-        "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history,
+        "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history, "device": where.type,
     }
     if cfg.arch == "lstm":  # what `host export-weights` calibrates its fixed-point formats with
         from host.learn.ranges import calibration_commands, float_parts, float_ranges

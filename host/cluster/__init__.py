@@ -1,0 +1,1 @@
+"""Sweeps and multi-robot collection on Ray: an optional extra (pip install 'tendon-compliance[cluster]')."""
