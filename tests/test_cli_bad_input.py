@@ -15,6 +15,9 @@ CASES = [
     (["collect", "--out", "/proc/forbidden/x", "--minutes", "1"], "cannot write"),
     (["collect", "--out", "r", "--port", "/nonexistent", "--minutes", "1"], "does not exist"),
     (["collect", "--out", "r", "--minutes", "-1"], "must be positive"),
+    (["train", "--data", "/nonexistent", "--out", "m", "--lr", "inf"], "must be finite"),
+    (["data", "export", "DIR", "--csv", "DIR/out.csv"], "inside the recording"),
+    (["data", "export", "/nonexistent", "--csv", "new/deep/out.csv"], "is not a directory"),
     (["train", "--data", "/nonexistent", "--out", "m"], "is not a directory"),
     (["train", "--data", "JUNK", "--out", "m"], "is not a directory"),
     (["train", "--data", "/nonexistent", "--out", "m", "--epochs", "0"], "must be positive"),
@@ -100,3 +103,20 @@ def test_bad_input_gives_one_line_and_a_nonzero_exit(argv, message, tmp_path, mo
     # a refused command leaves nothing behind (no empty output directory) and touches no file that was there
     assert sorted(tmp_path.rglob("*")) == before
     assert (tmp_path / "DIR" / "cat.jpg").read_bytes() == b"a photo, not a recording"
+
+
+def test_a_plant_that_fails_to_start_is_one_line(tmp_path, monkeypatch, capsys):
+    """A third-party plant whose constructor raises anything (its serial port is missing, say) is one line naming
+    the error, for every command that makes one."""
+    (tmp_path / "brokenplant.py").write_text(
+        "from host.plant.springs import SpringRobot\n"
+        "class NoPort(SpringRobot):\n"
+        "    def __init__(self, seed=0, rate_hz=100.0):\n"
+        "        open('/dev/ttyUSB-not-there')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for argv in (["sitl", "--plant", "brokenplant:NoPort"],
+                 ["collect", "--out", str(tmp_path / "r"), "--minutes", "1", "--quiet", "--plant", "brokenplant:NoPort"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "FileNotFoundError" in err and "could not be made" in err, err
+    assert not (tmp_path / "r").exists()

@@ -265,3 +265,64 @@ def test_the_web_viewer_shows_the_robots_streams(sitl_link, tmp_path):
     if os.environ.get("HOST_VIEW_SCREENSHOT"):
         shutil.copy(png, os.environ["HOST_VIEW_SCREENSHOT"])
     assert not missing, f"the web viewer did not draw, after {time.monotonic() - started:.0f} s: {missing} ({png})"
+
+
+# --------------------------------------------------------------------------- outputs that must not destroy data
+def test_an_rrd_never_replaces_a_file_without_overwrite_nor_lands_inside_the_recording(recording, tmp_path, capsys):
+    rerun_or_skip()
+    recording = recording.root
+    inside = Path(recording) / "part-00000.parquet"
+    before = inside.read_bytes() if inside.exists() else None
+    assert main(["data", "view", str(recording), "--rrd", str(Path(recording) / "x.rrd")]) == 2
+    assert "inside the recording" in capsys.readouterr().err
+    if before is not None:
+        assert main(["data", "view", str(recording), "--rrd", str(inside), "--overwrite"]) == 2
+        assert inside.read_bytes() == before  # the recording's own data untouched
+    out = tmp_path / "v.rrd"
+    out.write_bytes(b"kept")
+    assert main(["data", "view", str(recording), "--rrd", str(out)]) == 2
+    assert "give --overwrite" in capsys.readouterr().err and out.read_bytes() == b"kept"
+    assert main(["data", "view", str(recording), "--rrd", str(out), "--overwrite"]) == 0
+    assert out.stat().st_size > 1000 and not out.with_name("v.rrd.partial").exists()
+    # a recording that does not open: one line, and the output's missing directories are not made
+    assert main(["data", "view", str(tmp_path / "nope"), "--rrd", str(tmp_path / "new" / "x.rrd")]) == 2
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_web_port_taken_or_out_of_range_is_one_line(recording, capsys):
+    import socket
+
+    rerun_or_skip()
+    recording = recording.root
+    with pytest.raises(SystemExit):
+        main(["data", "view", str(recording), "--web-port", "80000"])
+    assert "1 to 65535" in capsys.readouterr().err
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["data", "view", str(recording), "--web-port", str(port), "--seconds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--web-port {port}" in err, err
+
+
+def test_monitor_view_refuses_a_missing_port_before_it_starts_a_viewer_or_writes(tmp_path, capsys):
+    rerun_or_skip()
+    rrd = tmp_path / "left.rrd"
+    assert main(["monitor", "--port", str(tmp_path / "ttyNOPE"), "--view", "--rrd", str(rrd), "--seconds", "1"]) == 2
+    captured = capsys.readouterr()
+    assert "does not exist" in captured.err and "live view" not in captured.out and not rrd.exists()
+    assert main(["monitor", "--port", "sitl", "--view", "--rrd", str(tmp_path / "s.mcap"), "--record",
+                 str(tmp_path / "s.mcap")]) == 2
+    assert "same file" in capsys.readouterr().err and not (tmp_path / "s.mcap").exists()
+
+
+def test_the_backbone_is_straight_and_full_length_after_a_reset():
+    from host.sim import SimulatedRobot, load_config
+
+    robot = SimulatedRobot(load_config(), seed=0)
+    fresh = robot.backbone()[0][-1].copy()
+    robot.step(np.tile(robot.home_cables() + np.array([6.0, -3.0, -3.0]), (200, 1)))
+    assert np.linalg.norm(robot.backbone()[0][-1][:2]) > 1e-3  # bent
+    robot.reset(0)
+    np.testing.assert_allclose(robot.backbone()[0][-1], fresh, atol=1e-12)

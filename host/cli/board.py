@@ -5,7 +5,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.cli.common import UserError, _at_least, _baud, _check_port, _connected, _deadband, _motion, _motion_given, _positive, _read_blob, _robot_config, _warn, _writable_file, baud_arg, gauge_port_args, motion_args
+from host.cli.common import (UserError, _at_least, _baud, _check_port, _connected, _deadband, _motion, _motion_given,
+                             _new_file, _positive, _read_blob, _robot_config, _tcp_port, _warn, _writable_file, baud_arg,
+                             gauge_port_args, motion_args, open_view)
 
 
 def cmd_upload_weights(args) -> int:
@@ -75,8 +77,8 @@ def cmd_run(args) -> int:
 def _record_target(args):
     """monitor --record's file and format ('mcap' or 'csv'), checked before anything connects; (None, None) without."""
     if not args.record:
-        if args.overwrite:
-            raise UserError("--overwrite replaces --record's file: give --record OUT.mcap or OUT.csv")
+        if args.overwrite and not args.rrd:
+            raise UserError("--overwrite replaces --record's (or --rrd's) file: give --record OUT.mcap or OUT.csv")
         return None, None
     path = Path(args.record)
     kind = path.suffix.lower().lstrip(".")
@@ -114,12 +116,17 @@ def _live_view(args):
         if given:
             raise UserError(f"{', '.join(given)} {'goes' if len(given) == 1 else 'go'} with --view")
         return None
-    from host.interop.rerun_view import View
+    from host.interop.rerun_view import import_rerun
 
+    import_rerun("host monitor --view")  # the 'view' extra, said in one line first
+    _check_port(args.port)  # a port that is not there is refused before a viewer starts or a file is made
     if args.rrd:
-        _writable_file(Path(args.rrd))
-    view = View(f"host monitor {args.port}", shape=args.port == "sitl", live=True, save=args.rrd,
-                web_port=args.web_port, open_browser=args.open, subject="host monitor --view")
+        rrd = _new_file(Path(args.rrd), "--rrd", args.overwrite)
+        if args.record and rrd.absolute() == Path(args.record).absolute():
+            raise UserError("--rrd and --record name the same file")
+        _writable_file(rrd)
+    view = open_view(f"host monitor {args.port}", shape=args.port == "sitl", live=True, save=args.rrd,
+                     web_port=args.web_port, open_browser=args.open, subject="host monitor --view")
     print(f"live view: {view.url} (rerun's web viewer, served while this command runs"
           + (f"; also saved to {args.rrd})" if args.rrd else ")"), flush=True)
     return view
@@ -339,12 +346,12 @@ def register(sub) -> None:
     mo.add_argument("--record", metavar="OUT", help="also write every telemetry frame, as it arrives, to OUT.mcap "
                     "(ROS 2 and Foxglove schemas for Foxglove and PlotJuggler; from 'sitl' with the robot in 3-D; "
                     "needs the 'mcap' extra) or OUT.csv")
-    mo.add_argument("--overwrite", action="store_true", help="replace --record's file if it exists")
+    mo.add_argument("--overwrite", action="store_true", help="replace --record's and --rrd's files if they exist")
     mo.add_argument("--view", action="store_true", help="stream every frame to rerun's web viewer, served on this "
                     "machine: per cable tension, F_int, F_ext, command and deadband, the mode and faults as events; "
                     "from 'sitl' the robot's backbone in 3-D too (needs the 'view' extra)")
     mo.add_argument("--rrd", metavar="FILE", help="with --view, also save the stream to FILE (.rrd: `rerun FILE`)")
-    mo.add_argument("--web-port", type=_positive(int), metavar="PORT", help="with --view, the web viewer's port (default: a free one)")
+    mo.add_argument("--web-port", type=_tcp_port, metavar="PORT", help="with --view, the web viewer's port (default: a free one)")
     mo.add_argument("--open", action="store_true", help="with --view, open the viewer in this machine's browser")
     mo.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="with --view, the deadband "
                     "to draw around F_ext, N per cable (one value: all three); the board does not report it")

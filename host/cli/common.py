@@ -68,6 +68,40 @@ def _writable_file(path: Path) -> Path:
     return path
 
 
+def _new_file(path: Path, flag: str, overwrite: bool, recording: Path | None = None) -> Path:
+    """An output file a command is about to write: refused if it is a directory, lies inside the recording being
+    read (it could replace the recording's own data), or exists without --overwrite. Creates nothing: callers make
+    its directory once their inputs have opened, so a refused command leaves nothing behind."""
+    if recording is not None and path.absolute().resolve().is_relative_to(Path(recording).absolute().resolve()):
+        raise UserError(f"{flag} '{path}' lies inside the recording '{recording}': write it elsewhere")
+    if path.is_dir():
+        raise UserError(f"{flag} '{path}' is a directory; give a file name")
+    if path.exists() and not overwrite:
+        raise UserError(f"'{path}' exists; give --overwrite to replace it")
+    return path
+
+
+def _tcp_port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a port number") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 1 to 65535, not {port}")
+    return port
+
+
+def open_view(*args, web_port: int | None = None, **kwargs):
+    """A rerun View (host.interop.rerun_view), where a web port already taken is one line, not a traceback."""
+    from host.interop.rerun_view import View
+
+    try:
+        return View(*args, web_port=web_port, **kwargs)
+    except RuntimeError as exc:  # rerun's servers: "Failed to create server: Address already in use (os error 98)"
+        where = f"--web-port {web_port}: " if web_port else ""
+        raise UserError(f"{where}the viewer could not start: {(str(exc).splitlines() or [''])[0]}") from None
+
+
 def _robot_config(args):
     from host.sim.config import load_config
 
@@ -92,6 +126,8 @@ def _positive(kind):
             raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
         if not value > 0:
             raise argparse.ArgumentTypeError(f"must be positive, not {text}")
+        if value == float("inf"):  # nan is refused above; inf would train on, into nan
+            raise argparse.ArgumentTypeError(f"must be finite, not {text}")
         return value
 
     return parse
@@ -236,8 +272,8 @@ def _make_plant(named, seed: int, rate_hz: float | None = None):
         return make_plant(named, seed, rate_hz)
     except PlantSpecError as exc:
         raise UserError(str(exc)) from None
-    except (TypeError, ValueError) as exc:
-        raise UserError(f"--plant: the plant could not be made: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a third-party plant raises while it starts, one line
+        raise UserError(f"--plant: the plant could not be made: {type(exc).__name__}: {exc}") from None
 
 
 def plant_factory_for(args):

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-from host.cli.common import UserError, _band, _deadband, _output_dir, _positive, _robot_config, _warn, _writable_file, baud_arg, motion_args, plant_arg, plant_factory_for, robot_config_arg
+from host.cli.common import (UserError, _band, _deadband, _new_file, _output_dir, _positive, _robot_config, _tcp_port,
+                             _warn, _writable_file, baud_arg, motion_args, open_view, plant_arg, plant_factory_for,
+                             robot_config_arg)
 
 
 def cmd_collect(args) -> int:
@@ -63,12 +66,15 @@ def cmd_data_export(args) -> int:
         raise UserError("--mcap and --csv name the same file")
     if args.mcap:
         from host.interop.mcap_log import export_recording  # the mcap extra, said in one line before any work
-    for out in outs:
-        if out.exists() and not args.overwrite and not out.is_dir():
-            raise UserError(f"'{out}' exists; give --overwrite to replace it")
-        _writable_file(out)
+    for out, flag in zip(outs, [f for f, v in (("--mcap", args.mcap), ("--csv", args.csv)) if v]):
+        _new_file(out, flag, args.overwrite, recording=Path(args.recording))
     try:
         rec = open_recording(args.recording)
+    except RecordingError as exc:
+        raise UserError(str(exc)) from None
+    for out in outs:  # only now: a recording that does not open leaves no directory behind
+        _writable_file(out)
+    try:
         for line in rec.damage:
             _warn(line)
         if args.mcap:
@@ -91,24 +97,35 @@ def cmd_data_view(args) -> int:
     import time
 
     from host.data.recording import RecordingError, open_recording
-    from host.interop.rerun_view import View, import_rerun, log_recording
+    from host.interop.rerun_view import import_rerun, log_recording
 
     import_rerun("host data view")  # the 'view' extra, said in one line before the recording is read
     if args.rrd and (args.web_port or args.open or args.seconds):
         raise UserError("--rrd writes a file and serves nothing: --web-port, --open and --seconds go without it")
     if args.rrd:
-        _writable_file(Path(args.rrd))
+        _new_file(Path(args.rrd), "--rrd", args.overwrite, recording=Path(args.recording))
+    elif args.overwrite:
+        raise UserError("--overwrite replaces --rrd's file: give --rrd FILE")
     try:
         rec = open_recording(args.recording)
     except RecordingError as exc:
         raise UserError(str(exc)) from None
     for line in rec.damage:
         _warn(line)
-    view = View(f"{Path(args.recording).name} (recording)", live=False, serve=not args.rrd, save=args.rrd,
-                web_port=args.web_port, open_browser=args.open, subject="host data view")
-    rows = log_recording(view, rec, deadband_N=args.deadband)
-    view.close()
+    partial = None
+    if args.rrd:  # written beside, then renamed: an interrupted view never leaves half a file under the name
+        partial = _writable_file(Path(args.rrd)).with_name(Path(args.rrd).name + ".partial")
+    view = open_view(f"{Path(args.recording).name} (recording)", live=False, serve=not args.rrd, save=partial,
+                     web_port=args.web_port, open_browser=args.open, subject="host data view")
+    try:
+        rows = log_recording(view, rec, deadband_N=args.deadband)
+        view.close()
+    except BaseException:
+        if partial is not None:
+            partial.unlink(missing_ok=True)
+        raise
     if args.rrd:
+        os.replace(partial, args.rrd)
         print(f"wrote {args.rrd}: {rows} rows of {args.recording} (open it with `rerun {args.rrd}`)")
         return 0
     print(f"{rows} rows of {args.recording} in rerun's web viewer: {view.url}\nserved until "
@@ -186,7 +203,8 @@ def register(sub) -> None:
                          "tension, F_int, F_ext, command and cable, runs, segments and events (needs the 'view' extra)")
     dv.add_argument("recording", help="recording directory")
     dv.add_argument("--rrd", metavar="FILE", help="write FILE (.rrd, for `rerun FILE`) instead of serving")
-    dv.add_argument("--web-port", type=_positive(int), metavar="PORT", help="the web viewer's port (default: a free one)")
+    dv.add_argument("--overwrite", action="store_true", help="replace an existing --rrd FILE")
+    dv.add_argument("--web-port", type=_tcp_port, metavar="PORT", help="the web viewer's port (default: a free one)")
     dv.add_argument("--open", action="store_true", help="open the viewer in this machine's browser")
     dv.add_argument("--seconds", type=_positive(float), help="serve this long, then stop (default: until Ctrl-C)")
     dv.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="a deadband to draw around "

@@ -270,6 +270,7 @@ def make_plant(factory, seed: int, rate_hz: float | None = None) -> Plant:
     if not isinstance(plant, Plant):
         raise PlantSpecError(f"the plant factory gave a {type(plant).__name__}, not a host.plant.Plant")
     if rate_hz is not None and abs(float(plant.rate_hz) - float(rate_hz)) > 1e-9:
+        plant.close()  # refused: a real robot's connection is not left open
         raise PlantSpecError(f"the plant runs at {float(plant.rate_hz):g} Hz and takes no rate_hz, but "
                              f"{float(rate_hz):g} Hz was asked for")
     return plant

@@ -152,6 +152,7 @@ class SimulatedRobot(Plant):
         if seed is not None:
             self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
+        self._tip_m = None  # straight again: backbone() draws the rest spacing until the next step
         ns, n_inst = self.ns, 2
         self.b = np.zeros((n_inst, ns, 2))
         self.v = np.zeros((n_inst, ns, 2))
