@@ -1,4 +1,5 @@
-"""host/ has no import cycle, counting imports hidden inside functions, and its light commands never load torch."""
+"""host/ has no import cycle, counting imports hidden inside functions, and its imports flow one way through the stages
+(that the light commands never load torch is checked in tests/test_cli.py)."""
 
 import ast
 from pathlib import Path
