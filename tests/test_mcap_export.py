@@ -160,7 +160,7 @@ def test_csv_export_has_the_recording_columns_row_for_row(sim_recording, tmp_pat
     (["--csv", "{out}"], "exists; give --overwrite"),
     ([], "give --mcap"),
     (["--mcap", "{tmp}/a.mcap", "--csv", "{tmp}/a.mcap"], "the same file"),
-    (["--mcap", "{tmp}"], "cannot write"),
+    (["--mcap", "{tmp}"], "is a directory; give a file name"),
 ])
 def test_bad_export_arguments_give_one_line_and_keep_the_files(sim_recording, tmp_path, capsys, argv, message):
     out = tmp_path / "old.mcap"
