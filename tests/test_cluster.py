@@ -223,3 +223,115 @@ def test_train_device_cpu_is_the_default_auto_picks_what_is_there_cuda_says_why_
     assert err.count("\n") == 1 and err.startswith("host: error: --device cuda: ")
     assert "docs/installation.md" in err or "sees no GPU" in err
     assert not (tmp_path / "gpu").exists()  # refused before anything was made
+
+
+def _one_line(err: str) -> str:
+    assert err.count("\n") == 1 and err.startswith("host: error: ") and "Traceback" not in err, err
+    return err
+
+
+@needs_ray
+def test_sweep_interrupted_keeps_the_finished_rows_and_exits_130(rec, engine, tmp_path, capsys, monkeypatch):
+    import os
+    import signal
+
+    import host.cli.cluster as cli_cluster
+
+    def ctrl_c(done, total, config, metrics):  # Ctrl-C as the first trial finishes; Tune catches it
+        if done == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(cli_cluster, "_trial_line", ctrl_c)
+    out = tmp_path / "sweep"
+    code = main(["sweep", "--data", str(rec), "--out", str(out), "--hidden", "4,5,6,7,8,9", "--seq", "50",
+                 "--batch", "8", "--epochs", "3", "--ema", "0", "--workers", "2"])
+    err = capsys.readouterr().err
+    assert code == 130, err
+    assert "Traceback" not in err and "KeyError" not in err
+    k = len(json.loads((out / "sweep.json").read_text())["rows"])
+    assert f"host: interrupted after {k} of 6 trials\n" in err and 1 <= k < 6
+
+
+@needs_ray
+def test_sweep_a_trials_own_error_is_one_line(rec, engine, tmp_path, capsys):
+    # seed -1 passes the sweep's parsing but numpy refuses it inside the trial (a ValueError, not a DataError)
+    assert main(["sweep", "--data", str(rec), "--out", str(tmp_path / "s"), "--hidden", "4", "--seq", "50",
+                 "--batch", "8", "--epochs", "1", "--seeds", "-1", "--workers", "2", "--quiet"]) == 2
+    err = _one_line(capsys.readouterr().err)
+    assert "trial (" in err and "seed -1" in err and "ValueError" in err
+
+
+@needs_ray
+def test_threads_beyond_the_cpus_are_refused_not_left_waiting(rec, engine, tmp_path, capsys):
+    assert main(["sweep", "--data", str(rec), "--out", str(tmp_path / "s"), "--threads", "4", "--workers", "2",
+                 "--epochs", "1", "--quiet"]) == 2
+    assert _one_line(capsys.readouterr().err) == \
+        "host: error: --threads 4 needs 4 CPUs per job; --workers 2 gives 2\n"
+    assert not (tmp_path / "s").exists()
+    assert main(["compare", "--data", str(rec), "--json", str(tmp_path / "c.json"), "--only", "mlp", "--threads", "3",
+                 "--workers", "2", "--quiet"]) == 2
+    assert _one_line(capsys.readouterr().err) == \
+        "host: error: --threads 3 needs 3 CPUs per job; --workers 2 gives 2\n"
+    # no --workers: the largest node of the running Ray (the fixture's 2 CPUs) decides
+    from host.cluster.engine import ClusterError
+    with Engine() as joined, pytest.raises(ClusterError, match="--threads 3 needs 3 CPUs per job; the largest node"):
+        joined.map(lambda x, s: x, [1], cpus=3)
+
+
+@needs_ray
+def test_collect_variants_never_replaces_an_index_or_a_robot_file_unasked(tmp_path, capsys):
+    out = tmp_path / "v"
+    out.mkdir()
+    (out / "variants.json").write_text("{}\n")
+    argv = ["collect-variants", "--out", str(out), "--minutes", "0.2", "--robot-config", "paper-like", "--quiet"]
+    assert main(argv) == 2
+    assert "variants.json' exists" in _one_line(capsys.readouterr().err)
+    (out / "variants.json").unlink()
+    (out / "paper-like.toml").write_text("# mine\n")
+    assert main(argv) == 2
+    assert "paper-like.toml' exists" in _one_line(capsys.readouterr().err)
+    assert (out / "paper-like.toml").read_text() == "# mine\n" and not (out / "paper-like").exists()
+    assert main(argv + ["--overwrite"]) == 0
+    assert (out / "paper-like.toml").read_text() != "# mine\n" and (out / "variants.json").exists()
+    capsys.readouterr()
+    # a robot config inside --out is never written over by its own NAME.toml, --overwrite or not
+    mine = tmp_path / "w" / "soft.toml"
+    mine.parent.mkdir()
+    mine.write_bytes(SOFT.read_bytes())
+    for extra in ([], ["--overwrite"]):
+        assert main(["collect-variants", "--out", str(mine.parent), "--minutes", "0.2", "--robot-config", str(mine),
+                     "--quiet", *extra]) == 2
+        assert "the robot config it is made from" in _one_line(capsys.readouterr().err)
+    assert mine.read_bytes() == SOFT.read_bytes() and not (mine.parent / "soft").exists()
+
+
+@needs_ray
+@pytest.mark.parametrize("flag, value", [("--lr", "nan"), ("--lr", "inf"), ("--lr", "1e-3:inf"), ("--lr", "-1e-3"),
+                                         ("--hidden", "0"), ("--seeds", "x")])
+def test_sweep_refuses_a_value_that_is_no_recipe(rec, tmp_path, capsys, flag, value):
+    assert main(["sweep", "--data", str(rec), "--out", str(tmp_path / "s"), f"{flag}={value}", "--quiet"]) == 2
+    assert _one_line(capsys.readouterr().err).startswith(f"host: error: {flag}: ")
+    assert not (tmp_path / "s").exists()
+
+
+@needs_ray
+def test_bench_sweep_refuses_an_only_that_names_no_row(rec, tmp_path, capsys):
+    assert main(["bench", "sweep", "--data", str(rec), "--only", "bogus", "--repeat", "1"]) == 2
+    assert "--only 'bogus' names no row" in _one_line(capsys.readouterr().err)
+
+
+@needs_ray
+@pytest.mark.parametrize("scheme", ["", "ray://"])
+def test_an_address_nothing_listens_on_is_one_line_at_once(tmp_path, scheme):
+    import socket
+
+    with socket.socket() as s:  # a local port nothing listens on: bound, then closed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"{scheme}127.0.0.1:{port}"
+    done = subprocess.run([sys.executable, "-m", "host", "collect-variants", "--out", str(tmp_path / "v"),
+                           "--minutes", "0.2", "--robot-config", "paper-like", "--address", address],
+                          capture_output=True, text=True, timeout=90)  # Ray's own retries took ~14 minutes
+    assert done.returncode == 2
+    assert _one_line(done.stderr).startswith(f"host: error: cannot join the Ray cluster at '{address}'")
+    assert not (tmp_path / "v").exists()

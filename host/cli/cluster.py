@@ -47,15 +47,21 @@ def _joined(engine):
 
 def _trial_line(done: int, total: int, config: dict, metrics: dict | None) -> None:
     point = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in config.items())
-    result = f"{metrics['mae_N']:.3f} N in {metrics['train_seconds']:.0f} s" if metrics and "mae_N" in metrics else "failed"
+    result = f"{metrics['mae_N']:.3f} N in {metrics['train_seconds']:.0f} s" if metrics and "mae_N" in metrics else \
+        "stopped" if metrics else "failed"
     print(f"trial {done}/{total} ({point}): {result}", file=sys.stderr)
 
 
+def _command() -> str | None:
+    return "host " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("host") else None
+
+
 def cmd_sweep(args) -> int:
-    from host.cluster.engine import Engine, need_ray
+    from host.cluster.engine import ClusterError, Engine, need_ray
 
     need_ray("host sweep")
-    from host.cluster.sweep import Space, SweepError, markdown_table, parse_values, run_sweep, write_outputs
+    from host.cluster.sweep import (Space, SweepError, SweepStopped, markdown_table, parse_values, run_sweep,
+                                    write_outputs)
     from host.learn.train import DataError, load_dataset
 
     try:
@@ -71,15 +77,35 @@ def cmd_sweep(args) -> int:
     if (out / "sweep.json").exists():
         raise UserError(f"--out: '{out}' already holds a sweep (sweep.json); give another --out")
     recipe = {"epochs": args.epochs, "optimizer": args.optimizer, "ema": args.ema, "state_noise": args.state_noise}
+    engine = Engine(workers=args.workers, address=args.address)
+    try:
+        engine.check_cpus(args.threads)  # locally, before Ray starts; a cluster's nodes once joined, in run_sweep
+    except ClusterError as exc:
+        raise UserError(str(exc)) from None
+    stopped = None
     with _output_dir(out):
         try:
             data = load_dataset(args.data)
-            with _joined(Engine(workers=args.workers, address=args.address)) as engine:
+            with _joined(engine):
                 result = run_sweep(data, space, recipe, out, engine, threads=args.threads,
                                    on_trial=None if args.quiet else _trial_line)
+        except SweepStopped as exc:  # interrupted, or a trial failed: the finished rows are kept all the same
+            stopped, result = exc, exc.result
         except (DataError, SweepError) as exc:
             raise UserError(str(exc)) from None
-    result["command"] = "host " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("host") else None
+    if stopped is not None:
+        if result["rows"]:
+            result["command"] = _command()
+            written = write_outputs(result, out)
+            print(markdown_table(result))
+            print(f"wrote {', '.join(map(str, written))} ({len(result['rows'])} of {stopped.total} trials)")
+        if stopped.cause is None:
+            print(f"host: {stopped}", file=sys.stderr)
+            return 130
+        if isinstance(stopped.cause, DataError):
+            raise UserError(str(stopped.cause))
+        raise UserError(str(stopped))
+    result["command"] = _command()
     written = write_outputs(result, out)
     print(markdown_table(result))
     best = result["best"]
@@ -91,7 +117,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_collect_variants(args) -> int:
     from host.cluster.engine import Serial
-    from host.cluster.variants import VariantError, collect_variants, from_files, from_spec
+    from host.cluster.variants import VariantError, check_outputs, collect_variants, from_files, from_spec
     from host.data.recording import RecordingError
     from host.data.surface import BandError
 
@@ -109,6 +135,10 @@ def cmd_collect_variants(args) -> int:
         raise UserError(f"--band: {exc}") from None
     except VariantError as exc:
         raise UserError(str(exc)) from None
+    try:
+        check_outputs(Path(args.out), variants, overwrite=args.overwrite)  # before Ray starts
+    except VariantError as exc:
+        raise UserError(str(exc)) from None
     engine = engine_from(args, "host collect-variants") or Serial()
 
     def done(i, variant, result):
@@ -121,13 +151,27 @@ def cmd_collect_variants(args) -> int:
         try:
             with _joined(engine):
                 doc = collect_variants(out, variants, seconds, args.band, engine, seed=args.seed,
-                                       part_seconds=args.part_seconds, recipe=args.recipe, on_done=done)
+                                       part_seconds=args.part_seconds, recipe=args.recipe, on_done=done,
+                                       overwrite=args.overwrite)
         except (VariantError, RecordingError, BandError) as exc:
             raise UserError(str(exc)) from None
     rows = sum(v["rows"] for v in doc["variants"])
     print(f"recorded {len(doc['variants'])} robots ({rows} rows) into {out}: "
           + ", ".join(v["name"] for v in doc["variants"]) + f"; index {out / 'variants.json'}")
     return 0
+
+
+def check_only(only: list[str] | None) -> None:
+    """`--only` as host compare checks it: each word must name a row (host.learn.compare.selects), else one line
+    naming the rows; and the words must select at least one row, or there is nothing to train."""
+    from host.learn.compare import ROWS, selects
+
+    names = dict.fromkeys([r.name for r in ROWS] + [r.arch for r in ROWS])
+    for word in only or ():  # a typo would otherwise train nothing, or everything
+        if not any(selects(word, row) for row in ROWS):
+            raise UserError(f"--only '{word}' names no row; rows are named {', '.join(map(repr, names))}")
+    if only is not None and not any(selects(w, row) for w in only for row in ROWS):
+        raise UserError(f"--only selects no row; rows are named {', '.join(map(repr, names))}")
 
 
 def cmd_bench_sweep(args) -> int:
@@ -137,6 +181,7 @@ def cmd_bench_sweep(args) -> int:
     from host.learn.train import DataError
 
     need_ray("host bench sweep")
+    check_only(args.only)
     if args.json:
         _writable_file(Path(args.json))
 
@@ -212,6 +257,8 @@ def register(sub) -> None:
                     "seed + k")
     cv.add_argument("--recipe", choices=("coverage", "paper"), default="coverage", help="as host collect's")
     cv.add_argument("--part-seconds", type=_positive(float), default=600.0, help="robot seconds per Parquet part")
+    cv.add_argument("--overwrite", action="store_true", help="replace an earlier variants.json and NAME.toml in "
+                    "--out (never a recording, nor a --robot-config file itself)")
     cluster_args(cv, "collections")
     cv.add_argument("--quiet", action="store_true", help="no line per finished robot")
     cv.set_defaults(func=cmd_collect_variants)

@@ -59,14 +59,11 @@ def cmd_train(args) -> int:
 def cmd_compare(args) -> int:
     import tempfile
 
-    from host.cli.cluster import _joined, engine_from
-    from host.learn.compare import ROWS, markdown_table, run_compare, selects, write_outputs
+    from host.cli.cluster import _joined, check_only, engine_from
+    from host.learn.compare import markdown_table, run_compare, write_outputs
     from host.learn.train import DataError, load_dataset
 
-    for word in args.only or ():  # a typo would otherwise train nothing, or everything
-        if not any(selects(word, row) for row in ROWS):
-            names = dict.fromkeys([r.name for r in ROWS] + [r.arch for r in ROWS])
-            raise UserError(f"--only '{word}' names no row; rows are named {', '.join(map(repr, names))}")
+    check_only(args.only)  # a typo would otherwise train nothing, or everything
     _writable_file(Path(args.json))
     engine = engine_from(args, "host compare")  # None: one row after another here, without Ray
     if engine is not None and args.threads < 1:

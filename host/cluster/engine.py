@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +21,36 @@ def need_ray(subject: str = "this") -> None:
 
 
 class ClusterError(RuntimeError):
-    """A Ray cluster that cannot be reached; one line saying what to check."""
+    """A Ray cluster that cannot be reached, or cannot run the jobs asked of it; one line saying what to check."""
+
+
+CONNECT_SECONDS = 5.0  # how long a HOST:PORT --address gets to accept a TCP connection before Ray is asked
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of a "HOST:PORT" or "ray://HOST:PORT" address ("[::1]:6379" too); None for "auto" or anything
+    else, which Ray itself interprets."""
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or "/" in rest:
+        return None
+    return host.strip("[]"), int(port)
+
+
+def _reachable(address: str) -> None:
+    """A ClusterError at once when nothing accepts a TCP connection at the address's HOST:PORT, rather than after
+    Ray's own retries (minutes)."""
+    target = _host_port(address)
+    if target is None:
+        return
+    try:
+        socket.create_connection(target, timeout=CONNECT_SECONDS).close()
+    except OSError as exc:
+        reason = "no answer in {:g} s".format(CONNECT_SECONDS) if isinstance(exc, TimeoutError) else \
+            (exc.strerror or _first_line(exc)).lower()
+        raise ClusterError(f"cannot join the Ray cluster at '{address}' (nothing accepts a connection at "
+                           f"{target[0]}:{target[1]}: {reason}): is it up (`ray status` on its head), and is that "
+                           "its address and port?") from None
 
 
 def _first_line(exc: BaseException) -> str:
@@ -54,6 +84,7 @@ class Engine:
         if not ray.is_initialized():  # a library caller's own Ray session is used as it is, and left running
             common = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
             if self.address:
+                _reachable(self.address)
                 try:
                     ray.init(address=self.address, runtime_env={"py_modules": [str(Path(__file__).parents[1])]},
                              **common)
@@ -81,6 +112,25 @@ class Engine:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         return max(1, min(cpus, self.workers) if self.workers else cpus)
 
+    def check_cpus(self, cpus: int) -> None:
+        """A ClusterError unless a job of `cpus` CPUs (--threads) can run: Ray would keep it waiting for a node that
+        big forever. Locally --workers is the CPUs Ray has; on a cluster (or a Ray session already running) the
+        largest node decides."""
+        if cpus <= 1:
+            return
+        if self.address is None and self.workers is not None and cpus > self.workers:
+            raise ClusterError(f"--threads {cpus} needs {cpus} CPUs per job; --workers {self.workers} gives "
+                               f"{self.workers}")
+        import ray
+
+        if not ray.is_initialized():
+            return
+        largest = max((n.get("Resources", {}).get("CPU", 0) for n in ray.nodes() if n.get("Alive", True)), default=0)
+        if cpus > largest:
+            where = f"the Ray cluster at '{self.address}'" if self.address else "this machine's Ray"
+            raise ClusterError(f"--threads {cpus} needs {cpus} CPUs per job; the largest node of {where} has "
+                               f"{largest:g}")
+
     def map(self, fn: Callable, items: Sequence, *, shared: Any = None, cpus: int = 1,
             cost: Callable[[Any], float] | None = None,
             on_result: Callable[[int, Any], None] | None = None) -> list:
@@ -91,6 +141,7 @@ class Engine:
         sees (index, result) as each job finishes. A job's exception is raised here as itself."""
         import ray
 
+        self.check_cpus(cpus)
         task = ray.remote(num_cpus=cpus, max_retries=0)(_call)
         shared_ref = ray.put(shared)
         order = sorted(range(len(items)), key=lambda i: -cost(items[i])) if cost else list(range(len(items)))
@@ -142,6 +193,9 @@ class Serial:
 
     def slots(self) -> int:
         return 1
+
+    def check_cpus(self, cpus: int) -> None:
+        pass
 
     def map(self, fn: Callable, items: Sequence, *, shared: Any = None, cpus: int = 1,
             cost: Callable[[Any], float] | None = None,

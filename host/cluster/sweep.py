@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
+import math
 import os
 import tempfile
 import time
@@ -22,6 +23,21 @@ METRICS = ("mae_N", "mae_kg", "rmse_N", "windowed_mae_N", "parameters", "train_s
 
 class SweepError(ValueError):
     """A search space that cannot be searched; the message names the dimension."""
+
+
+class SweepStopped(SweepError):
+    """A sweep that ended before every trial finished: interrupted (Ctrl-C) or a trial failed. `result` holds the
+    finished trials' rows (run_sweep's dict, `best` None when none finished), `total` the trials asked for, `cause`
+    a failed trial's own exception (None when interrupted)."""
+
+    def __init__(self, message: str, result: dict, total: int, cause: BaseException | None = None):
+        super().__init__(message)
+        self.result, self.total, self.cause = result, total, cause
+
+
+def flag(dim: str) -> str:
+    """The command-line option of a dimension ("seed" is typed as --seeds)."""
+    return "--seeds" if dim == "seed" else f"--{dim}"
 
 
 @dataclass(frozen=True)
@@ -45,15 +61,15 @@ def parse_values(dim: str, text: str) -> list | Range:
     try:
         if ":" in text:
             low, high = (kind(v) for v in text.split(":"))
-            if not 0 < low <= high:
+            if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
                 raise ValueError
             return Range(low, high)
         values = [kind(v) for v in text.split(",")]
     except ValueError:
-        raise SweepError(f"--{dim}: '{text}' is not a comma list of {kind.__name__}s or a range LO:HI "
+        raise SweepError(f"{flag(dim)}: '{text}' is not a comma list of {kind.__name__}s or a range LO:HI "
                          "with 0 < LO <= HI") from None
-    if any(v <= 0 for v in values) and dim != "seed":
-        raise SweepError(f"--{dim}: every value must be positive, not '{text}'")
+    if dim != "seed" and not all(math.isfinite(v) and v > 0 for v in values):  # nan, inf: no recipe
+        raise SweepError(f"{flag(dim)}: every value must be a finite number > 0, not '{text}'")
     return values
 
 
@@ -148,8 +164,11 @@ def run_sweep(data, space: Space, recipe: dict, out: Path, engine: Engine, threa
     clash = set(recipe) & set(space.values)
     if clash:
         raise SweepError(f"{sorted(clash)} are both searched and fixed")
+    engine.check_cpus(threads)  # a trial needing more CPUs than a node has would wait for one forever
     out = Path(out).resolve()
-    callbacks = [_Reporter(on_trial, space.size())] if on_trial else []
+    total = space.size()
+    finished: list[dict] = []  # what each finished trial reported, should fit() itself be interrupted
+    callbacks = [_Reporter(on_trial, total, finished)]
     tuner = tune.Tuner(
         tune.with_resources(tune.with_parameters(trial, data=data, recipe=recipe), {"cpu": threads}),
         param_space=space.param_space(),
@@ -163,28 +182,45 @@ def run_sweep(data, space: Space, recipe: dict, out: Path, engine: Engine, threa
     level = tune_log.level
     tune_log.setLevel(logging.CRITICAL)  # a failed trial's traceback: raised below as the trial's own exception
     try:
-        results = tuner.fit()
+        results = [(r.config, r.metrics or {}, r.error) for r in tuner.fit()]
+    except KeyboardInterrupt:  # a second Ctrl-C: fit() gave up on stopping Tune gracefully
+        results = [(config, metrics, None) for config, metrics in finished]
     finally:
         tune_log.setLevel(level)
-    failed = [r for r in results if r.error is not None]
-    if failed:
-        err = failed[0].error
-        raise getattr(err, "cause", None) or err
+    # a trial that never reported mae_N did not finish: Tune stopped it (Ctrl-C, which Tune catches) or it failed
+    done = [(config, metrics) for config, metrics, error in results if error is None and "mae_N" in metrics]
     rows = []
-    for r in sorted(results, key=lambda r: r.metrics["trial_id"][-5:]):  # Tune numbers its trials as it makes them
-        rows.append({**{d: r.config[d] for d in DIMENSIONS if d in r.config}, **{m: r.metrics[m] for m in METRICS}})
+    for config, metrics in sorted(done, key=lambda cm: cm[1]["trial_id"][-5:]):  # Tune numbers its trials as it makes them
+        rows.append({**{d: config[d] for d in DIMENSIONS if d in config}, **{m: metrics[m] for m in METRICS}})
     if space.samples is None:  # the grid's own order, whichever order Tune made them in
         index = {json.dumps(p, sort_keys=True): k for k, p in enumerate(space.grid())}
         rows.sort(key=lambda row: index[json.dumps({d: row[d] for d in space.values}, sort_keys=True)])
-    best = min(rows, key=lambda row: row["mae_N"])
-    return {"data": data.identity, "space": space.as_dict(), "recipe": recipe, "rows": rows, "best": best,
-            "tune_dir": str(out / "tune")}
+    best = min(rows, key=lambda row: row["mae_N"]) if rows else None
+    result = {"data": data.identity, "space": space.as_dict(), "recipe": recipe, "rows": rows, "best": best,
+              "tune_dir": str(out / "tune")}
+    failed = [(config, error) for config, _, error in results if error is not None]
+    failed = [(config, getattr(error, "cause", None) or error) for config, error in failed]
+    failed = [(config, cause) for config, cause in failed if not isinstance(cause, KeyboardInterrupt)]
+    if failed:
+        config, cause = failed[0]
+        point = ", ".join(f"{d} {config[d]}" for d in DIMENSIONS if d in config)
+        result["interrupted"] = f"a trial failed after {len(rows)} of {total} trials"
+        raise SweepStopped(f"trial ({point}) failed: {type(cause).__name__}: {_first_line(cause)}", result, total,
+                           cause)
+    if len(rows) < total:
+        result["interrupted"] = f"interrupted after {len(rows)} of {total} trials"
+        raise SweepStopped(result["interrupted"], result, total)
+    return result
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [""])[0]
 
 
 class _Reporter:
     """A Tune callback that hands each finished trial's row to `on_trial(done, total, config, metrics)`."""
 
-    def __new__(cls, on_trial, total):
+    def __new__(cls, on_trial, total, finished: list):
         from ray.tune import Callback
 
         class Reporter(Callback):
@@ -192,11 +228,15 @@ class _Reporter:
 
             def on_trial_complete(self, iteration, trials, trial, **info):
                 Reporter.done += 1
-                on_trial(Reporter.done, total, trial.config, trial.last_result)
+                if "mae_N" in (trial.last_result or {}):
+                    finished.append((trial.config, trial.last_result))
+                if on_trial:
+                    on_trial(Reporter.done, total, trial.config, trial.last_result)
 
             def on_trial_error(self, iteration, trials, trial, **info):
                 Reporter.done += 1
-                on_trial(Reporter.done, total, trial.config, None)
+                if on_trial:
+                    on_trial(Reporter.done, total, trial.config, None)
 
         return Reporter()
 
@@ -219,7 +259,7 @@ def write_outputs(result: dict, out: Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(result, indent=1) + "\n")
-    keys = list(result["rows"][0])
+    keys = list(result["rows"][0]) if result["rows"] else [*DIMENSIONS, *METRICS]
     with (out / "sweep.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, keys)
         writer.writeheader()

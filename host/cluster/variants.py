@@ -29,6 +29,7 @@ class Variant:
     document: dict
     origin: str
     drawn: dict = field(default_factory=dict)  # "section.key" -> (value, unit) for a randomised variant
+    sources: tuple = ()  # the files it was made from (its --robot-config, or a spec and its base): never written over
 
     def config(self) -> RobotConfig:
         return config_from_document(self.document, origin=self.origin)
@@ -44,7 +45,7 @@ def from_files(paths: list[str]) -> list[Variant]:
         while name in names:  # the same stem from two folders: soft, soft-2
             name, k = f"{base}-{k}", k + 1
         names.add(name)
-        out.append(Variant(name, cfg.as_document(), cfg.origin))
+        out.append(Variant(name, cfg.as_document(), cfg.origin, sources=(str(path),) if Path(path).is_file() else ()))
     return out
 
 
@@ -68,8 +69,10 @@ def from_spec(path: str | Path, count: int | None = None, seed: int | None = Non
     spec.pop("count", None), spec.pop("seed", None)
     if not isinstance(count, int) or count < 1:
         raise VariantError(f"randomisation spec '{path}': say how many robots, `count = N` or --count N")
+    base_path = spec.pop("base", None)
+    sources = tuple(str(f) for f in (path, base_path) if isinstance(f, str | Path) and Path(f).is_file())
     try:
-        base = load_config(spec.pop("base", None))
+        base = load_config(base_path)
     except ConfigError as exc:
         raise VariantError(f"randomisation spec '{path}': base: {exc}") from None
     draws = _draws(spec, base, path)
@@ -84,7 +87,8 @@ def from_spec(path: str | Path, count: int | None = None, seed: int | None = Non
             cfg = base.with_overrides(drawn)
         except ConfigError as exc:
             raise VariantError(f"randomisation spec '{path}', robot {i}: {exc}") from None
-        out.append(Variant(f"variant-{i:03d}", cfg.as_document(), f"spec '{path}' robot {i} (seed {seed})", drawn))
+        out.append(Variant(f"variant-{i:03d}", cfg.as_document(), f"spec '{path}' robot {i} (seed {seed})", drawn,
+                           sources))
     return out
 
 
@@ -167,14 +171,36 @@ def collect_variant(job: dict, _shared=None) -> dict:
             "wall_seconds": result.wall_seconds}
 
 
-def collect_variants(out: Path, variants: list[Variant], seconds: float, band, engine, seed: int = 0,
-                     part_seconds: float = 600.0, recipe: str = "coverage", on_done=None) -> dict:
-    """OUT/NAME/, an ordinary recording per variant (variant k gets seed + k), OUT/NAME.toml its robot as a
-    --robot-config file, and OUT/variants.json the index. Each variant's collection is one job of `engine`."""
+def check_outputs(out: Path, variants: list[Variant], overwrite: bool = False) -> None:
+    """A VariantError unless collect_variants may write into `out`: no recording OUT/NAME there yet, no
+    OUT/variants.json or OUT/NAME.toml (unless `overwrite`), and never a NAME.toml over a file a variant came from."""
     out = Path(out)
     taken = [v.name for v in variants if (out / v.name).exists()]
     if taken:
         raise VariantError(f"--out: '{out / taken[0]}' exists; give another --out")
+    for v in variants:
+        toml = out / f"{v.name}.toml"
+        for source in v.sources:
+            if toml.exists() and toml.samefile(source) or toml.resolve() == Path(source).resolve():
+                raise VariantError(f"--out: '{toml}' would be written over '{source}', the robot config it is "
+                                   "made from; give another --out")
+    if overwrite:
+        return
+    for name in ["variants.json"] + [f"{v.name}.toml" for v in variants]:
+        if (out / name).exists():
+            raise VariantError(f"--out: '{out / name}' exists (an earlier collect-variants?); give another --out, "
+                               "or --overwrite to replace it")
+
+
+def collect_variants(out: Path, variants: list[Variant], seconds: float, band, engine, seed: int = 0,
+                     part_seconds: float = 600.0, recipe: str = "coverage", on_done=None,
+                     overwrite: bool = False) -> dict:
+    """OUT/NAME/, an ordinary recording per variant (variant k gets seed + k), OUT/NAME.toml its robot as a
+    --robot-config file, and OUT/variants.json the index. Each variant's collection is one job of `engine`.
+    An existing recording is refused, and so are an existing OUT/variants.json and OUT/NAME.toml unless
+    `overwrite`; a NAME.toml is never written over the file its variant came from."""
+    out = Path(out)
+    check_outputs(out, variants, overwrite)
     jobs = [{"variant": v, "seconds": seconds, "band": band, "seed": seed + k, "part_seconds": part_seconds,
              "recipe": recipe} for k, v in enumerate(variants)]
     index = []
