@@ -4,41 +4,34 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import (UserError, _named_plant, _positive, _read_blob, _robot_config, _writable_file, plant_arg,
+from host.cli.common import (UserError, _named_plant, _positive, _read_blob, _report, _robot_config, _writable_file, plant_arg,
                              robot_config_arg, simulator_factory)
 
 
 def cmd_bench_sim(args) -> int:
-    from host.bench import SIM_TABLE, bench_sim, print_table, write_json
+    from host.bench import SIM_TABLE, bench_sim
 
     cfg = _robot_config(args)
     if args.json:
         _writable_file(Path(args.json))
     result = bench_sim(cfg, hours=args.hours, repeat=args.repeat, seed=args.seed)
-    print_table(result, SIM_TABLE)
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json, SIM_TABLE)
     return 0
 
 
 def cmd_bench_soak(args) -> int:
-    from host.bench import SOAK_TABLE, bench_soak, print_table, write_json
+    from host.bench import SOAK_TABLE, bench_soak
 
     if args.json:
         _writable_file(Path(args.json))
     if args.rate < 1 or 20000 % args.rate:
         raise UserError(f"--rate must divide 20000 Hz, not {args.rate}")
     result = bench_soak(hours=args.hours, rate_hz=args.rate, seed=args.seed)
-    print_table(result, SOAK_TABLE)
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json, SOAK_TABLE)
     return 1 if result["frames_lost"] or result["undecodable_frames"] else 0
 
 
 def cmd_bench_firmware(args) -> int:
-    from host.bench import write_json
     from host.firmware.budget import bench_firmware, print_budget
     from host.firmware.xbuild import XbuildError
 
@@ -49,23 +42,18 @@ def cmd_bench_firmware(args) -> int:
     except XbuildError as exc:
         raise UserError(str(exc).splitlines()[0]) from None
     print_budget(result)
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json)
     return 0
 
 
 def cmd_bench_collect(args) -> int:
-    from host.bench import COLLECT_TABLE, bench_collect, print_table, write_json
+    from host.bench import COLLECT_TABLE, bench_collect
 
     cfg = _robot_config(args)
     if args.json:
         _writable_file(Path(args.json))
     result = bench_collect(simulator_factory(cfg), hours=args.hours, repeat=args.repeat)
-    print_table(result, COLLECT_TABLE)
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json, COLLECT_TABLE)
     return 0
 
 
@@ -102,7 +90,6 @@ def _rest_cases(args) -> list:
 
 
 def cmd_bench_rest(args) -> int:
-    from host.bench import write_json
     from host.experiments.rest import HEADER, RestError, bench_rest, format_row, format_summary
 
     if args.json:
@@ -121,14 +108,12 @@ def cmd_bench_rest(args) -> int:
         print(format_summary(c))
     print(f"{result['robot_seconds'] / 60:.1f} min of robot time in {result['wall_seconds']:.0f} s; SITL "
           f"{result['sitl_realtime_factor']:.0f}x real time (median of the runs)")
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json)
     return 0 if result["passed"] else 1
 
 
 def cmd_bench_train(args) -> int:
-    from host.bench import TRAIN_TABLE, bench_train, print_table, write_json
+    from host.bench import TRAIN_TABLE, bench_train
     from host.learn.train import DataError
 
     if args.json:
@@ -138,10 +123,7 @@ def cmd_bench_train(args) -> int:
                              candidate_path=args.candidate)
     except DataError as exc:
         raise UserError(str(exc)) from None
-    print_table(result, TRAIN_TABLE)
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json, TRAIN_TABLE)
     return 0
 
 

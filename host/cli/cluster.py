@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.cli.common import UserError, _band, _output_dir, _positive, _writable_file
+from host.cli.common import UserError, _band, _output_dir, _positive, _report, _writable_file
 
 
 def cluster_args(p, what: str = "jobs", default: str = "one after another, without Ray") -> None:
@@ -175,7 +175,6 @@ def check_only(only: list[str] | None) -> None:
 
 
 def cmd_bench_sweep(args) -> int:
-    from host.bench import print_table, write_json
     from host.cluster.bench import SWEEP_TABLE, bench_sweep
     from host.cluster.engine import need_ray
     from host.learn.train import DataError
@@ -193,10 +192,7 @@ def cmd_bench_sweep(args) -> int:
                              seed=args.seed, only=args.only, address=args.address, progress=progress)
     except DataError as exc:
         raise UserError(str(exc)) from None
-    print_table(result, SWEEP_TABLE)
-    if args.json:
-        write_json(result, args.json)
-        print(f"wrote {args.json}")
+    _report(result, args.json, SWEEP_TABLE)
     return 0 if result["rows_identical"] else 1
 
 

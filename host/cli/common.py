@@ -102,6 +102,18 @@ def open_view(*args, web_port: int | None = None, **kwargs):
         raise UserError(f"{where}the viewer could not start: {(str(exc).splitlines() or [''])[0]}") from None
 
 
+def _report(result: dict, json_path: str | None, table=None) -> None:
+    """A benchmark's result: its table (host.bench.print_table) unless the command printed its own, then its numbers
+    in json_path when one was given."""
+    from host.bench import print_table, write_json
+
+    if table is not None:
+        print_table(result, table)
+    if json_path:
+        write_json(result, json_path)
+        print(f"wrote {json_path}")
+
+
 def _robot_config(args):
     from host.sim.config import load_config
 

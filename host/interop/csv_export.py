@@ -9,6 +9,7 @@ flushed and fsynced every second, so a crash cuts at most that second and a last
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from pathlib import Path
@@ -35,32 +36,41 @@ def open_new(path: Path, overwrite: bool):
         raise ExportError(f"cannot write '{path}': {exc.strerror or exc}") from None
 
 
+@contextlib.contextmanager
+def whole_file(out: Path, overwrite: bool):
+    """A binary stream to OUT.partial, renamed to OUT when the block ends, removed if it raises: OUT is whole or as
+    it was (an old OUT stays until the new one is complete). An existing OUT is replaced only with overwrite."""
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ExportError(f"'{out}' exists; give --overwrite to replace it")
+    partial = out.with_name(out.name + ".partial")
+    stream = open_new(partial, overwrite=True)
+    try:
+        yield stream
+        stream.close()
+        os.replace(partial, out)
+    except BaseException:
+        stream.close()
+        partial.unlink(missing_ok=True)
+        raise
+
+
 def export_recording_csv(rec, out: Path, overwrite: bool = False) -> int:
     """Write an opened recording's table to OUT; returns the rows. OUT is whole or, on failure, as it was."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise ExportError(f"'{out}' exists; give --overwrite to replace it")
-    table = rec.table()
-    columns = []
-    for name in table.column_names:
-        column = table.column(name)
-        if pa.types.is_boolean(column.type):
-            column = column.cast(pa.int8())  # 0/1: a plotter's number, not the words true/false
-        columns.append(column)
-    table = pa.table(columns, names=table.column_names)
-    partial = out.with_name(out.name + ".partial")
-    stream = open_new(partial, overwrite=True)
-    try:
-        with stream:
-            stream.write((",".join(table.column_names) + "\n").encode())  # unquoted, like the rows
-            pacsv.write_csv(table, stream, pacsv.WriteOptions(include_header=False, quoting_style="none"))
-        os.replace(partial, out)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with whole_file(out, overwrite) as stream:
+        table = rec.table()
+        columns = []
+        for name in table.column_names:
+            column = table.column(name)
+            if pa.types.is_boolean(column.type):
+                column = column.cast(pa.int8())  # 0/1: a plotter's number, not the words true/false
+            columns.append(column)
+        table = pa.table(columns, names=table.column_names)
+        stream.write((",".join(table.column_names) + "\n").encode())  # unquoted, like the rows
+        pacsv.write_csv(table, stream, pacsv.WriteOptions(include_header=False, quoting_style="none"))
     return table.num_rows
 
 

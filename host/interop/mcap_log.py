@@ -65,7 +65,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from mcap_ros2._dynamic import serialize_dynamic
 from zstandard import ZstdError
 
-from host.interop.csv_export import FLUSH_SECONDS, ExportError, open_new
+from host.interop.csv_export import FLUSH_SECONDS, ExportError, open_new, whole_file
 
 CABLES = ("cable_1", "cable_2", "cable_3")
 CHUNK_SIZE = 64 * 1024  # bytes of messages a recording's chunk holds at most: about 1 s of 100 Hz telemetry
@@ -286,19 +286,10 @@ def export_recording(rec, out: Path, overwrite: bool = False, progress=None) -> 
     """Write an opened recording (host.data.recording.Recording) to an MCAP file, by way of OUT.partial renamed when
     whole: OUT is whole or as it was (an old OUT stays until the new one is complete)."""
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise ExportError(f"'{out}' exists; give --overwrite to replace it")
-    partial = out.with_name(out.name + ".partial")
-    stream = open_new(partial, overwrite=True)
-    try:
+    with whole_file(out, overwrite) as stream:
         sink = McapSink(stream, chunk_size=EXPORT_CHUNK_SIZE)
         counts = _write_recording(sink, rec, progress)
         sink.close()
-        os.replace(partial, out)
-    except BaseException:
-        stream.close()
-        partial.unlink(missing_ok=True)
-        raise
     return ExportSummary(out, counts.pop("_ticks"), counts)
 
 
@@ -648,47 +639,37 @@ def recover_mcap(src: Path, out: Path, overwrite: bool = False) -> tuple[int, st
     out = Path(out)
     if out.exists() and Path(src).resolve() == out.resolve():
         raise ExportError("give the recovered file another name than the cut one")
-    if out.exists() and not overwrite:
-        raise ExportError(f"'{out}' exists; give --overwrite to replace it")
-    partial = out.with_name(out.name + ".partial")
-    stream = open_new(partial, overwrite=True)
-    writer = Writer(stream, chunk_size=EXPORT_CHUNK_SIZE, compression=CompressionType.ZSTD)
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    kept = [0]
-    started = [False]
+    with whole_file(out, overwrite) as stream:
+        writer = Writer(stream, chunk_size=EXPORT_CHUNK_SIZE, compression=CompressionType.ZSTD)
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        kept = [0]
+        started = [False]
 
-    def start(profile: str = "") -> None:
-        if not started[0]:
-            writer.start(profile=profile, library=f"{LIBRARY_IDENTIFIER} (recovered)")
-            started[0] = True
+        def start(profile: str = "") -> None:
+            if not started[0]:
+                writer.start(profile=profile, library=f"{LIBRARY_IDENTIFIER} (recovered)")
+                started[0] = True
 
-    def handle(record):
-        if isinstance(record, Header):
-            start(record.profile)
-            return
-        start()
-        if isinstance(record, Schema) and record.id not in schema_ids:
-            schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
-        elif isinstance(record, Channel) and record.id not in channel_ids:
-            channel_ids[record.id] = writer.register_channel(record.topic, record.message_encoding,
-                                                             schema_ids.get(record.schema_id, 0), record.metadata)
-        elif isinstance(record, Message):
-            writer.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
-                               record.sequence)
-            kept[0] += 1
-        elif isinstance(record, Metadata):
-            writer.add_metadata(record.name, dict(record.metadata))
+        def handle(record):
+            if isinstance(record, Header):
+                start(record.profile)
+                return
+            start()
+            if isinstance(record, Schema) and record.id not in schema_ids:
+                schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel) and record.id not in channel_ids:
+                channel_ids[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                                 schema_ids.get(record.schema_id, 0), record.metadata)
+            elif isinstance(record, Message):
+                writer.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
+                                   record.sequence)
+                kept[0] += 1
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, dict(record.metadata))
 
-    try:
         _, error = _read_records(Path(src), handle)
         if not started[0]:
             raise ExportError(f"'{src}' is not an MCAP file ({error})")
         writer.finish()
-        stream.close()
-        os.replace(partial, out)
-    except BaseException:
-        stream.close()
-        partial.unlink(missing_ok=True)
-        raise
     return kept[0], error
