@@ -86,9 +86,7 @@ def _record_target(args):
         raise UserError(f"--record writes a .mcap or a .csv file, not '{path.name}'")
     if kind == "mcap":
         from host.interop import mcap_log  # noqa: F401  (the mcap extra, said in one line before connecting)
-    if path.exists() and not args.overwrite:
-        raise UserError(f"'{path}' exists; give --overwrite to replace it")
-    return _writable_file(path), kind
+    return _writable_file(_new_file(path, "--record", args.overwrite)), kind
 
 
 def _telemetry_recorder(path, kind, link, args, shapes):

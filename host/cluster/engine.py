@@ -207,10 +207,3 @@ class Serial:
                 on_result(i, results[-1])
         return results
 
-
-def engine_for(workers: int | None, address: str | None, subject: str = "this"):
-    """Serial() when neither is given (nothing to import), else a Ray Engine (one line if ray is missing)."""
-    if workers is None and address is None:
-        return Serial()
-    need_ray(subject)
-    return Engine(workers=workers, address=address)
