@@ -129,7 +129,8 @@ def test_help_shows_every_default():
     run_line = next(line for line in build_parser().format_help().splitlines() if line.strip().startswith("run "))
     assert "collect" not in run_line  # host run refuses it
     text = helps["host train"]
-    for shown in ("--seq SEQ TBPTT chunk / window length in ticks (default: 200)", "(default: 120)", "(default: 16)",
+    for shown in ("--seq SEQ TBPTT chunk / window length in ticks (default: 200)",
+                  "(default: 120, more on a recording too short", "(default: 16, fewer on a recording too short",
                   "3e-3 with adam, 0.005 with sgd", "initial weights and of the training streams (default: 0)"):
         assert shown in text
 

@@ -115,3 +115,20 @@ def test_deadband_and_gain_overrides_reach_the_firmware(program):
     slow = E.insertion(program=program, cycles=1, beta=2.0, lambda_N=(1.0, 1.0, 1.0))["runs"]["compliant"]
     fast = E.insertion(program=program, cycles=1, beta=10.0, lambda_N=(1.0, 1.0, 1.0))["runs"]["compliant"]
     assert fast["seconds_above_N"]["6"] < 0.8 * slow["seconds_above_N"]["6"]
+
+
+def test_the_summary_ends_with_a_rest_check_beside_the_experiments(tmp_path, capsys):
+    """The demo's one screen: after the experiments, how far the same firmware and model walk when left alone."""
+    from host.cli import main
+
+    assert main(["experiment", "tip-calibration", "--seeds", "1", "--rest-minutes", "0.5",
+                 "--out", str(tmp_path / "e")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    summary = lines[lines.index("summary (ours; the paper's after the semicolon):") + 1:]
+    assert summary[0].lstrip().startswith("tip calibration") and "paper: 1/3.04" in summary[0]
+    rest = summary[-1]
+    assert rest.lstrip().startswith("rest @ 100 Hz (1 seed, 0.5 min") and "within 0.5 mm" in rest
+    excursion = float(rest.split("worst cable excursion ")[1].split(" mm")[0])
+    assert 0.0 <= excursion < 0.5
+    assert main(["experiment", "impulse", "--rest-minutes", "nan", "--out", str(tmp_path / "f")]) != 0
+    assert capsys.readouterr().err.count("\n") == 1 and not (tmp_path / "f").exists()

@@ -72,7 +72,7 @@ def _compare(program, blob, replay, model, tmp_path):
     R.run_native(program, blob, tmp_path / "in.bin", tmp_path / "out.bin")
     native = R.read_output(tmp_path / "out.bin")
     reference = replay.reference(model)
-    for name in R.OUTPUT_COLUMNS + ("region_flag",):
+    for name in R.OUTPUT_COLUMNS + R.OUTPUT_FLAGS:
         mismatch = np.argwhere(native[name] != reference[name])
         assert len(mismatch) == 0, f"{name} differs first at tick {mismatch[0][0]}: native " \
                                    f"{native[name][mismatch[0][0]]} vs reference {reference[name][mismatch[0][0]]}"
@@ -94,6 +94,39 @@ def test_lstm64_pipeline_is_bit_exact_over_100k_ticks(recording, program, lstm64
     follow[:1000] = False
     assert np.abs(ref["f_int_mN"] - ref["tension_mN"])[follow].mean() < 600  # mN: the model predicts
     assert 0.3 < (np.abs(ref["f_ext_mN"]) <= replay.control["lambda_mN"]).mean() < 0.95
+
+
+def test_the_models_own_deadband_and_the_band_guard_are_bit_exact(recording, program, lstm64, tmp_path):
+    """lambda 0 in the parameters: each tick's deadband comes from the model's calibrated head; a band narrowed
+    around home makes the band guard act on both of its sides."""
+    out, _ = lstm64
+    q = wb.unpack((out / "weights.bin").read_bytes())
+    assert q.adaptive, "the committed model carries an uncertainty deadband"
+    arrays = q.arrays()
+    arrays.update(band_lo_mN=np.full(3, 13_000), band_hi_mN=np.full(3, 17_000))
+    narrowed = fx.QuantizedLSTM(q.hidden, q.cell_frac, q.head_frac, q.lambda_mN, q.model_id, q.model_rate_hz,
+                                q.region_lo_nm, q.region_hi_nm, **arrays)
+    blob = tmp_path / "narrow.bin"
+    blob.write_bytes(wb.pack(narrowed))
+    replay, _ = _replay(recording, blob, TICKS, lambda_mN=[0, 0, 0])
+    ref = _compare(program, blob, replay, narrowed, tmp_path)
+    lam = ref["lambda_mN"]
+    # the deadband moved between the head's floor and ceiling, tick by tick
+    assert np.all(lam >= q.lam_floor_mN) and np.all(lam <= q.lam_ceil_mN)
+    assert all(len(np.unique(lam[:, k])) > 100 for k in range(3))
+    assert np.all(lam.min(axis=0) < q.lam_ceil_mN // 2)
+    # the guard: where a cable is measured above its band, a compliant tick never pulls it in, and below never lets
+    # it out; and it was exercised on both sides
+    compliant = replay.compliant
+    step = ref["command_nm"][1:] - ref["command_nm"][:-1]
+    tension = ref["tension_mN"][1:]
+    on = compliant[1:, None]
+    above, below = on & (tension > 17_000), on & (tension < 13_000)
+    assert above.sum() > 100 and below.sum() > 100
+    # a compliant tick's step comes from the controller alone only where the setpoint did not move
+    still = np.all(replay.setpoints_nm[1:] == replay.setpoints_nm[:-1], axis=1)[:, None]
+    assert not np.any(above & still & (step > 0)) and not np.any(below & still & (step < 0))
+    assert ref["band_flag"][compliant].mean() > 0.05 and not ref["band_flag"][~compliant].any()
 
 
 def test_lstm32_with_tare_and_1khz_sampling_is_bit_exact(recording, program, lstm32, tmp_path):

@@ -148,7 +148,10 @@ def test_blob_round_trip_and_rejections():
                   lstm_frac=rng.integers(10, 16, 4 * h), lstm_bias=rng.integers(-(1 << 40), 1 << 40, 4 * h),
                   fc1_w=rng.integers(-32767, 32767, (32, h)), fc1_frac=[14] * 32, fc1_bias=[0] * 32,
                   fc2_w=rng.integers(-32767, 32767, (3, 32)), fc2_frac=[14] * 3, fc2_bias=[5] * 3,
-                  out_offset_mN=[17000] * 3, out_mult=[1 << 29] * 3, out_shift=[33] * 3)
+                  out_offset_mN=[17000] * 3, out_mult=[1 << 29] * 3, out_shift=[33] * 3,
+                  lam_w=rng.integers(-32767, 32767, (3, 32)), lam_shift=[18] * 3, lam_bias=[900 << 18] * 3,
+                  lam_floor_mN=[300, 250, 350], lam_ceil_mN=[3000, 3100, 3200], band_lo_mN=[5000] * 3,
+                  band_hi_mN=[40000] * 3)
     q = fx.QuantizedLSTM(h, 22, 12, [200, 210, 220], bytes(range(16)), **arrays)
     blob = wb.pack(q)
     assert len(blob) == wb.blob_bytes(h)
@@ -180,8 +183,15 @@ def bad_blobs(blob: bytes) -> dict:
     shape[8] = 48
     magic = bytearray(blob)
     magic[0:4] = b"XXXX"
+    hidden = struct.unpack_from("<H", blob, 8)[0]
+    at = {name: offset for name, _, _, offset in wb.layout(hidden)}
+    floor_above_ceiling = bytearray(blob)  # cable 1's deadband floor above its ceiling
+    struct.pack_into("<i", floor_above_ceiling, at["lam_floor_mN"], 1 << 30)
+    band_inverted = bytearray(blob)  # cable 3's tension band upside down
+    struct.pack_into("<i", band_inverted, at["band_lo_mN"] + 8, 1 << 30)
     return {blob[:-100]: "length|needs|too short", bytes(flipped): "CRC", resealed(version): "version",
-            resealed(shape): "shape", bytes(magic): "magic", blob[:40]: "too short"}
+            resealed(shape): "shape", bytes(magic): "magic", blob[:40]: "too short",
+            resealed(floor_above_ceiling): "deadband", resealed(band_inverted): "band"}
 
 
 def test_generated_headers_are_up_to_date():

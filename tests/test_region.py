@@ -185,7 +185,7 @@ def test_a_pose_outside_only_moves_back_and_the_host_warns(program):
 # --------------------------------------------------------------------------- old blobs
 def test_a_version_2_blob_is_refused_with_one_line(program, tmp_path, capsys):
     old = v2_blob(DEFAULT_BLOB.read_bytes())
-    with pytest.raises(wb.BlobError, match="format version 2, this build reads version 3"):
+    with pytest.raises(wb.BlobError, match="format version 2, this build reads version 4"):
         wb.check(old)
     path = tmp_path / "v2.bin"
     path.write_bytes(old)

@@ -80,10 +80,17 @@ def test_model_file_is_self_describing(data, tmp_path):
     assert saved["data"]["sha256"] == data.identity["sha256"]
     v = file["validation"]
     assert v["streaming"]["mae_kg"] == pytest.approx(v["streaming"]["mae_N"] / 9.80665)
-    assert file["deadband"]["method"] == "rest" and file["deadband"]["rest_points"] > 1000
-    q = file["deadband"]["rest_error_quantiles_N"]
-    assert np.all(np.asarray(q["p99"]) <= np.asarray(file["deadband_N"]))
-    assert np.all(np.asarray(file["deadband_N"]) <= np.asarray(file["deadband"]["rest_error_max_N"]))
+    # the default deadband follows the model: a calibrated head between a floor and the rest quantile
+    d = file["deadband"]
+    assert d["method"] == "uncertainty" and d["rest_points"] > 1000
+    assert np.all(np.asarray(d["floor_N"]) <= np.asarray(d["ceiling_N"])) and file["deadband_N"] == d["ceiling_N"]
+    assert np.all(np.asarray(d["calibration"]["rest_coverage"]) >= 0.998)
+    assert file["tension_band_N"] == [[5.0, 40.0]] * 3  # the collector's band
+    rest = train(TrainConfig(**TINY, deadband="rest"), data, tmp_path / "r", progress=False)
+    q = rest["deadband"]["rest_error_quantiles_N"]
+    assert rest["deadband"]["method"] == "rest"
+    assert np.all(np.asarray(q["p99"]) <= np.asarray(rest["deadband_N"]))
+    assert np.all(np.asarray(rest["deadband_N"]) <= np.asarray(rest["deadband"]["rest_error_max_N"]))
     assert file["region"] == data.region and file["region"]["points"] == data.identity["rows"]
     paper = train(TrainConfig(**TINY, deadband="paper"), data, tmp_path / "p", progress=False)
     assert paper["deadband_N"] == pytest.approx([DEADBAND_FACTOR * e

@@ -91,6 +91,7 @@ def _rest_cases(args) -> list:
 
 def cmd_bench_rest(args) -> int:
     from host.experiments.rest import HEADER, RestError, bench_rest, format_row, format_summary
+    from host.protocol.commands import BETA_MM_S_N
 
     if args.json:
         _writable_file(Path(args.json))
@@ -100,6 +101,7 @@ def cmd_bench_rest(args) -> int:
     print(HEADER, flush=True)
     try:
         result = bench_rest(cases, range(args.seeds), minutes=args.minutes, rate_hz=args.rate, jobs=args.jobs,
+                            beta=args.beta if args.beta is not None else BETA_MM_S_N,
                             progress=lambda case, row: print(format_row(case.name, row), flush=True))
     except RestError as exc:
         raise UserError(str(exc)) from None
@@ -161,6 +163,8 @@ def register(sub) -> None:
     brs.add_argument("--case", action="append", metavar="NAME:ROBOT_TOML:WEIGHTS",
                      help="a robot and its weights (.bin or .pt); either path may be empty for the default; repeatable")
     brs.add_argument("--minutes", type=_positive(float), default=10.0, help="robot time per seed (default 10)")
+    brs.add_argument("--beta", type=_positive(float), default=None, help="the deadband law's gain in mm/s per N past "
+                     "lambda (default: the shipped one)")
     brs.add_argument("--seeds", type=_positive(int), default=6, help="seeds 0..N-1 per case (default 6)")
     brs.add_argument("--rate", type=int, default=100, help="control rate in Hz (default 100)")
     brs.add_argument("--jobs", type=_positive(int), default=1, help="SITL runs at a time, one process and about "

@@ -11,6 +11,10 @@ from host.cli.common import (UserError, _deadband, _make_plant, _named_plant, _o
 def cmd_experiment(args) -> int:
     from host.experiments import paper as E
 
+    if args.rest_minutes is None:  # all ends with a short rest check; a single experiment only when asked
+        args.rest_minutes = 2.0 if args.name == "all" else 0.0
+    if not 0.0 <= args.rest_minutes <= 600.0:  # also refuses nan
+        raise UserError(f"--rest-minutes must be between 0 and 600, not {args.rest_minutes}")
     out = Path(args.out)
     named = _named_plant(args, "--robot-config")
     _robot_config(args)  # a bad robot config is one line before anything runs
@@ -36,10 +40,37 @@ def cmd_experiment(args) -> int:
                 results.append(r)
                 print(E.table(r))
                 print(f"wrote {path}.png and {path}.json\n", flush=True)
+    rest = None
+    if args.rest_minutes > 0:  # the same firmware, model and settings left alone
+        rest = _rest_check(args, blob, named)
     print("summary (ours; the paper's after the semicolon):")
     for r in results:
         print("  " + E.summary_line(r))
+    if rest is not None:
+        print("  " + rest)
     return 0
+
+
+def _rest_check(args, blob, named) -> str:
+    """A short rest bench with the experiments' settings: compliant from power-on, nothing touching; its line."""
+    from host.experiments.rest import THRESHOLD_MM, RestCase, RestError, run_case
+
+    seeds = range(args.seed, args.seed + min(args.seeds, 2))
+    case = RestCase("rest", args.robot_config, blob, args.weights, plant=args.plant if named is not None else None)
+    lam = args.deadband if args.deadband is not None else (0.0, 0.0, 0.0)
+    try:
+        c = run_case(case, seeds, args.rest_minutes, args.rate[0], lambda_N=lam,
+                     **({"beta": args.beta} if args.beta is not None else {}))
+    except RestError as exc:
+        raise UserError(str(exc)) from None
+    worst = c["worst_max_excursion_mm"]
+    limit = f", a travel limit reached in {len(c['seeds_at_travel_limit'])}" if c["seeds_at_travel_limit"] else ""
+    n = len(seeds)
+    return (f"rest @ {args.rate[0]} Hz ({n} seed{'s' if n > 1 else ''}, {args.rest_minutes:g} min compliant from "
+            f"power-on, nothing "
+            f"touching): worst cable excursion {worst:.3f} mm{limit} "
+            f"({'within' if c['passed'] else 'OVER'} {THRESHOLD_MM} mm); controller off: 0 mm by definition; "
+            f"the full bench is host bench rest (10 min, every robot)")
 
 
 def register(sub) -> None:
@@ -59,6 +90,9 @@ def register(sub) -> None:
                      "impulse and insertion (default 5)")
     exp.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="deadband in N per cable "
                      "instead of the model's, for impulse and insertion")
+    exp.add_argument("--rest-minutes", type=float, default=None, metavar="M",
+                     help="then leave the robot compliant from power-on for M minutes (2 seeds), nothing touching, "
+                          "and report how far it walked; 0: skip (default: 2 with all, else 0)")
     robot_config_arg(exp)
     plant_arg(exp, "the robot behind the firmware; it must give its gauges' analogue level (host.plant.AnalogGauges) "
               "and do what the experiment scripts (a wall, the insertion stage, a tip load)")

@@ -5,15 +5,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from host.learn.hysteresis import PLAY_WIDTHS_MM
 from host.cli.common import UserError, _load_model_for, _make_plant, _model_file, _model_out, _named_plant, _output_dir, _positive, _probe_file, _robot_config, _warn, _writable_file, plant_arg, robot_config_arg
 
 
 def cmd_train(args) -> int:
-    from host.learn.train import DataError, DeviceError, TrainConfig, load_dataset, resolve_device, train
+    from host.learn.train import DataError, DeviceError, TrainConfig, load_dataset, resolve_device, scaled_recipe, train
 
-    cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs, batch=args.batch,
+    cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs or 120, batch=args.batch or 16,
                       optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema,
-                      deadband=args.deadband, state_noise=args.state_noise)
+                      deadband=args.deadband, state_noise=args.state_noise,
+                      play_widths_mm=_play_widths(args.play, args.arch))
     if args.ema is not None and not 0.0 <= args.ema < 1.0:
         raise UserError(f"--ema must be in [0, 1), got {args.ema}")
     try:
@@ -40,6 +42,11 @@ def cmd_train(args) -> int:
             for w in data.warnings:
                 print(f"host: warning: {w}", file=sys.stderr)
             independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
+            # the same recording and flags give the same recipe, so a resumed run matches its checkpoint
+            cfg, recipe = scaled_recipe(cfg, data, args.epochs is not None, args.ema is not None,
+                                        args.batch is not None)
+            if not args.quiet:
+                print(f"recipe for this recording: {recipe}", file=sys.stderr)
             file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent,
                          device=device.type)
         except DataError as exc:
@@ -47,11 +54,77 @@ def cmd_train(args) -> int:
     v = file["validation"]
     print(f"{cfg.arch}-{cfg.hidden} seq {cfg.seq}: validation MAE streaming {v['streaming']['mae_N']:.3f} N "
           f"({v['streaming']['mae_kg']:.4f} kg), windowed {v['windowed']['mae_N']:.3f} N; "
-          f"deadband {', '.join(f'{x:.2f}' for x in file['deadband_N'])} N ({file['deadband']['method']}); "
+          f"deadband {_deadband_text(file['deadband'], file['deadband_N'])}; "
           f"{file['train_seconds']:.0f} s" + (f" on {device.type}" if device.type != "cpu" else ""))
     for other in file["independent_validation"]:
         print(f"independent recording {other['recording']['path']}: streaming MAE {other['mae_N']:.3f} N "
               f"({other['mae_N'] / v['streaming']['mae_N']:.2f}x the validation block)")
+    print(f"wrote {out}")
+    return 0
+
+
+def _play_widths(text: str | None, arch: str) -> tuple:
+    """--play's widths (mm), each positive and finite; () without --play."""
+    if text is None:
+        return ()
+    if arch not in ("lstm", "gru"):
+        raise UserError(f"--play is for the recurrent models (lstm, gru), not --arch {arch}")
+    try:
+        widths = tuple(float(w) for w in text.split(","))
+    except ValueError:
+        raise UserError(f"--play takes widths in mm separated by commas, e.g. 0.05,0.2,0.5,1.0, not '{text}'") from None
+    if not widths or not all(0.0 < w < 100.0 for w in widths):
+        raise UserError(f"--play widths must be between 0 and 100 mm, not '{text}'")
+    return widths
+
+
+def _deadband_text(deadband: dict, lambda_N) -> str:
+    """The deadband in one phrase: its fixed lambda, or the range an uncertainty deadband moves in."""
+    if deadband.get("method") == "uncertainty":
+        return ("follows the model between " + ", ".join(f"{a:.2f}-{b:.2f}" for a, b in
+                                                         zip(deadband["floor_N"], deadband["ceiling_N"], strict=True))
+                + " N (uncertainty)")
+    return f"{', '.join(f'{x:.2f}' for x in lambda_N)} N ({deadband.get('method')})"
+
+
+def cmd_deadband(args) -> int:
+    """Size a trained model's deadband again on its own training recording, by another method, without retraining."""
+    import torch
+
+    from host.learn.train import DataError, load_dataset, load_model, size_deadband, tension_band
+    from host.learn.uncertainty import coverage_report
+
+    _model_file(args.model)
+    out = Path(args.model) if args.out is None else _model_out(args.out)
+    if out.exists() and not args.overwrite:
+        raise UserError(f"'{out}' exists; give --overwrite to replace it, or another --out")
+    try:
+        model, file = load_model(args.model)
+        data = load_dataset(args.data)
+        trained_on = file["data"]
+        same = (data.identity["sha256"] == trained_on.get("sha256") or (  # the prefix, as tests/test_reproducible
+            trained_on.get("prefix_sha256") and data.identity.get("prefix_sha256") == trained_on["prefix_sha256"]
+            and data.identity["rows"] == trained_on.get("rows")))
+        if not same:  # its validation block must be the one training held out
+            raise DataError(f"'{args.data}' is not the recording '{args.model}' was trained on: the deadband is "
+                            "calibrated on that recording's validation block, which training never saw")
+        data.norm = file["norm"]
+        independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
+        deadband = size_deadband(args.method, model, data, file["validation"])
+        reports = [coverage_report(model, deadband, other, file["norm"], max(1, round(0.1 * other.identity["rate_hz"])))
+                   for other in independent]
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    file.update(deadband=deadband, deadband_N=deadband["lambda_N"], tension_band_N=tension_band(data))
+    if reports:
+        file["deadband"]["independent"] = reports
+    with _output_dir(out.parent if str(out.parent) else Path(".")):
+        torch.save(file, out)
+    print(f"deadband {_deadband_text(deadband, deadband['lambda_N'])}")
+    for r in reports:
+        print(f"on {r['recording']}: {', '.join(f'{100 * c:.2f} %' for c in r['rest_coverage'])} of "
+              f"{r['rest_ticks']} rest ticks covered (stated {100 * deadband.get('quantile', 0):.1f} %); lambda at "
+              f"rest median {', '.join(f'{v:.2f}' for v in r['rest_lambda_median_N'])} N")
     print(f"wrote {out}")
     return 0
 
@@ -210,8 +283,10 @@ def register(sub) -> None:
                     help="model architecture; the firmware runs lstm")
     tr.add_argument("--hidden", type=_positive(int), default=64, help="LSTM/GRU units, or CNN kernel size")
     tr.add_argument("--seq", type=_positive(int), default=200, help="TBPTT chunk / window length in ticks")
-    tr.add_argument("--epochs", type=_positive(int), default=120, help="passes over the training block")
-    tr.add_argument("--batch", type=_positive(int), default=16, help="parallel streams")
+    tr.add_argument("--epochs", type=_positive(int), default=None, help="passes over the training block (default: "
+                    "120, more on a recording too short for 10 000 weight updates in 120)")
+    tr.add_argument("--batch", type=_positive(int), default=None, help="parallel streams (default: 16, fewer on a "
+                    "recording too short for 16 streams of 20 chunks)")
     tr.add_argument("--optimizer", choices=("adam", "sgd"), default="adam",
                     help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
     tr.add_argument("--lr", type=_positive(float), default=None,
@@ -219,10 +294,17 @@ def register(sub) -> None:
     tr.add_argument("--seed", type=int, default=0, help="seed of the initial weights and of the training streams")
     tr.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own choice")
     tr.add_argument("--ema", type=float, default=None, help="keep an exponential moving average of the weights with "
-                    "this decay per update and save it; 0: off (default 0.999 with adam, off with sgd)")
-    tr.add_argument("--deadband", choices=("rest", "paper"), default="rest",
-                    help="lambda per cable: rest (default: the 99.9 %% quantile of the error while standing still, "
-                         "power-on included) or paper (1.25 x the validation MAE, Sec. IV)")
+                    "this decay per update and save it; 0: off (default with adam: an average over 2 %% of the updates, at most "
+                    "1000, i.e. 0.999 on long recordings; off with sgd)")
+    tr.add_argument("--deadband", choices=("uncertainty", "rest", "paper"), default="uncertainty",
+                    help="lambda per cable: uncertainty (default: a head that predicts the model's own error, "
+                         "calibrated so that lambda covers 99.9 %% of the validation block's rest error, between a "
+                         "floor and the rest value; it follows the model tick by tick), rest (the 99.9 %% quantile "
+                         "of the error while standing still, power-on included) or paper (1.25 x the validation MAE, "
+                         "Sec. IV)")
+    tr.add_argument("--play", nargs="?", const=",".join(map(str, PLAY_WIDTHS_MM)), default=None, metavar="MM,MM,...",
+                    help="feed the LSTM the play (backlash) operators of each command at these widths too (default "
+                         f"widths {','.join(map(str, PLAY_WIDTHS_MM))} mm); such a model does not run on the board yet")
     tr.add_argument("--state-noise", type=float, default=0.05, metavar="S",
                     help="relative noise on the carried LSTM state at each chunk boundary, so the model forgets a "
                          "perturbation rather than carrying it (default %(default)s)")
@@ -268,6 +350,17 @@ def register(sub) -> None:
     ex.add_argument("--check-ticks", type=_positive(int), default=2000, help="validation ticks the parity check "
                     "runs over")
     ex.set_defaults(func=cmd_export_onnx)
+    db = sub.add_parser("deadband", help="size a trained model's deadband again on its training recording "
+                        "(uncertainty, rest or paper), without retraining")
+    db.add_argument("model", help="a model file (.pt, from host train)")
+    db.add_argument("--data", required=True, metavar="REC", help="the recording the model was trained on")
+    db.add_argument("--method", choices=("uncertainty", "rest", "paper"), default="uncertainty",
+                    help="as host train --deadband (default %(default)s)")
+    db.add_argument("--independent", action="append", default=[], metavar="REC",
+                    help="another recording of the same robot to check the coverage on; repeatable")
+    db.add_argument("--out", default=None, help="the new model file (default: the model file itself, with --overwrite)")
+    db.add_argument("--overwrite", action="store_true", help="replace an existing --out (or the model file)")
+    db.set_defaults(func=cmd_deadband)
     ew = sub.add_parser("export-weights", help="quantize a trained LSTM for the firmware: weight blob + C++ header")
     ew.add_argument("model", help="a trained LSTM model file (.pt, from host train)")
     where = ew.add_mutually_exclusive_group()
@@ -280,9 +373,10 @@ def register(sub) -> None:
     ew.add_argument("--region-from", metavar="REC", help="recording whose commands bound the region the firmware's "
                     "controller stays in (default: the model file's own region; without one, unbounded)")
     ew.add_argument("--no-eval", action="store_true", help="skip measuring the quantization cost")
-    ew.add_argument("--deadband", choices=("model", "paper"), default="model",
-                    help="lambda in the blob: the model file's own (default; host train --deadband chose it) or the "
-                         "paper's 1.25 x validation MAE per cable")
+    ew.add_argument("--deadband", choices=("model", "fixed", "paper"), default="model",
+                    help="lambda in the blob: the model file's own (default; host train --deadband chose it), fixed "
+                         "(the model's fixed rest value, even where it has an uncertainty head) or the paper's 1.25 x "
+                         "validation MAE per cable")
     ew.set_defaults(func=cmd_export_weights)
     ev = sub.add_parser("evaluate", help="score a model on recordings (independent ones whole), or on a built-in "
                         "suite of open-loop scenarios on the simulator")

@@ -637,8 +637,10 @@ def summary_line(result: dict) -> str:
                 f"0.2 s (controller off: {pct(off)}); paper: reduced within 0.2 s")
     if name == "insertion":
         a = [_mean(result, "compliant", f"seconds_above_N/{th}") for th in (6, 7, 8)]
+        off = [_mean(result, "controller off", f"seconds_above_N/{th}") for th in (6, 7, 8)]
+        off_text = "/".join("-" if v is None else f"{v:.2f}" for v in off)
         return (f"insertion @ {rate} Hz ({over}): time above 6/7/8 N {a[0]:.2f}/{a[1]:.2f}/{a[2]:.2f} s, max "
-                f"{_mean(result, 'compliant', 'max_contact_N'):.1f} N (controller off: max "
+                f"{_mean(result, 'compliant', 'max_contact_N'):.1f} N (controller off: {off_text} s, max "
                 f"{_mean(result, 'controller off', 'max_contact_N'):.1f} N); paper: 0.54/0.23/0.07 s, 5-7 N")
     inv = _mean(result, "idle", "one_over_alpha")
     if inv is None:

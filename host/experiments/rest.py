@@ -141,7 +141,8 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
 
 
 def run_cases(cases: list[RestCase], seeds, minutes: float, rate_hz: int = 100, program=None,
-              lambda_N=(0.0, 0.0, 0.0), threshold_mm: float = THRESHOLD_MM, progress=None, jobs: int = 1) -> list:
+              lambda_N=(0.0, 0.0, 0.0), threshold_mm: float = THRESHOLD_MM, progress=None, jobs: int = 1,
+              beta: float = BETA_MM_S_N) -> list:
     """Every seed of every case, `jobs` SITL runs at a time (one process each: a run is one core's work);
     per case the summary (median, worst) beside the per-seed rows."""
     if program is None:
@@ -154,7 +155,7 @@ def run_cases(cases: list[RestCase], seeds, minutes: float, rate_hz: int = 100, 
             flash = Path(tmp) / f"case{i}.bin"
             try:
                 home, model_id = provision_flash(flash, program, rate_hz, load_config(case.robot_config), case.blob,
-                                                 lambda_N=lambda_N, plant=case.plant)
+                                                 beta=beta, lambda_N=lambda_N, plant=case.plant)
             except (RuntimeError, PlantSpecError) as exc:  # LinkError, SitlError: refused weights, a stop; a bad plant
                 raise RestError(f"case '{case.name}': {exc}") from None
             flashes.append(model_id)
@@ -193,9 +194,9 @@ def run_cases(cases: list[RestCase], seeds, minutes: float, rate_hz: int = 100, 
 
 
 def run_case(case: RestCase, seeds, minutes: float, rate_hz: int = 100, program=None, lambda_N=(0.0, 0.0, 0.0),
-             threshold_mm: float = THRESHOLD_MM, progress=None) -> dict:
+             threshold_mm: float = THRESHOLD_MM, progress=None, beta: float = BETA_MM_S_N) -> dict:
     """Every seed of one case, one after the other."""
-    return run_cases([case], seeds, minutes, rate_hz, program, lambda_N, threshold_mm, progress)[0]
+    return run_cases([case], seeds, minutes, rate_hz, program, lambda_N, threshold_mm, progress, beta=beta)[0]
 
 
 def summarize_case(case: RestCase, rows: list[dict], threshold_mm: float = THRESHOLD_MM) -> dict:
@@ -210,17 +211,18 @@ def summarize_case(case: RestCase, rows: list[dict], threshold_mm: float = THRES
 
 
 def bench_rest(cases: list[RestCase], seeds, minutes: float = 10.0, rate_hz: int = 100, program=None,
-               lambda_N=(0.0, 0.0, 0.0), progress=None, jobs: int = 1) -> dict:
+               lambda_N=(0.0, 0.0, 0.0), progress=None, jobs: int = 1, beta: float = BETA_MM_S_N) -> dict:
     from host.bench import machine_info
 
     started = time.perf_counter()
-    results = run_cases(cases, seeds, minutes, rate_hz, program, lambda_N, progress=progress, jobs=jobs)
+    results = run_cases(cases, seeds, minutes, rate_hz, program, lambda_N, progress=progress, jobs=jobs, beta=beta)
     wall = time.perf_counter() - started
     runs = [r for c in results for r in c["seeds"]]
     robot_seconds = minutes * 60 * len(runs)
     return {"benchmark": "rest", "criterion": f"no cable moves more than {THRESHOLD_MM} mm and none reaches a travel "
             f"limit, compliant from power-on with nothing touching", "threshold_mm": THRESHOLD_MM,
             "travel_limits_mm": list(Q_RANGE_MM), "minutes": minutes, "rate_hz": rate_hz, "seeds": list(seeds),
+            "beta_mm_s_N": beta, "lambda_N": list(lambda_N),
             "telemetry_every_ticks": TELEMETRY_EVERY, "cases": results, "passed": all(c["passed"] for c in results),
             "jobs": jobs, "robot_seconds": robot_seconds, "wall_seconds": wall,
             "sitl_realtime_factor": statistics.median(r["realtime_factor"] for r in runs),

@@ -20,7 +20,8 @@ from host.firmware.cortex_m import CortexM4
 from host.firmware.pio import ROOT
 
 CLOCK_HZ = 168_000_000
-GOALS = {"tick": 25_000, "sample": 150, "flash": 96 * 1024, "ram": 32 * 1024}
+# tick: LSTM-64 step, its deadband head and the controller with both guards (25 000 before the head)
+GOALS = {"tick": 26_000, "sample": 150, "flash": 96 * 1024, "ram": 32 * 1024}
 DEFAULT_BLOBS = {64: ROOT / "firmware" / "weights" / "weights.bin",
                  32: ROOT / "models" / "lstm32-weights" / "weights.bin"}
 
@@ -38,7 +39,8 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     # the simulator's nominal amplifier (50 counts per N from 200 counts) and the host's default parameters
     gain, offset = np.full(3, round((1000 / 50) * (1 << fx.GAIN_FRAC))), np.full(3, 200 << fx.FILTER_FRAC)
     p = params_message(rate, np.full(3, 14.5))
-    control = {"lambda_mN": np.asarray(info.lambda_mN, np.int64), "gain_q16": p.beta_gain_q16,
+    # lambda 0: the shipped setting, the model's own deadband of each tick (its head; the fixed one for a blob without)
+    control = {"lambda_mN": np.zeros(3, np.int64), "gain_q16": p.beta_gain_q16,
                "max_step_nm": p.max_step_nm, "q_min_nm": p.q_min_nm, "q_max_nm": p.q_max_nm}
     words = np.concatenate([gain, offset, control["lambda_mN"],
                             [control[k] for k in ("gain_q16", "max_step_nm", "q_min_nm", "q_max_nm")]])
@@ -63,7 +65,7 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     ref = fx.run_pipeline(wb.unpack(blob), setpoints.astype(np.int64), raw, gain, offset, control, True)
     if not np.array_equal(ref["command_nm"], np.array(commands)):
         raise RuntimeError("the emulated Cortex-M4 pipeline disagrees with host/fixedpoint/spec.py")
-    return {"hidden": info.hidden, "model_rate_hz": rate, "macs": 4 * info.hidden * (info.hidden + 3) + 32 * info.hidden + 96,
+    return {"hidden": info.hidden, "model_rate_hz": rate, "macs": 4 * info.hidden * (info.hidden + 3) + 32 * info.hidden + 2 * 96,
             "sample": _median(sample), "model_step_and_control": _median(step),
             "control_only": _median(control_only), "app_tick": _median(app_tick)}
 

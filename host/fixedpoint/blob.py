@@ -2,7 +2,8 @@
 
 The layout is defined here once; host/firmware/codegen.py turns it into firmware/lib/core/generated/blob_layout.h,
 so the C++ parser reads the same offsets. All fields are little-endian; every array section starts 8-byte aligned.
-Version 3 (a 128-byte header) carries the model's training region, which versions 1 and 2 lack: they are refused.
+Version 3 (a 128-byte header) carries the model's training region, which versions 1 and 2 lack; version 4 adds the
+deadband head and the tension band at the payload's end. Older versions are refused: re-export them.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import numpy as np
 from host.fixedpoint import spec as fx
 
 MAGIC = b"TCLW"
-FORMAT_VERSION = 3  # 2: model_rate_hz in the header; 3: the training region's bounds, a 128-byte header
+# 2: model_rate_hz in the header; 3: the training region's bounds, a 128-byte header; 4: the deadband head (its
+# weights, floor and ceiling) and the trained tension band per cable
+FORMAT_VERSION = 4
 HEADER_BYTES = 128
 ALIGN = 8
 # the header's fields in order, with their struct codes
@@ -58,6 +61,13 @@ SECTIONS = (
     ("out_offset_mN", "int32_t", lambda h: fx.OUTPUTS),
     ("out_mult", "int32_t", lambda h: fx.OUTPUTS),
     ("out_shift", "uint8_t", lambda h: fx.OUTPUTS),
+    ("lam_w", "int16_t", lambda h: fx.OUTPUTS * fx.HEAD),
+    ("lam_shift", "uint8_t", lambda h: fx.OUTPUTS),
+    ("lam_bias", "int64_t", lambda h: fx.OUTPUTS),
+    ("lam_floor_mN", "int32_t", lambda h: fx.OUTPUTS),
+    ("lam_ceil_mN", "int32_t", lambda h: fx.OUTPUTS),
+    ("band_lo_mN", "int32_t", lambda h: fx.OUTPUTS),
+    ("band_hi_mN", "int32_t", lambda h: fx.OUTPUTS),
 )
 NUMPY_TYPE = {"int16_t": "<i2", "int32_t": "<i4", "int64_t": "<i8", "uint8_t": "u1"}
 assert tuple(name for name, _, _ in SECTIONS) == fx.QuantizedLSTM.FIELDS
@@ -180,6 +190,12 @@ def check(blob: bytes) -> BlobInfo:
     actual = zlib.crc32(blob[:-4])
     if stored != actual:
         raise BlobError(f"weight blob CRC mismatch (stored {stored:08x}, computed {actual:08x})")
+    sections = {name: np.frombuffer(blob, NUMPY_TYPE[ctype], n, offset).astype(np.int64)
+                for name, ctype, n, offset in layout(hidden) if name.startswith(("lam_", "band_"))}
+    shift = sections["lam_shift"]
+    if (np.any(sections["lam_floor_mN"] < 0) or np.any(sections["lam_floor_mN"] > sections["lam_ceil_mN"])
+            or np.any(sections["band_lo_mN"] > sections["band_hi_mN"]) or shift.min() < 1 or shift.max() > 62):
+        raise BlobError("weight blob has a malformed deadband or tension band")
     return BlobInfo(hidden, mid, [l0, l1, l2], len(blob), stored, model_rate, cell_frac, head_frac, region_lo,
                     region_hi)
 
@@ -194,6 +210,7 @@ def unpack(blob: bytes) -> fx.QuantizedLSTM:
     arrays["w_hh"] = arrays["w_hh"].reshape(4 * h, h)
     arrays["fc1_w"] = arrays["fc1_w"].reshape(fx.HEAD, h)
     arrays["fc2_w"] = arrays["fc2_w"].reshape(fx.OUTPUTS, fx.HEAD)
+    arrays["lam_w"] = arrays["lam_w"].reshape(fx.OUTPUTS, fx.HEAD)
     return fx.QuantizedLSTM(h, info.cell_frac, info.head_frac, info.lambda_mN, info.model_id, info.model_rate_hz,
                             info.region_lo_nm, info.region_hi_nm, **arrays)
 

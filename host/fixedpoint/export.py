@@ -56,14 +56,21 @@ def training_region(file: dict, region_from: str | None, warn=None):
     return None, None
 
 
-def deadband_for(file: dict, method: str) -> list[float]:
-    """lambda per cable (N) for the blob: "model" keeps the model file's own, "paper" is 1.25 x each cable's
-    validation MAE (paper Sec. IV), to compare the two deadbands on one trained model."""
+EXPORT_DEADBANDS = ("model", "fixed", "paper")
+
+
+def deadband_for(file: dict, method: str) -> dict:
+    """The model file's deadband entries for the blob: "model" keeps its own (a calibrated head where it has one),
+    "fixed" its fixed lambda (an uncertainty head's ceiling, the rest quantile), "paper" 1.25 x each cable's
+    validation MAE (paper Sec. IV): to compare deadbands on one trained model."""
     from host.learn.train import choose_deadband
 
     if method == "model":
-        return list(file["deadband_N"])
-    return choose_deadband(method, file["validation"], None)["lambda_N"]
+        return {"deadband_N": list(file["deadband_N"]), "deadband": file.get("deadband") or {}}
+    if method == "fixed":
+        return {"deadband_N": list(file["deadband_N"]), "deadband": {"method": "fixed"}}
+    chosen = choose_deadband(method, file["validation"], None)
+    return {"deadband_N": chosen["lambda_N"], "deadband": chosen}
 
 
 def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path: str | None = None,
@@ -77,16 +84,23 @@ def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path:
     model, file = load_model(model_path)
     if file["arch"] != "lstm":
         raise DataError(f"only LSTM models run on the firmware; '{model_path}' is a {file['arch']} model")
+    if file["norm"].get("play_widths_mm"):
+        raise DataError(f"'{model_path}' takes play-operator inputs (host train --play), which the firmware does not "
+                        "compute yet; train without --play for the board")
     if file["hidden"] not in Q.fx.SUPPORTED_HIDDEN:
         raise DataError(f"the firmware runs LSTM-{'/'.join(map(str, Q.fx.SUPPORTED_HIDDEN))}; "
                         f"'{model_path}' has {file['hidden']} units")
     region, region_source = training_region(file, region_from, warn)
     ranges, data = activation_ranges(file, model, data_path)
-    q = Q.quantize({**file, "deadband_N": deadband_for(file, deadband)}, model, ranges, region)
+    q = Q.quantize({**file, **deadband_for(file, deadband)}, model, ranges, region)
     blob = wb.pack(q)
     summary = {"model": str(model_path), "model_id": q.model_id.hex(), "hidden": q.hidden, "blob_bytes": len(blob),
                "blob_sha256": wb.digest(blob), "cell_frac": q.cell_frac, "head_frac": q.head_frac,
-               "deadband_mN": [int(v) for v in q.lambda_mN], "activation_ranges": ranges,
+               "deadband_mN": [int(v) for v in q.lambda_mN],
+               "deadband": {"adaptive": q.adaptive, "floor_mN": [int(v) for v in q.lam_floor_mN],
+                            "ceiling_mN": [int(v) for v in q.lam_ceil_mN]},
+               "tension_band_mN": [[int(a), int(b)] for a, b in zip(q.band_lo_mN, q.band_hi_mN, strict=True)],
+               "activation_ranges": ranges,
                "region": None if region is None else {"lo_nm": [int(v) for v in q.region_lo_nm],
                                                       "hi_nm": [int(v) for v in q.region_hi_nm],
                                                       "faces": list(REGION_FACE_NAMES), "source": region_source,

@@ -86,6 +86,7 @@ def quantize(file: dict, model, ranges: dict, region: dict | None = None) -> fx.
     inputs = [fx.multiplier(2.0 ** fx.X_FRAC / s) for s in cmd_std_nm]
     outputs = [fx.multiplier(s / 2.0 ** fx.Y_FRAC) for s in ten_std_mN]
     lam = np.round(np.asarray(file["deadband_N"]) * 1e3).astype(np.int64)
+    extra = {**deadband_head(file.get("deadband") or {}, lam, head_frac), **tension_band(file.get("tension_band_N"))}
     return fx.QuantizedLSTM(
         hidden, cell_frac, head_frac, lam, model_id(file), int(round(file["data"].get("rate_hz", 100.0))),
         # the blob holds int32 nm (+-2147 mm, far past any cable); unbounded faces are exactly the int32 limits
@@ -97,7 +98,38 @@ def quantize(file: dict, model, ranges: dict, region: dict | None = None) -> fx.
         fc1_bias=np.round(parts["fc1_b"] * np.exp2(fc1_frac + fx.Q15)),
         fc2_w=_q(parts["fc2_w"], fc2_frac), fc2_frac=fc2_frac,
         fc2_bias=np.round(parts["fc2_b"] * np.exp2(fc2_frac + head_frac)),
-        out_offset_mN=np.round(ten_mean_mN), out_mult=[m for m, _ in outputs], out_shift=[s for _, s in outputs])
+        out_offset_mN=np.round(ten_mean_mN), out_mult=[m for m, _ in outputs], out_shift=[s for _, s in outputs],
+        **extra)
+
+
+def deadband_head(deadband: dict, lambda_mN: np.ndarray, head_frac: int) -> dict:
+    """The blob's deadband head: a model file's calibrated head (host.learn.uncertainty, its weights already scaled by
+    the conformal multiplier, in N per unit of FC-32 activation) as int16 rows giving mN, with its floor and ceiling;
+    the fixed deadband lambda_mN (floor = ceiling) for a model whose deadband is fixed."""
+    head = deadband.get("head")
+    if deadband.get("method") != "uncertainty" or head is None:
+        return fx.QuantizedLSTM.fixed_deadband(lambda_mN)
+    w_mN = np.asarray(head["weight_N"], float) * 1e3  # (3, 32) mN per unit activation
+    biggest = np.abs(w_mN).max(axis=1)
+    # as many bits as the row's largest weight leaves in int16; a row of large weights may take fewer than the
+    # activations' own, down to a shift of 1
+    frac = np.where(biggest > 0, np.floor(np.log2(32767.0 / np.maximum(biggest, 1e-30))), MAX_WEIGHT_FRAC)
+    shift = np.minimum(frac + head_frac, MAX_WEIGHT_FRAC + head_frac).astype(np.int64)
+    if np.any(shift < 1):
+        raise DataError("the deadband head's weights are too large for its int16 rows; give --deadband fixed")
+    return {"lam_w": np.clip(np.round(w_mN * np.exp2(shift - head_frac)[:, None]), -32767, 32767).astype(np.int64),
+            "lam_shift": shift,
+            "lam_bias": np.round(np.asarray(head["bias_N"], float) * 1e3 * np.exp2(shift)),
+            "lam_floor_mN": np.round(np.asarray(deadband["floor_N"]) * 1e3),
+            "lam_ceil_mN": np.round(np.asarray(deadband["ceiling_N"]) * 1e3)}
+
+
+def tension_band(band_N) -> dict:
+    """The band guard's bounds (int32 mN per cable) from a model file's tension_band_N ((3, 2) N, or None: unbounded)."""
+    if band_N is None:
+        return {}
+    band = np.round(np.asarray(band_N, float) * 1e3).astype(np.int64)
+    return {"band_lo_mN": np.clip(band[:, 0], *fx.INT32), "band_hi_mN": np.clip(band[:, 1], *fx.INT32)}
 
 
 # --------------------------------------------------------------------------- evaluation

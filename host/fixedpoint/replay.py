@@ -2,8 +2,9 @@
 
 A replay input holds a header of int32 words (REPLAY_FIELDS, generated into the C++ by host.firmware.codegen), optional tare
 samples, then per tick 3 int32 setpoints (nm), an int32 mode
-(1 compliant, 0 follow the setpoint) and S x 3 uint16 raw ADC samples. The output holds per tick 13 int32:
-tension, F_int, F_ext (mN), the next command (nm) and the region flag (1: the guard held a cable that tick).
+(1 compliant, 0 follow the setpoint) and S x 3 uint16 raw ADC samples. The output holds per tick 17 int32 (the
+firmware's TickOutput): tension, F_int, F_ext (mN), the next command (nm), the deadband used (mN), the region flag
+(1: the guard held a cable that tick) and the band flag (1: a cable's tension was outside the model's band).
 `raw_from_recording` rebuilds 20 kHz samples from a recording.
 """
 
@@ -24,7 +25,8 @@ REPLAY_FIELDS = ("magic", "version", "ticks", "samples_per_tick", "tare_log2", "
                  "gain_q16_0", "gain_q16_1", "gain_q16_2", "offset_q16_0", "offset_q16_1", "offset_q16_2",
                  "lambda_mN_0", "lambda_mN_1", "lambda_mN_2", "control_gain_q16", "max_step_nm", "q_min_nm",
                  "q_max_nm")
-OUTPUT_COLUMNS = ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm")
+OUTPUT_COLUMNS = ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm", "lambda_mN")
+OUTPUT_FLAGS = ("region_flag", "band_flag")
 
 
 @dataclass
@@ -68,9 +70,10 @@ class Replay:
 
 
 def read_output(path: str | Path) -> dict:
-    data = np.fromfile(path, "<i4").astype(np.int64).reshape(-1, 3 * len(OUTPUT_COLUMNS) + 1)
+    width = 3 * len(OUTPUT_COLUMNS)
+    data = np.fromfile(path, "<i4").astype(np.int64).reshape(-1, width + len(OUTPUT_FLAGS))
     out = {name: data[:, 3 * k:3 * k + 3] for k, name in enumerate(OUTPUT_COLUMNS)}
-    out["region_flag"] = data[:, -1]
+    out.update({name: data[:, width + k] for k, name in enumerate(OUTPUT_FLAGS)})
     return out
 
 

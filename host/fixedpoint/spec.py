@@ -185,10 +185,17 @@ class QuantizedLSTM:
     Arrays (int64 holding the C++ types): w_ih (4H,3) int16, w_hh (4H,H) int16, lstm_frac (4H,) weight bits per row,
     lstm_bias (4H,) at Q(frac+15); fc1_w (32,H), fc1_frac, fc1_bias at Q(frac+15); fc2_w (3,32), fc2_frac,
     fc2_bias at Q(frac+head_frac); input and output affine maps as (offset, mult, shift).
+
+    The deadband head (host.learn.uncertainty): lam_w (3,32) int16 on the same FC-32 activations, lam_bias, and
+    lam_shift, the rows' right shift to mN (lam_w = w 2^(shift - head_frac), lam_bias = b 2^shift for w, b in mN),
+    giving each cable's deadband in mN, clamped to [lam_floor_mN, lam_ceil_mN]. A fixed deadband is
+    the head with zero weights and floor = ceil = lambda_mN. band_lo_mN / band_hi_mN: the measured tension band the
+    training data kept per cable (the band guard, band_guard); the int32 limits when unbounded.
     """
 
     FIELDS = ("in_offset_nm", "in_mult", "in_shift", "w_ih", "w_hh", "lstm_frac", "lstm_bias", "fc1_w", "fc1_frac",
-              "fc1_bias", "fc2_w", "fc2_frac", "fc2_bias", "out_offset_mN", "out_mult", "out_shift")
+              "fc1_bias", "fc2_w", "fc2_frac", "fc2_bias", "out_offset_mN", "out_mult", "out_shift",
+              "lam_w", "lam_shift", "lam_bias", "lam_floor_mN", "lam_ceil_mN", "band_lo_mN", "band_hi_mN")
 
     def __init__(self, hidden: int, cell_frac: int, head_frac: int, lambda_mN, model_id: bytes,
                  model_rate_hz: int = 100, region_lo_nm=None, region_hi_nm=None, **arrays):
@@ -207,13 +214,17 @@ class QuantizedLSTM:
                 or np.any(self.region_lo_nm > self.region_hi_nm) or self.region_lo_nm.min() < INT32[0]
                 or self.region_hi_nm.max() > INT32[1]):
             raise ValueError(f"the region needs {REGION_FACES} int32 bounds per side with lo <= hi")
+        arrays = {**self.fixed_deadband(self.lambda_mN), **arrays}  # a model made without them: fixed, unbounded
         missing = set(self.FIELDS) - set(arrays)
         if missing:
             raise ValueError(f"missing quantized arrays: {', '.join(sorted(missing))}")
         for name in self.FIELDS:
             setattr(self, name, np.asarray(arrays[name], np.int64))
+        if np.any(self.lam_shift > 62) or np.any(self.lam_floor_mN < 0) or np.any(self.lam_floor_mN > self.lam_ceil_mN) or np.any(
+                self.band_lo_mN > self.band_hi_mN):
+            raise ValueError("the deadband needs 0 <= floor <= ceiling and the tension band lo <= hi, per cable")
         shifts = (self.in_shift, self.lstm_frac + Q15 - Z_FRAC, self.fc1_frac + Q15 - self.head_frac,
-                  self.fc2_frac + self.head_frac - Y_FRAC, self.out_shift)
+                  self.fc2_frac + self.head_frac - Y_FRAC, self.out_shift, self.lam_shift)
         if min(int(np.min(v)) for v in shifts) < 1:
             raise ValueError("the model's number formats leave a rounding shift below 1 bit")
         if not CELL_FRAC_RANGE[0] <= self.cell_frac <= CELL_FRAC_RANGE[1] or not 0 <= self.head_frac <= Q15:
@@ -222,6 +233,19 @@ class QuantizedLSTM:
 
     def arrays(self) -> dict:
         return {name: getattr(self, name) for name in self.FIELDS}
+
+    @staticmethod
+    def fixed_deadband(lambda_mN) -> dict:
+        """The deadband head of a fixed deadband (floor = ceiling = lambda) and an unbounded tension band."""
+        lam = np.asarray(lambda_mN, np.int64).reshape(OUTPUTS)
+        return {"lam_w": np.zeros((OUTPUTS, HEAD), np.int64), "lam_shift": np.full(OUTPUTS, Q15, np.int64),
+                "lam_bias": np.zeros(OUTPUTS, np.int64), "lam_floor_mN": lam.copy(), "lam_ceil_mN": lam.copy(),
+                "band_lo_mN": np.full(OUTPUTS, INT32[0], np.int64), "band_hi_mN": np.full(OUTPUTS, INT32[1], np.int64)}
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the deadband follows the head (floor below ceiling), or is fixed."""
+        return bool(np.any(self.lam_floor_mN < self.lam_ceil_mN))
 
     def zero_state(self, batch: int = 1):
         return np.zeros((batch, self.hidden), np.int64), np.zeros((batch, self.hidden), np.int64)
@@ -232,6 +256,11 @@ class QuantizedLSTM:
 
     def step(self, state, q_nm):
         """One tick for every stream: (h, c) and commands (B, 3) nm -> new (h, c), F_int (B, 3) mN."""
+        state, f_int, _ = self.step_with_deadband(state, q_nm)
+        return state, f_int
+
+    def step_with_deadband(self, state, q_nm):
+        """step, and the model's deadband for this tick (B, 3) mN: its head, clamped to [floor, ceiling]."""
         h, c = state
         x = self.input(q_nm)
         n = self.hidden
@@ -245,7 +274,9 @@ class QuantizedLSTM:
         a = np.maximum(sat16(round_shift(self.fc1_bias + h @ self.fc1_w.T, self.fc1_frac + Q15 - self.head_frac)), 0)
         y = sat32(round_shift(self.fc2_bias + a @ self.fc2_w.T, self.fc2_frac + self.head_frac - Y_FRAC))  # Q16
         f_int = sat32(self.out_offset_mN + requantize(y, self.out_mult, self.out_shift))
-        return (h, c), f_int
+        raw = sat32(round_shift(self.lam_bias + a @ self.lam_w.T, self.lam_shift))  # mN
+        lam = np.minimum(np.maximum(raw, self.lam_floor_mN), self.lam_ceil_mN)
+        return (h, c), f_int, lam
 
     def run(self, q_nm: np.ndarray, state=None):
         """Stream a command sequence (B, T, 3) nm; returns F_int (B, T, 3) mN and the final state."""
@@ -310,6 +341,27 @@ def region_guard(previous_nm, candidate_nm, lo_nm, hi_nm):
     return command, refused
 
 
+def band_guard(previous_nm, candidate_nm, tension_mN, lo_mN, hi_mN):
+    """Keeps each cable's tension from going further out of the band its model was trained in.
+
+    Pulling a cable in raises its tension and letting it out lowers it, so a cable measured above its band keeps only
+    moves that let it out, and one below only moves that take it up; inside the band every move is kept. Returns
+    (candidate (3,) int64, outside): outside is 1 when any cable's measured tension is outside its band.
+    """
+    previous = np.asarray(previous_nm, np.int64)
+    candidate = np.asarray(candidate_nm, np.int64)
+    tension = np.asarray(tension_mN, np.int64)
+    above, below = tension > np.asarray(hi_mN, np.int64), tension < np.asarray(lo_mN, np.int64)
+    refused = (above & (candidate > previous)) | (below & (candidate < previous))
+    return np.where(refused, previous, candidate), int(np.any(above | below))
+
+
+def tick_deadband(control_lambda_mN, model_lambda_mN):
+    """The deadband a tick uses per cable: the one set in the parameters where it is above 0, else the model's."""
+    fixed = np.asarray(control_lambda_mN, np.int64)
+    return np.where(fixed > 0, fixed, np.asarray(model_lambda_mN, np.int64))
+
+
 # --------------------------------------------------------------------------- one control tick
 def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, control: dict, compliant,
                  model_divider: int = 1) -> dict:
@@ -320,9 +372,11 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
     100 Hz serves a 1 kHz loop), tension = calibrated filter state, F_ext = tension - F_int,
     and the next command comes from the deadband controller (compliant tick) or the clamped setpoint, which also
     clears the controller's offset.
-    `control` holds lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm. A compliant tick's candidate command goes
-    through region_guard from the previous tick's command, with the model's region; `region_flag` (T,) is 1 on the
-    ticks it refused a move. Returns (T, 3) int64 arrays and region_flag.
+    `control` holds lambda_mN (0 for a cable: the model's deadband of the tick, tick_deadband), gain_q16,
+    max_step_nm, q_min_nm, q_max_nm. A compliant tick's candidate command goes through band_guard (the measured
+    tension against the model's band) and then region_guard from the previous tick's command, with the model's region;
+    `region_flag` (T,) is 1 on the ticks the region guard refused a move, `band_flag` (T,) on those a cable's tension
+    was outside the band. Returns (T, 3) int64 arrays (with lambda_mN, the deadband used), region_flag and band_flag.
     """
     setpoints = np.asarray(setpoints_nm, np.int64)
     compliant = np.broadcast_to(np.asarray(compliant, bool), setpoints.shape[:1])
@@ -334,21 +388,28 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
     lo, hi = control["q_min_nm"], control["q_max_nm"]
     command = np.clip(setpoints[0], lo, hi)
     offset = np.zeros(3, np.int64)
-    out = {k: np.empty((ticks, 3), np.int64) for k in ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm")}
+    out = {k: np.empty((ticks, 3), np.int64)
+           for k in ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm", "lambda_mN")}
     out["region_flag"] = np.zeros(ticks, np.int64)
+    out["band_flag"] = np.zeros(ticks, np.int64)
     out["tension_mN"][:] = tension
     lstm_state = model.zero_state(1)
     f_int = np.zeros((1, 3), np.int64)
+    model_lam = np.zeros((1, 3), np.int64)
     for t in range(ticks):
         if t % model_divider == 0:
-            lstm_state, f_int = model.step(lstm_state, command[None])
+            lstm_state, f_int, model_lam = model.step_with_deadband(lstm_state, command[None])
         f_ext = sat32(tension[t] - f_int[0])
+        lam = tick_deadband(control["lambda_mN"], model_lam[0])
         if compliant[t]:
-            _, candidate = deadband_step(offset, setpoints[t], f_ext, control["lambda_mN"], control["gain_q16"],
+            _, candidate = deadband_step(offset, setpoints[t], f_ext, lam, control["gain_q16"],
                                          control["max_step_nm"], lo, hi)
+            candidate, out["band_flag"][t] = band_guard(command, candidate, tension[t], model.band_lo_mN,
+                                                        model.band_hi_mN)
             command, out["region_flag"][t] = region_guard(command, candidate, model.region_lo_nm, model.region_hi_nm)
             offset = sat32(command - setpoints[t])
         else:
             offset, command = np.zeros(3, np.int64), np.clip(setpoints[t], lo, hi)
         out["f_int_mN"][t], out["f_ext_mN"][t], out["command_nm"][t] = f_int[0], f_ext, command
+        out["lambda_mN"][t] = lam
     return out

@@ -18,6 +18,7 @@ class Row:
     seq: int
     epochs: int  # on REFERENCE_SECONDS of data; chosen so each row trains in a few minutes on one core
     source: str  # "paper" or "added"
+    play: bool = False  # the commands' play operators as extra inputs (host.learn.hysteresis.PLAY_WIDTHS_MM)
 
 
 # seconds per epoch of each row on REFERENCE_SECONDS, one core (docs/training.md's table / epochs): parallel jobs
@@ -38,6 +39,8 @@ ROWS = (
     Row("MLP, current command only", "mlp", 64, 200, 8, "added"),
     Row("history-window MLP", "window-mlp", 64, 200, 15, "added"),
     Row("GRU-64", "gru", 64, 200, 20, "added"),
+    Row("LSTM-64 + play inputs", "lstm", 64, 200, 40, "added", play=True),
+    Row("Prandtl–Ishlinskii (play operators, least squares)", "pi", 0, 0, 1, "added"),
 )
 
 
@@ -72,7 +75,7 @@ def noise_floor(data: Dataset) -> dict | None:
 
 
 def row_label(row: Row) -> str:
-    return f"{row.name} (seq {row.seq})" if row.arch != "mlp" else row.name
+    return f"{row.name} (seq {row.seq})" if row.arch not in ("mlp", "pi") else row.name
 
 
 def selects(word: str, row: Row) -> bool:
@@ -84,9 +87,12 @@ def selects(word: str, row: Row) -> bool:
 
 def row_config(row: Row, data: Dataset, epochs_scale: float = 1.0, seed: int = 0, threads: int = 1) -> TrainConfig:
     """The training recipe of one row on this recording."""
+    from host.learn.hysteresis import PLAY_WIDTHS_MM
+
     return TrainConfig(arch=row.arch, hidden=row.hidden, seq=row.seq, epochs=epochs_for(row, data, epochs_scale),
                        batch=COMPARE_BATCH, seed=seed, threads=threads, ema=0.0,
-                       state_noise=0.0)  # Table I was measured without EMA or state noise
+                       state_noise=0.0,  # Table I was measured without EMA or state noise
+                       play_widths_mm=PLAY_WIDTHS_MM if row.play else ())
 
 
 def train_row(job: tuple[Row, TrainConfig, Path | None], data: Dataset, progress: bool = False) -> dict:
@@ -96,6 +102,8 @@ def train_row(job: tuple[Row, TrainConfig, Path | None], data: Dataset, progress
 
     row, cfg, out = job
     started = time.perf_counter()
+    if row.arch == "pi":
+        return pi_row(row, data)
     with tempfile.TemporaryDirectory() as tmp:
         file = train(cfg, data, out or Path(tmp) / "row", progress=progress)
     v = file["validation"]
@@ -104,6 +112,32 @@ def train_row(job: tuple[Row, TrainConfig, Path | None], data: Dataset, progress
             "mae_kg": v["streaming"]["mae_kg"], "mae_N": v["streaming"]["mae_N"],
             "rmse_N": v["streaming"]["rmse_N"], "windowed_mae_N": v["windowed"]["mae_N"],
             "train_seconds": time.perf_counter() - started, "parameters": file["parameters"]}
+
+
+def pi_row(row: Row, data: Dataset) -> dict:
+    """The Prandtl–Ishlinskii baseline's line: fitted on the training block, scored streaming on the validation
+    block as the other rows are (its operators start at each stretch's first command, WARMUP ticks unscored)."""
+    import numpy as np
+
+    from host.learn.dataset import WARMUP, errors
+    from host.learn.hysteresis import PrandtlIshlinskii
+
+    started = time.perf_counter()
+    one_run = lambda a, b: np.zeros(b - a, np.int64)  # noqa: E731  (each stretch restarts the operators)
+    pi = PrandtlIshlinskii()
+    pi.fit(np.concatenate([data.commands[a:b] for a, b in data.train]),
+           np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(data.train)]),
+           np.concatenate([data.tension[a:b] for a, b in data.train]))
+    preds, trues = [], []
+    for a, b in data.validation:
+        if b - a > WARMUP:
+            preds.append(pi.predict(data.commands[a:b], one_run(a, b))[WARMUP:])
+            trues.append(data.tension[a + WARMUP:b])
+    e = errors(np.concatenate(preds), np.concatenate(trues))
+    return {"name": row.name, "label": row_label(row), "arch": row.arch, "hidden": row.hidden, "seq": row.seq,
+            "source": row.source, "epochs": 0, "mae_kg": e["mae_kg"], "mae_N": e["mae_N"], "rmse_N": e["rmse_N"],
+            "windowed_mae_N": e["mae_N"], "train_seconds": time.perf_counter() - started,
+            "parameters": pi.parameters}
 
 
 def run_compare(data: Dataset, workdir: Path, epochs_scale: float = 1.0, only: list[str] | None = None,
@@ -129,7 +163,7 @@ def markdown_table(result: dict) -> str:
     lines = ["| model | seq | MAE (kg) | MAE (N) | RMSE (N) | windowed MAE (N) | train time (s) | parameters |",
              "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        seq = "—" if r["arch"] == "mlp" else str(r["seq"])
+        seq = "—" if r["arch"] in ("mlp", "pi") else str(r["seq"])
         lines.append(f"| {r['name']} | {seq} | {r['mae_kg']:.4f} | {r['mae_N']:.3f} | {r['rmse_N']:.3f} | "
                      f"{r['windowed_mae_N']:.3f} | {r['train_seconds']:.0f} | {r['parameters']} |")
     f = result.get("noise_floor")

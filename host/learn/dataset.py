@@ -44,9 +44,28 @@ class Dataset:
 
     def normalise_with(self, norm: dict):
         """Inputs and targets in a model's normalisation (its own training statistics, not this recording's)."""
-        x = (self.commands - np.array(norm["command_mean"])) / np.array(norm["command_std"])
+        x = model_inputs(norm, self.commands, self.runs)
         y = (self.tension - np.array(norm["tension_mean"])) / np.array(norm["tension_std"])
-        return x.astype(np.float32), y.astype(np.float32)
+        return x, y.astype(np.float32)
+
+
+def model_inputs(norm: dict, commands_mm: np.ndarray, runs: np.ndarray | None = None) -> np.ndarray:
+    """A model's inputs (n, channels) float32 for commands (n, 3) mm: the normalised commands, then, for a model
+    trained with play inputs (norm's play_widths_mm), their play operators (host.learn.hysteresis), which restart at
+    each run (`runs`, default one run)."""
+    x = ((commands_mm - np.array(norm["command_mean"])) / np.array(norm["command_std"])).astype(np.float32)
+    widths = norm.get("play_widths_mm") or ()
+    if not widths:
+        return x
+    from host.learn.hysteresis import play_features
+
+    runs = np.zeros(len(commands_mm), np.int64) if runs is None else runs
+    return np.concatenate([x, play_features(commands_mm, runs, widths)], axis=1)
+
+
+def input_channels(norm: dict) -> int:
+    """How many inputs a model of this normalisation takes: 3 commands, and 3 per play width."""
+    return 3 + 3 * len(norm.get("play_widths_mm") or ())
 
 
 def _stable_meta(meta: dict) -> dict:
@@ -134,3 +153,19 @@ def errors(pred: np.ndarray, target: np.ndarray) -> dict:
     mae = np.abs(diff).mean(0)
     return {"mae_N": float(mae.mean()), "mae_kg": float(mae.mean() / KG), "mae_N_per_cable": mae.tolist(),
             "rmse_N": float(np.sqrt((diff ** 2).mean())), "points": int(len(diff))}
+
+
+def denormalise(y: np.ndarray, norm: dict) -> np.ndarray:
+    return y * np.array(norm["tension_std"]) + np.array(norm["tension_mean"])
+
+
+def run_starts(data: Dataset) -> set[int]:
+    """The rows where a run begins: a power cycle, a resume or a hole in the recording; the LSTM starts from zero."""
+    return set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
+
+
+def run_ranges(data: Dataset) -> list[tuple[int, int]]:
+    """The whole recording as its runs: the stretches a model is run over from zero state."""
+    cuts = np.flatnonzero(np.diff(data.runs)) + 1
+    edges = np.concatenate([[0], cuts, [len(data.runs)]])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]

@@ -22,6 +22,7 @@ import numpy as np
 
 from host.data import region as Region
 from host.sim.sweep import QUASI_STATIC_SPEED, motion_profile
+from host.learn.dataset import model_inputs
 from host.learn.train import WARMUP, DataError, check_same_robot, denormalise, errors, load_dataset, load_model, \
     predict_streaming, run_ranges
 
@@ -331,7 +332,7 @@ class _Predictor:
     def __call__(self, commands: np.ndarray) -> np.ndarray:
         key = hashlib.sha1(np.ascontiguousarray(commands).tobytes()).digest()
         if key not in self.cache:
-            x = ((commands - np.array(self.norm["command_mean"])) / np.array(self.norm["command_std"])).astype(np.float32)
+            x = model_inputs(self.norm, commands)
             self.cache[key] = denormalise(predict_streaming(self.model, x), self.norm)
         return self.cache[key]
 

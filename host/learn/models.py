@@ -25,12 +25,12 @@ class RecurrentPredictor(nn.Module):
 
     recurrent = True
 
-    def __init__(self, hidden: int = 64, cell: str = "lstm"):
+    def __init__(self, hidden: int = 64, cell: str = "lstm", inputs: int = 3):
         super().__init__()
         rnn = {"lstm": nn.LSTM, "gru": nn.GRU}[cell]
         self.cell = cell
         self.hidden = hidden
-        self.rnn = rnn(3, hidden, batch_first=True)
+        self.rnn = rnn(inputs, hidden, batch_first=True)  # 3 commands, and their play operators if trained with them
         self.head = _head(hidden)
 
     def forward(self, x: torch.Tensor, state=None):
@@ -112,10 +112,13 @@ class MemorylessMLP(CausalPredictor):
         return self.net(x)
 
 
-def build(arch: str, hidden: int = 64, seq: int = 200) -> nn.Module:
-    """The model for a `host train --arch` choice; `hidden` is units (LSTM/GRU) or the kernel size (CNN)."""
+def build(arch: str, hidden: int = 64, seq: int = 200, inputs: int = 3) -> nn.Module:
+    """The model for a `host train --arch` choice; `hidden` is units (LSTM/GRU) or the kernel size (CNN). `inputs`:
+    input channels, more than the 3 commands only for a recurrent model with play inputs."""
+    if inputs != 3 and arch not in ("lstm", "gru"):
+        raise ValueError(f"play inputs are for the recurrent models (lstm, gru), not {arch}")
     if arch in ("lstm", "gru"):
-        return RecurrentPredictor(hidden, arch)
+        return RecurrentPredictor(hidden, arch, inputs)
     if arch == "cnn":
         return CNNPredictor(window=seq, kernel=hidden)
     if arch == "window-mlp":

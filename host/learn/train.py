@@ -19,12 +19,13 @@ import torch
 
 from host.learn import models as Mdl
 from host.learn.dataset import (  # noqa: F401  (re-exported: the dataset layer callers know from here)
-    KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, errors, load_dataset, prefix_fingerprint)
+    KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, denormalise, errors, input_channels, load_dataset,
+    prefix_fingerprint, run_ranges, run_starts)
 
 MODEL_FORMAT = "tendon-compliance-model/1"
 DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
-DEADBAND_METHODS = ("rest", "paper")
-DEADBAND_QUANTILE = 0.999  # "rest": lambda covers this fraction of the error while the robot stands still
+DEADBAND_METHODS = ("uncertainty", "rest", "paper")  # uncertainty: host.learn.uncertainty (LSTM and GRU models)
+DEADBAND_QUANTILE = 0.999  # "rest" and "uncertainty": lambda covers this fraction of the error while standing still
 REST_AFTER_S = 0.1  # a tick counts as rest once the command has not moved for this long
 DEVICES = ("auto", "cpu", "cuda")  # `host train --device`: auto is cuda where torch sees a GPU, else cpu
 
@@ -60,8 +61,10 @@ class TrainConfig:
     train_fraction: float = 0.8
     threads: int = 0  # 0: torch's default
     ema: float | None = None  # decay per update of a moving average of the weights; None: 0.999 for adam, off for sgd
-    deadband: str = "rest"  # how lambda is chosen: "rest" (error quantile at rest) or "paper" (1.25 x MAE)
+    deadband: str = "uncertainty"  # how lambda is chosen: "uncertainty" (a calibrated error head, lambda per tick),
+    # "rest" (the error quantile at rest) or "paper" (1.25 x MAE)
     state_noise: float = 0.05  # relative noise on the carried LSTM state at every chunk boundary (see _perturb_state)
+    play_widths_mm: tuple = ()  # play operators of the commands as extra inputs (host.learn.hysteresis); recurrent only
 
     def ema_decay(self) -> float:
         if self.ema is not None:
@@ -74,13 +77,48 @@ class TrainConfig:
         return 0.005 if self.optimizer == "sgd" else 3e-3
 
 
+# --------------------------------------------------------------------------- the recipe and the recording's length
+# The default recipe was set on 6 h of data: 120 epochs of ~540 updates and an average over the last ~1000 updates.
+# A shorter recording gets as many updates as it needs (MIN_UPDATES) and an average over the same share of its run
+# (EMA_SHARE), not 120 epochs whatever its length, which left a 20-minute recording with 3600 updates averaged over
+# 1000 of them: a model that tied the memory-less baseline on a short real recording.
+MIN_UPDATES = 10_000
+MAX_EPOCHS = 2_000
+EMA_SHARE = 0.02  # the moving average's time constant, as a share of the updates; at most 1000 (decay 0.999)
+MIN_CHUNKS_PER_STREAM = 20  # a stream shorter than this is mostly its warm-up: fewer, longer streams instead
+
+
+def scaled_recipe(cfg: TrainConfig, data: Dataset, epochs_given: bool, ema_given: bool,
+                  batch_given: bool = False) -> tuple[TrainConfig, str]:
+    """The recipe for this recording: streams, epochs and the weight average follow its length unless given; a
+    recording too short for one stream is refused in one line. Returns the config and a phrase saying what was chosen;
+    the 6 h coverage recording keeps the default recipe exactly (120 epochs, EMA 0.999)."""
+    rows = sum(b - a for a, b in data.train)
+    rate = data.identity["rate_hz"]
+    need = MIN_CHUNKS_PER_STREAM * cfg.seq
+    if rows < need:
+        raise DataError(f"the training block holds {rows / rate:.0f} s; one stream of {MIN_CHUNKS_PER_STREAM} chunks of "
+                        f"{cfg.seq} ticks needs {need / rate:.0f} s: record at least "
+                        f"{need / rate / cfg.train_fraction:.0f} s")
+    batch = cfg.batch if batch_given else max(1, min(cfg.batch, rows // need))  # fewer streams on a short recording
+    per_epoch = max(1, (rows // batch) // cfg.seq)
+    epochs = cfg.epochs if epochs_given else min(MAX_EPOCHS, max(cfg.epochs, math.ceil(MIN_UPDATES / per_epoch)))
+    updates = epochs * per_epoch
+    ema = cfg.ema
+    if not ema_given and cfg.optimizer == "adam":
+        ema = round(1.0 - 1.0 / min(1000.0, max(10.0, EMA_SHARE * updates)), 6)
+    chosen = TrainConfig(**{**asdict(cfg), "epochs": epochs, "ema": ema, "batch": batch})
+    return chosen, (f"{batch} streams, {epochs} epochs of {per_epoch} updates, weight average {chosen.ema_decay():g} "
+                    "per update")
+
+
 # --------------------------------------------------------------------------- evaluation
 @torch.no_grad()
 def predict_streaming(model, x: np.ndarray, chunk: int = 20000) -> np.ndarray:
     """Normalised predictions over one contiguous stretch, from zero state, as the firmware runs it."""
     model.eval()
     device = next(model.parameters()).device
-    out = np.empty_like(x)
+    out = np.empty((len(x), 3), x.dtype)  # 3 tensions, whatever the input channels
     state = None
     receptive = getattr(model, "receptive", 1)
     for start in range(0, len(x), chunk):
@@ -109,10 +147,6 @@ def predict_windowed(model, x: np.ndarray, ends: np.ndarray, window: int, batch:
     return out
 
 
-def denormalise(y: np.ndarray, norm: dict) -> np.ndarray:
-    return y * np.array(norm["tension_std"]) + np.array(norm["tension_mean"])
-
-
 def evaluate(model, data: Dataset, window: int, stride: int = 10) -> dict:
     """Streaming error on every scored validation point, and both errors on a common subsample."""
     x, _ = data.normalise()
@@ -133,18 +167,6 @@ def evaluate(model, data: Dataset, window: int, stride: int = 10) -> dict:
             "streaming_subsample": errors(np.concatenate(sub_stream), np.concatenate(sub_true)),
             "windowed": errors(np.concatenate(sub_window), np.concatenate(sub_true)),
             "window": window, "subsample_stride": stride}
-
-
-def run_starts(data: Dataset) -> set[int]:
-    """The rows where a run begins: a power cycle, a resume or a hole in the recording; the LSTM starts from zero."""
-    return set(np.flatnonzero(np.concatenate([[True], np.diff(data.runs) != 0])).tolist())
-
-
-def run_ranges(data: Dataset) -> list[tuple[int, int]]:
-    """The whole recording as its runs: the stretches a model is run over from zero state."""
-    cuts = np.flatnonzero(np.diff(data.runs)) + 1
-    edges = np.concatenate([[0], cuts, [len(data.runs)]])
-    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
 def score_recording(model, norm: dict, data: Dataset) -> dict:
@@ -169,27 +191,55 @@ def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarr
     Each range is predicted from zero state. One that starts where its run starts is a power-on and is scored from
     its first tick: that is when a robot switched on in compliant mode is most at risk of walking. Other ranges
     start mid-run and skip WARMUP ticks, as validation does."""
+    from host.learn.uncertainty import rest_mask
+
     x, _ = data.normalise()
     starts = run_starts(data)
-    still_ticks = max(1, int(round(REST_AFTER_S * data.identity["rate_hz"])))
+    still_ticks = rest_ticks(data)
     out = []
     for a, b in ranges:
         skip = 0 if a in starts else WARMUP
         if b - a <= skip + still_ticks:
             continue
         pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
-        moved = np.concatenate([[False], np.any(np.abs(np.diff(data.commands[a:b], axis=0)) > 1e-6, axis=1)])
-        ticks = np.arange(b - a)
-        since = ticks - np.maximum.accumulate(np.where(moved, ticks, 0))
-        rest = since >= still_ticks
-        if skip == 0:  # a power-on counts as rest from its first tick until the first move
-            rest |= ~np.logical_or.accumulate(moved)
+        rest = rest_mask(data.commands[a:b], still_ticks, power_on=skip == 0)
         rest[:skip] = False
         out.append((pred - data.tension[a:b])[rest])
     if not sum(len(o) for o in out):  # no range long enough, or ranges without a rest in them
         raise DataError("the validation block holds no rest long enough to size the deadband; record longer, or "
                         "give --deadband paper")
     return np.concatenate(out)
+
+
+def rest_ticks(data: Dataset) -> int:
+    """Ticks without a move after which the robot counts as at rest (REST_AFTER_S at the recording's rate)."""
+    return max(1, int(round(REST_AFTER_S * data.identity["rate_hz"])))
+
+
+def tension_band(data: Dataset) -> list[list[float]]:
+    """The measured tension band per cable the training data kept, (3, 2) N: the collector's band where the
+    recording states one, else the 0.05-99.95 % range of its training block's tension. The firmware's band guard
+    keeps the controller from taking a cable further outside it."""
+    band = data.meta.get("band")
+    if band is not None and len(band) == 2 and band[0] < band[1]:
+        return [[float(band[0]), float(band[1])] for _ in range(data.tension.shape[1])]
+    rows = np.concatenate([np.arange(a, b) for a, b in data.train])
+    lo, hi = np.quantile(data.tension[rows], [0.0005, 0.9995], axis=0)
+    return [[float(a), float(b)] for a, b in zip(lo, hi, strict=True)]
+
+
+def size_deadband(method: str, model, data: Dataset, validation: dict) -> dict:
+    """The deadband of a trained model on its training recording by `method` (DEADBAND_METHODS). "uncertainty" is a
+    head on the FC-32 features of an LSTM or GRU, and its "lambda_N" the ceiling, the fixed deadband of "rest"; the
+    models with a finite memory, which never run on the firmware, get "rest"."""
+    if method == "uncertainty" and not getattr(model, "recurrent", False):
+        method = "rest"
+    if method == "uncertainty":
+        from host.learn.uncertainty import uncertainty_deadband
+
+        return uncertainty_deadband(model, data, data.norm, rest_ticks(data), DEADBAND_QUANTILE)
+    rest = rest_errors(model, data, data.validation) if method == "rest" else None
+    return choose_deadband(method, validation, rest)
 
 
 def choose_deadband(method: str, validation: dict, rest: np.ndarray | None, quantile: float = DEADBAND_QUANTILE) -> dict:
@@ -337,7 +387,9 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq).to(where)  # built on the CPU: the same initial weights anywhere
+    if cfg.play_widths_mm:  # the normalisation carries them, so every later use of the model builds its inputs alike
+        data.norm = {**data.norm, "play_widths_mm": [float(w) for w in cfg.play_widths_mm]}
+    model = Mdl.build(cfg.arch, cfg.hidden, cfg.seq, input_channels(data.norm)).to(where)  # built on the CPU: the same initial weights anywhere
     opt, sched = _optimizer(cfg, model)
     averaged = None
     if cfg.ema_decay():
@@ -414,17 +466,16 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     for other in independent:
         check_same_robot({"robot_config": data.robot_config, "robot": data.robot}, other)
         others.append(score_recording(model, data.norm, other))
-    rest = rest_errors(model, data, data.validation) if cfg.deadband == "rest" else None
-    deadband = choose_deadband(cfg.deadband, result, rest)
+    deadband = size_deadband(cfg.deadband, model, data, result)
     lam = deadband["lambda_N"]
     file = {
         "format": MODEL_FORMAT, "arch": cfg.arch, "hidden": cfg.hidden, "seq": cfg.seq,
         "state_dict": model.state_dict(), "norm": data.norm, "config": asdict(cfg), "data": data.identity,
         "robot_config": data.robot_config, "robot": data.robot, "validation": result, "deadband_N": lam, "deadband": deadband,
-        "region": data.region, "independent_validation": others,
+        "region": data.region, "tension_band_N": tension_band(data), "independent_validation": others,
         "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history, "device": where.type,
     }
-    if cfg.arch == "lstm":  # what `host export-weights` calibrates its fixed-point formats with
+    if cfg.arch == "lstm" and not cfg.play_widths_mm:  # what `host export-weights` calibrates its formats with
         from host.learn.ranges import calibration_commands, float_parts, float_ranges
 
         file["activation_ranges"] = float_ranges(float_parts(model), calibration_commands(data))
@@ -445,7 +496,7 @@ def load_model(path: str | Path):
         raise DataError(f"'{path}' is not a model file: {exc}") from None
     if not isinstance(file, dict) or file.get("format") != MODEL_FORMAT:
         raise DataError(f"'{path}' is not a {MODEL_FORMAT} model file")
-    model = Mdl.build(file["arch"], file["hidden"], file["seq"])
+    model = Mdl.build(file["arch"], file["hidden"], file["seq"], input_channels(file["norm"]))
     model.load_state_dict(file["state_dict"])
     model.eval()
     return model, file

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-PROTOCOL_VERSION = 5
-SCHEMA_HASH = 0xf9b47902
+PROTOCOL_VERSION = 6
+SCHEMA_HASH = 0x8a784bfc
 MAX_PAYLOAD = 245
 LINK_BAUD = 921600  # the board images' serial line rate, the default for a port
 
@@ -35,6 +35,7 @@ class Fault(IntFlag):
     OVERRUN = 16
     WEIGHTS = 32
     REGION = 64
+    BAND = 128
 
 
 class Slot(IntEnum):
@@ -207,7 +208,7 @@ class SetParams:
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 93
     _FIXED: ClassVar[struct.Struct] = struct.Struct('<3iiiii3iiHHBBHiB3i3i3H3H')
-    lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; deadband per cable; 0 keeps the model's
+    lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; deadband per cable; 0: the model's, which follows its uncertainty tick by tick when it has a deadband head
     beta_gain_q16: int = 0  # nm per tick per mN, Q16; the deadband law's gain
     max_step_nm: int = 0  # nm; rate limit per tick
     q_min_nm: int = 0  # nm; lower end of the travel

@@ -66,7 +66,7 @@ void App::survey_weight_slots(int running, const bool rejected[2]) {
 
 void App::apply_params() {
     for (int k = 0; k < kInputs; ++k) {
-        control_.lambda_mN[k] = params_.lambda_mN[k] > 0 ? params_.lambda_mN[k] : info_.lambda_mN[k];
+        control_.lambda_mN[k] = params_.lambda_mN[k];  // 0: the pipeline takes the model's deadband of each tick
         cal_.gain_q16[k] = params_.gain_q16[k];
         cal_.offset_q16[k] = params_.offset_q16[k];
     }
@@ -267,6 +267,9 @@ void App::tick() {
     // the region guard held a move at the edge of the model's training data: reported until clear_fault, like
     // slack; not a fault of the mode, which stays compliant and can still move back inside
     if (compliant && last_.at_region_boundary) faults_ |= msg::kFault_region;
+    // a cable's tension outside the band the model was trained in: its moves further out are refused (the band
+    // guard); reported until clear_fault, the mode stays, as for the region
+    if (compliant && last_.outside_band) faults_ |= msg::kFault_band;
     // safety: any cable above the safe tension releases to the home pose in this same tick, and latches
     for (int k = 0; k < kInputs; ++k)
         if (last_.tension_mN[k] > params_.max_tension_mN) latch_fault(msg::kFault_over_tension);

@@ -1,4 +1,5 @@
-// The streaming integer LSTM-H -> FC-32 -> ReLU -> FC-3 tension model, read in place from a checked weight blob.
+// The streaming integer LSTM-H -> FC-32 -> ReLU -> FC-3 tension model and its deadband head, read in place from a
+// checked weight blob.
 #pragma once
 
 #include <stddef.h>
@@ -105,7 +106,8 @@ public:
         }
     }
 
-    void step(const int32_t q_nm[kInputs], int32_t f_int_mN[kOutputs]) {
+    // lambda_mN (optional): the model's deadband per cable for this tick, its head clamped to [floor, ceiling]
+    void step(const int32_t q_nm[kInputs], int32_t f_int_mN[kOutputs], int32_t* lambda_mN = nullptr) {
         const int32_t* in_offset = at<int32_t>(Layout::in_offset_nm);
         const int32_t* in_mult = at<int32_t>(Layout::in_mult);
         const uint8_t* in_shift = at<uint8_t>(Layout::in_shift);
@@ -136,6 +138,20 @@ public:
             const int64_t sum = b2[r] + dot16_row<kHead>(w2 + kHead * r, a_);
             const int32_t y = sat32(round_shift(sum, frac2[r] + head_frac_ - kYFrac));
             f_int_mN[r] = sat32(int64_t(out_offset[r]) + requantize(y, out_mult[r], out_shift[r]));
+        }
+        if (lambda_mN) deadband(lambda_mN);
+    }
+
+    // the deadband head on the same FC-32 activations: mN at the row's scale, one rounding, then the clamp
+    void deadband(int32_t lambda_mN[kOutputs]) const {
+        const int16_t* w = at<int16_t>(Layout::lam_w);
+        const uint8_t* shift = at<uint8_t>(Layout::lam_shift);
+        const int64_t* bias = at<int64_t>(Layout::lam_bias);
+        const int32_t* floor = at<int32_t>(Layout::lam_floor_mN);
+        const int32_t* ceil = at<int32_t>(Layout::lam_ceil_mN);
+        for (int r = 0; r < kOutputs; ++r) {
+            const int32_t raw = sat32(round_shift(bias[r] + dot16_row<kHead>(w + kHead * r, a_), shift[r]));
+            lambda_mN[r] = raw < floor[r] ? floor[r] : raw > ceil[r] ? ceil[r] : raw;
         }
     }
 

@@ -1,6 +1,8 @@
 // Weight blob validation and CRC-32.
 #include "weights.h"
 
+#include "generated/blob_layout.h"
+
 namespace tc {
 
 const char* blob_status_text(BlobStatus status) {
@@ -17,6 +19,7 @@ const char* blob_status_text(BlobStatus status) {
         case BlobStatus::bad_region: return "weight blob has a malformed region (a face's lower bound above its upper)";
         case BlobStatus::bad_length: return "weight blob length does not match its model shape";
         case BlobStatus::bad_crc: return "weight blob CRC mismatch";
+        case BlobStatus::bad_deadband: return "weight blob has a malformed deadband or tension band";
         case BlobStatus::misaligned: return "weight blob not 8-byte aligned in memory";
     }
     return "unknown weight blob error";
@@ -31,6 +34,25 @@ uint32_t crc32(const uint8_t* data, size_t len, uint32_t crc) {
     return ~crc;
 }
 
+// the deadband head's formats and bounds, and the tension band, as host.fixedpoint.blob.check: after the CRC, since
+// they sit in the payload
+template <int H>
+static bool deadband_ok(const uint8_t* blob, BlobInfo* info) {
+    using L = BlobLayout<H>;
+    for (int k = 0; k < kOutputs; ++k) {
+        const int32_t floor = int32_t(read_u32(blob + L::lam_floor_mN + 4 * k));
+        const int32_t ceil = int32_t(read_u32(blob + L::lam_ceil_mN + 4 * k));
+        const int32_t lo = int32_t(read_u32(blob + L::band_lo_mN + 4 * k));
+        const int32_t hi = int32_t(read_u32(blob + L::band_hi_mN + 4 * k));
+        const int shift = blob[L::lam_shift + k];
+        if (floor < 0 || floor > ceil || lo > hi || shift < 1 || shift > 62) return false;
+        if (info) {
+            info->band_lo_mN[k] = lo;
+            info->band_hi_mN[k] = hi;
+        }
+    }
+    return true;
+}
 
 BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
     if (len < kBlobHeaderBytes + 4) return BlobStatus::too_short;
@@ -67,6 +89,9 @@ BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
         info->crc32 = actual;
     }
     if (stored != actual) return BlobStatus::bad_crc;
+    static_assert(kSupportedHidden[0] == 32 && kSupportedHidden[1] == 64, "a deadband check per supported size");
+    if (!(hidden == 32 ? deadband_ok<32>(blob, info) : deadband_ok<64>(blob, info)))
+        return BlobStatus::bad_deadband;
     if (reinterpret_cast<uintptr_t>(blob) % 8 != 0) return BlobStatus::misaligned;
     if (info) {
         info->hidden = hidden;

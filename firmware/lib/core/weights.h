@@ -23,6 +23,7 @@ enum class BlobStatus : uint8_t {
     bad_region,
     bad_length,
     bad_crc,
+    bad_deadband,
     misaligned,
 };
 
@@ -36,6 +37,8 @@ struct BlobInfo {
     int32_t lambda_mN[kInputs] = {};
     uint32_t model_rate_hz = 0;  // the rate of the training data: the LSTM steps at this rate
     Region region = {};          // where the training data went: the controller does not command poses outside
+    int32_t band_lo_mN[kInputs] = {};  // the measured tension band of the training data per cable (band guard)
+    int32_t band_hi_mN[kInputs] = {};
     uint32_t crc32 = 0;
     uint32_t stored_crc32 = 0;  // what the blob claims, for the error message
     size_t size = 0;

@@ -7,7 +7,7 @@
 namespace tc {
 
 inline constexpr char kBlobMagic[5] = "TCLW";
-inline constexpr uint16_t kBlobFormatVersion = 3;
+inline constexpr uint16_t kBlobFormatVersion = 4;
 inline constexpr size_t kBlobHeaderBytes = 128;
 
 // byte offsets of the header fields
@@ -39,8 +39,8 @@ inline constexpr size_t kHeader_reserved3 = 120;
 template <int H> struct BlobLayout;
 
 template <> struct BlobLayout<32> {
-    static constexpr size_t kPayloadBytes = 12752;
-    static constexpr size_t kTotalBytes = 12884;
+    static constexpr size_t kPayloadBytes = 13040;
+    static constexpr size_t kTotalBytes = 13172;
     static constexpr size_t in_offset_nm = 128;  // int32_t[3]
     static constexpr size_t in_mult = 144;  // int32_t[3]
     static constexpr size_t in_shift = 160;  // uint8_t[3]
@@ -57,11 +57,18 @@ template <> struct BlobLayout<32> {
     static constexpr size_t out_offset_mN = 12840;  // int32_t[3]
     static constexpr size_t out_mult = 12856;  // int32_t[3]
     static constexpr size_t out_shift = 12872;  // uint8_t[3]
+    static constexpr size_t lam_w = 12880;  // int16_t[96]
+    static constexpr size_t lam_shift = 13072;  // uint8_t[3]
+    static constexpr size_t lam_bias = 13080;  // int64_t[3]
+    static constexpr size_t lam_floor_mN = 13104;  // int32_t[3]
+    static constexpr size_t lam_ceil_mN = 13120;  // int32_t[3]
+    static constexpr size_t band_lo_mN = 13136;  // int32_t[3]
+    static constexpr size_t band_hi_mN = 13152;  // int32_t[3]
 };
 
 template <> struct BlobLayout<64> {
-    static constexpr size_t kPayloadBytes = 41296;
-    static constexpr size_t kTotalBytes = 41428;
+    static constexpr size_t kPayloadBytes = 41584;
+    static constexpr size_t kTotalBytes = 41716;
     static constexpr size_t in_offset_nm = 128;  // int32_t[3]
     static constexpr size_t in_mult = 144;  // int32_t[3]
     static constexpr size_t in_shift = 160;  // uint8_t[3]
@@ -78,6 +85,13 @@ template <> struct BlobLayout<64> {
     static constexpr size_t out_offset_mN = 41384;  // int32_t[3]
     static constexpr size_t out_mult = 41400;  // int32_t[3]
     static constexpr size_t out_shift = 41416;  // uint8_t[3]
+    static constexpr size_t lam_w = 41424;  // int16_t[96]
+    static constexpr size_t lam_shift = 41616;  // uint8_t[3]
+    static constexpr size_t lam_bias = 41624;  // int64_t[3]
+    static constexpr size_t lam_floor_mN = 41648;  // int32_t[3]
+    static constexpr size_t lam_ceil_mN = 41664;  // int32_t[3]
+    static constexpr size_t band_lo_mN = 41680;  // int32_t[3]
+    static constexpr size_t band_hi_mN = 41696;  // int32_t[3]
 };
 
 // total blob bytes for a hidden size, 0 when unsupported

@@ -9,8 +9,8 @@
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 5;
-inline constexpr uint32_t kSchemaHash = 0xf9b47902u;
+inline constexpr uint16_t kProtocolVersion = 6;
+inline constexpr uint32_t kSchemaHash = 0x8a784bfcu;
 inline constexpr uint32_t kLinkBaud = 921600;  // the protocol UART's line rate, 8N1
 inline constexpr size_t kMaxPayload = 245;
 
@@ -29,6 +29,7 @@ inline constexpr uint16_t kFault_deadline = 8;
 inline constexpr uint16_t kFault_overrun = 16;
 inline constexpr uint16_t kFault_weights = 32;
 inline constexpr uint16_t kFault_region = 64;
+inline constexpr uint16_t kFault_band = 128;
 
 enum class Slot : uint8_t {
     empty = 0,
@@ -193,7 +194,7 @@ struct SetParams {
     static constexpr uint8_t kId = 6;
     static constexpr bool kReliable = true;
     static constexpr size_t kMaxPayload = 93;
-    int32_t lambda_mN[3] = {};  // mN; deadband per cable; 0 keeps the model's
+    int32_t lambda_mN[3] = {};  // mN; deadband per cable; 0: the model's, which follows its uncertainty tick by tick when it has a deadband head
     int32_t beta_gain_q16 = {};  // nm per tick per mN, Q16; the deadband law's gain
     int32_t max_step_nm = {};  // nm; rate limit per tick
     int32_t q_min_nm = {};  // nm; lower end of the travel
