@@ -54,21 +54,21 @@ def cmd_experiment(args) -> int:
 def _rest_check(args, blob, named) -> str:
     """A short rest bench with the experiments' settings: compliant from power-on, nothing touching; its line."""
     from host.experiments.rest import THRESHOLD_MM, RestCase, RestError, run_case
+    from host.protocol.commands import BETA_MM_S_N
 
     seeds = range(args.seed, args.seed + min(args.seeds, 2))
     case = RestCase("rest", args.robot_config, blob, args.weights, plant=args.plant if named is not None else None)
     lam = args.deadband if args.deadband is not None else (0.0, 0.0, 0.0)
     try:
         c = run_case(case, seeds, args.rest_minutes, args.rate[0], lambda_N=lam,
-                     **({"beta": args.beta} if args.beta is not None else {}))
+                     beta=BETA_MM_S_N if args.beta is None else args.beta)
     except RestError as exc:
         raise UserError(str(exc)) from None
     worst = c["worst_max_excursion_mm"]
     limit = f", a travel limit reached in {len(c['seeds_at_travel_limit'])}" if c["seeds_at_travel_limit"] else ""
     n = len(seeds)
     return (f"rest @ {args.rate[0]} Hz ({n} seed{'s' if n > 1 else ''}, {args.rest_minutes:g} min compliant from "
-            f"power-on, nothing "
-            f"touching): worst cable excursion {worst:.3f} mm{limit} "
+            f"power-on, nothing touching): worst cable excursion {worst:.3f} mm{limit} "
             f"({'within' if c['passed'] else 'OVER'} {THRESHOLD_MM} mm); controller off: 0 mm by definition; "
             f"the full bench is host bench rest (10 min, every robot)")
 

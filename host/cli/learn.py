@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.learn.hysteresis import PLAY_WIDTHS_MM
+from host.learn.widths import PLAY_WIDTHS_MM
 from host.cli.common import UserError, _load_model_for, _make_plant, _model_file, _model_out, _named_plant, _output_dir, _positive, _probe_file, _robot_config, _warn, _writable_file, plant_arg, robot_config_arg
 
 
@@ -91,7 +91,7 @@ def cmd_deadband(args) -> int:
     """Size a trained model's deadband again on its own training recording, by another method, without retraining."""
     import torch
 
-    from host.learn.train import DataError, load_dataset, load_model, size_deadband, tension_band
+    from host.learn.train import DataError, load_dataset, load_model, rest_ticks, size_deadband, tension_band
     from host.learn.uncertainty import coverage_report
 
     _model_file(args.model)
@@ -111,8 +111,7 @@ def cmd_deadband(args) -> int:
         data.norm = file["norm"]
         independent = [load_dataset(path, min_seconds=0.0) for path in args.independent]
         deadband = size_deadband(args.method, model, data, file["validation"])
-        reports = [coverage_report(model, deadband, other, file["norm"], max(1, round(0.1 * other.identity["rate_hz"])))
-                   for other in independent]
+        reports = [coverage_report(model, deadband, other, file["norm"], rest_ticks(other)) for other in independent]
     except DataError as exc:
         raise UserError(str(exc)) from None
     file.update(deadband=deadband, deadband_N=deadband["lambda_N"], tension_band_N=tension_band(data))

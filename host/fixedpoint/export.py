@@ -56,9 +56,6 @@ def training_region(file: dict, region_from: str | None, warn=None):
     return None, None
 
 
-EXPORT_DEADBANDS = ("model", "fixed", "paper")
-
-
 def deadband_for(file: dict, method: str) -> dict:
     """The model file's deadband entries for the blob: "model" keeps its own (a calibrated head where it has one),
     "fixed" its fixed lambda (an uncertainty head's ceiling, the rest quantile), "paper" 1.25 x each cable's

@@ -123,7 +123,6 @@ def pi_row(row: Row, data: Dataset) -> dict:
     from host.learn.hysteresis import PrandtlIshlinskii
 
     started = time.perf_counter()
-    one_run = lambda a, b: np.zeros(b - a, np.int64)  # noqa: E731  (each stretch restarts the operators)
     pi = PrandtlIshlinskii()
     pi.fit(np.concatenate([data.commands[a:b] for a, b in data.train]),
            np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(data.train)]),
@@ -131,7 +130,8 @@ def pi_row(row: Row, data: Dataset) -> dict:
     preds, trues = [], []
     for a, b in data.validation:
         if b - a > WARMUP:
-            preds.append(pi.predict(data.commands[a:b], one_run(a, b))[WARMUP:])
+            # one run per stretch: its operators restart at its first command
+            preds.append(pi.predict(data.commands[a:b], np.zeros(b - a, np.int64))[WARMUP:])
             trues.append(data.tension[a + WARMUP:b])
     e = errors(np.concatenate(preds), np.concatenate(trues))
     return {"name": row.name, "label": row_label(row), "arch": row.arch, "hidden": row.hidden, "seq": row.seq,

@@ -169,3 +169,14 @@ def run_ranges(data: Dataset) -> list[tuple[int, int]]:
     cuts = np.flatnonzero(np.diff(data.runs)) + 1
     edges = np.concatenate([[0], cuts, [len(data.runs)]])
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def rest_mask(commands: np.ndarray, still_ticks: int, power_on: bool) -> np.ndarray:
+    """Ticks where the command has not moved for `still_ticks`; with power_on, also every tick before the first move."""
+    moved = np.concatenate([[False], np.any(np.abs(np.diff(commands, axis=0)) > 1e-6, axis=1)])
+    ticks = np.arange(len(commands))
+    since = ticks - np.maximum.accumulate(np.where(moved, ticks, 0))
+    rest = since >= still_ticks
+    if power_on:  # a power-on counts as rest from its first tick until the first move
+        rest |= ~np.logical_or.accumulate(moved)
+    return rest

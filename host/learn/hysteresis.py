@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-PLAY_WIDTHS_MM = (0.05, 0.2, 0.5, 1.0)  # `host train --play`: from the servo deadband to the guides' friction band
-PI_WIDTHS_MM = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0)  # the Prandtl–Ishlinskii baseline's operators
+from host.learn.widths import PI_WIDTHS_MM, PLAY_WIDTHS_MM  # noqa: F401  (re-exported with the operators)
 
 
 def _play_loop(commands, starts, width):

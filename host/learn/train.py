@@ -20,7 +20,7 @@ import torch
 from host.learn import models as Mdl
 from host.learn.dataset import (  # noqa: F401  (re-exported: the dataset layer callers know from here)
     KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, denormalise, errors, input_channels, load_dataset,
-    prefix_fingerprint, run_ranges, run_starts)
+    prefix_fingerprint, rest_mask, run_ranges, run_starts)
 
 MODEL_FORMAT = "tendon-compliance-model/1"
 DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
@@ -191,8 +191,6 @@ def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarr
     Each range is predicted from zero state. One that starts where its run starts is a power-on and is scored from
     its first tick: that is when a robot switched on in compliant mode is most at risk of walking. Other ranges
     start mid-run and skip WARMUP ticks, as validation does."""
-    from host.learn.uncertainty import rest_mask
-
     x, _ = data.normalise()
     starts = run_starts(data)
     still_ticks = rest_ticks(data)

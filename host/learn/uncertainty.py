@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from host.learn.dataset import WARMUP, DataError, Dataset, denormalise, run_ranges, run_starts
+from host.learn.dataset import WARMUP, DataError, Dataset, denormalise, rest_mask, run_ranges, run_starts
 
 FIT_QUANTILE = 0.99  # the head's target: a high quantile the fit still sees well, scaled by the calibration
 CONFIDENT_FRACTION = 0.1  # the floor: the coverage quantile over the rests with the smallest predicted error
@@ -44,37 +44,12 @@ def features(model, x: np.ndarray, chunk: int = 20000) -> tuple[np.ndarray, np.n
     return np.concatenate(feats), np.concatenate(preds)
 
 
-def rest_mask(commands: np.ndarray, still_ticks: int, power_on: bool) -> np.ndarray:
-    """Ticks where the command has not moved for `still_ticks`; with power_on, also every tick before the first move."""
-    moved = np.concatenate([[False], np.any(np.abs(np.diff(commands, axis=0)) > 1e-6, axis=1)])
-    ticks = np.arange(len(commands))
-    since = ticks - np.maximum.accumulate(np.where(moved, ticks, 0))
-    rest = since >= still_ticks
-    if power_on:  # a power-on counts as rest from its first tick until the first move
-        rest |= ~np.logical_or.accumulate(moved)
-    return rest
-
-
-def collect(model, data: Dataset, ranges, still_ticks: int, norm: dict, limit: int | None = None):
+def collect(model, data: Dataset, ranges, still_ticks: int, norm: dict):
     """Activations, signed errors (N) and the rest mask over `ranges`, each from zero state, in the model's
     normalisation `norm`: a range that starts where its run starts is a power-on, scored from its first tick; others
-    skip WARMUP ticks. `limit`: at most about that many ticks, taken as evenly spread pieces."""
+    skip WARMUP ticks."""
     x, _ = data.normalise_with(norm)
     starts = run_starts(data)
-    if limit:
-        total = sum(b - a for a, b in ranges)
-        if total > limit:  # pieces of 20 000 ticks spread over the block
-            piece, stride = 20_000, total / (limit / 20_000)
-            cut, at = [], 0.0
-            for a, b in ranges:
-                pos = a
-                while pos < b:
-                    if at <= 0:
-                        cut.append((pos, min(b, pos + piece)))
-                        at = stride
-                    step = min(b - pos, piece)
-                    pos, at = pos + step, at - step
-            ranges = cut
     feats, errs, rests = [], [], []
     for a, b in ranges:
         skip = 0 if a in starts else WARMUP
@@ -113,14 +88,13 @@ def fit_head(feats: np.ndarray, magnitude: np.ndarray, quantile: float = FIT_QUA
     return weight, bias
 
 
-def calibrate(scale: np.ndarray, magnitude: np.ndarray, coverage: float, floor=None, ceiling=None) -> dict:
+def calibrate(scale: np.ndarray, magnitude: np.ndarray, coverage: float, given_floor=None, given_ceiling=None) -> dict:
     """Floor, ceiling and multiplier per cable so that clamp(m s, floor, ceiling) covers `coverage` of the ticks.
     A given floor is kept; a given ceiling is raised where these ticks need more."""
     n_cables = magnitude.shape[1]
     # "higher": a value the data hold, so that the ceiling alone covers at least `coverage`
     needed = np.quantile(magnitude, coverage, axis=0, method="higher")
-    ceiling = needed if ceiling is None else np.maximum(np.asarray(ceiling, float), needed)
-    given_floor = floor
+    ceiling = needed if given_ceiling is None else np.maximum(np.asarray(given_ceiling, float), needed)
     floor, mult = np.zeros(n_cables), np.zeros(n_cables)
     for k in range(n_cables):
         s, e = scale[:, k], magnitude[:, k]
@@ -171,7 +145,7 @@ def uncertainty_deadband(model, data: Dataset, norm: dict, still_ticks: int, cov
     fit_rest[half:] = False
     if fit_rest.any():
         also = calibrate(feats[fit_rest] @ weight.T + bias, np.abs(err[fit_rest]), coverage,
-                         floor=cal["floor_N"], ceiling=cal["ceiling_N"])
+                         given_floor=cal["floor_N"], given_ceiling=cal["ceiling_N"])
         cal["multiplier"] = np.maximum(cal["multiplier"], also["multiplier"]).tolist()
         cal["ceiling_N"] = also["ceiling_N"]
     m = np.asarray(cal["multiplier"])
