@@ -107,6 +107,14 @@ def test_engine_returns_results_in_order_and_raises_a_jobs_own_error(engine):
 
 
 @needs_ray
+def test_local_workers_run_at_the_drivers_priority(engine):
+    # Ray's default niceness 15 starves the jobs beside any busy process: 4 % of a core each on a loaded machine
+    import os
+
+    assert engine.map(lambda x, s: os.nice(0), [0, 1]) == [os.nice(0)] * 2
+
+
+@needs_ray
 def test_sweep_grid_enumerates_the_space_and_matches_serial_training(rec, data, engine, tmp_path):
     out = tmp_path / "sweep"
     assert main(["sweep", "--data", str(rec), "--out", str(out), "--arch", "lstm,gru", "--hidden", "4,8", "--seq", "50",

@@ -93,7 +93,9 @@ class Engine:
                                        "up (`ray status` on its head), and where it uses token authentication, does "
                                        "this machine have its token (RAY_AUTH_MODE=token, ~/.ray/auth_token)?") from None
             else:
-                ray.init(num_cpus=self.workers or os.cpu_count(), **common)
+                # Ray starts its workers at niceness 15, so beside any busy process on this machine the jobs it
+                # was asked to run get a few percent of a core; a local session's jobs are the user's own work
+                ray.init(num_cpus=self.workers or os.cpu_count(), _system_config={"worker_niceness": 0}, **common)
             self._owned = True
         self.started_seconds = time.perf_counter() - began
         return self
