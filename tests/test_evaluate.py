@@ -144,9 +144,9 @@ def test_bad_input_gives_one_line_and_exit_2(case, trained, tmp_path, capsys):
         "other robot": (["evaluate", str(model), str(_other_robot_recording(own, tmp_path))],
                         "another robot configuration"),
         "suite and recording": (["evaluate", str(model), str(own), "--suite"], "not both"),
-        "nothing to score": (["evaluate", str(model)], "or --suite"),
+        "nothing to score": (["evaluate", str(model)], "or --suite or --load"),
         "robot config without suite": (["evaluate", str(model), str(own), "--robot-config", "x.toml"],
-                                       "--suite only"),
+                                       "--suite or --load only"),
         "bad seeds": (["evaluate", str(model), "--suite", "--seeds", "0"], "must be positive"),
     }[case]
     try:

@@ -223,14 +223,17 @@ def cmd_evaluate(args) -> int:
 
     from host.learn import evaluate as E
 
-    if args.suite and args.recordings:
-        raise UserError("give recordings or --suite, not both")
-    if not args.suite and not args.recordings:
-        raise UserError("give one or more recordings to score the model on, or --suite")
-    if args.robot_config and not args.suite:
-        raise UserError("--robot-config applies to --suite only; a recording carries its own robot configuration")
-    if args.plant and not args.suite:
-        raise UserError("--plant applies to --suite only; a recording carries its own robot")
+    simulated = "--suite or --load"
+    if args.suite and args.load:
+        raise UserError("give --suite or --load, not both")
+    if (args.suite or args.load) and args.recordings:
+        raise UserError(f"give recordings or {simulated}, not both")
+    if not (args.suite or args.load) and not args.recordings:
+        raise UserError(f"give one or more recordings to score the model on, or {simulated}")
+    if args.robot_config and not (args.suite or args.load):
+        raise UserError(f"--robot-config applies to {simulated} only; a recording carries its own robot configuration")
+    if args.plant and not (args.suite or args.load):
+        raise UserError(f"--plant applies to {simulated} only; a recording carries its own robot")
     named = _named_plant(args, "--robot-config")
     _model_file(args.model)
     for out in (args.json, args.png):
@@ -238,7 +241,17 @@ def cmd_evaluate(args) -> int:
             _writable_file(Path(out))
     torch.set_num_threads(1)  # a batch-1 LSTM gains nothing from more threads, and the machine is shared
     started = time.perf_counter()
-    if args.suite:
+    if args.load:
+        from host.experiments import load as L
+
+        override = _robot_config(args) if args.robot_config else None
+        try:
+            numbers = L.run_for_model(args.model, seeds=args.seeds, robot_config=override,
+                                      plant=(lambda seed: _make_plant(named, seed)) if named else None)
+        except (L.LoadError, ValueError) as exc:
+            raise UserError(f"--load: {str(exc).splitlines()[0]}") from None
+        print(L.table(numbers))
+    elif args.suite:
         override = _robot_config(args) if args.robot_config else None
         try:
             result = E.run_suite(args.model, seeds=args.seeds, robot_config=override,
@@ -266,7 +279,9 @@ def cmd_evaluate(args) -> int:
         E.write_json(numbers, args.json)
         print(f"wrote {args.json}")
     if args.png:
-        if args.suite:
+        if args.load:
+            L.plot(numbers, args.png)
+        elif args.suite:
             E.plot_suite(result, args.png)
         else:
             E.plot_recordings(numbers, args.png)
@@ -383,7 +398,11 @@ def register(sub) -> None:
     ev.add_argument("recordings", nargs="*", metavar="REC", help="recordings to score on (not with --suite)")
     ev.add_argument("--suite", action="store_true", help="Fig. 2 ramps, steps, chirps, common-mode and two-cable "
                     "moves, rests, inside the model's training region, on the simulated robot")
-    ev.add_argument("--seeds", type=_positive(int), default=3, help="robot seeds for --suite (default 3)")
+    ev.add_argument("--load", action="store_true", help="how F_ext = F_meas - F_int reads sustained loads (tip "
+                    "loads at rest and while moving, the insertion tube's contact) against the load's tension inside "
+                    "the simulated robot, before and after direction-dependent gains fitted on other seeds")
+    ev.add_argument("--seeds", type=_positive(int), default=3, help="robot seeds for --suite (default 3); for --load, "
+                    "the seeds the gains are fitted on and as many others they are scored on")
     ev.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     ev.add_argument("--png", metavar="PATH", help="also draw the ratios to the validation MAE and the worst case")
     robot_config_arg(ev)

@@ -60,22 +60,29 @@ class PlantSamples:
     # the gauge reading with its noise and drift taken out, N: the same filter and calibration as `tension`, so
     # tension - tension_clean is what no command history can predict (None or NaN: the plant does not know it)
     tension_clean: np.ndarray | None = None
+    # the load's own tension in each cable inside the robot, N: distal tension minus the unloaded twin's, before
+    # the guides' friction passes it to the gauge (tension_external is what reaches the gauge); None: unknown
+    tension_external_distal: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time)
 
     def clean(self) -> np.ndarray:
         """tension_clean as an (n, 3) array, NaN where the plant does not know it."""
-        if self.tension_clean is None:
-            return np.full((len(self.time), 3), np.nan)
-        return self.tension_clean
+        return _known(self.tension_clean, len(self))
+
+    def external_distal(self) -> np.ndarray:
+        """tension_external_distal as an (n, 3) array, NaN where the plant does not know it."""
+        return _known(self.tension_external_distal, len(self))
 
     @staticmethod
     def concatenate(parts: list["PlantSamples"]) -> "PlantSamples":
+        optional = ("tension_clean", "tension_external_distal")  # None where a plant does not know them
         out = {f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(PlantSamples)
-               if f.name != "tension_clean"}
-        if any(p.tension_clean is not None for p in parts):
-            out["tension_clean"] = np.concatenate([p.clean() for p in parts])
+               if f.name not in optional}
+        for name in optional:
+            if any(getattr(p, name) is not None for p in parts):
+                out[name] = np.concatenate([_known(getattr(p, name), len(p)) for p in parts])
         return PlantSamples(**out)
 
     @staticmethod
@@ -84,6 +91,11 @@ class PlantSamples:
         nan3 = np.full((n, 3), np.nan)
         return dict(cable=nan3, tension_true=nan3.copy(), tension_internal=nan3.copy(),
                     tension_external=nan3.copy(), tip=nan3.copy(), contact_force=np.full(n, np.nan))
+
+
+def _known(values: np.ndarray | None, n: int) -> np.ndarray:
+    """An optional per-cable report as an (n, 3) array, NaN where it is None."""
+    return np.full((n, 3), np.nan) if values is None else values
 
 
 @dataclass(frozen=True)

@@ -372,7 +372,7 @@ def run_block(
     noise,
     out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
     creep, creep_set, taut, waves, fric, mhy_seg,
-    y_clean, out_clean,
+    y_clean, out_clean, out_td, out_td_int,
 ):
     """Advance `len(cables)` control ticks. clock = [tick, step, next_frame_time, prev_stage, loads_seen].
 
@@ -380,7 +380,9 @@ def run_block(
     take-up at which the tendon goes taut, taut_position + creep (the creep costs nothing when off); fric (3,)
     scales each tendon's guide friction and mhy_seg (ns,) is each sub-segment's hysteresis moment. y_clean (3,)
     is the same filter as y_det fed without drift and gauge temperature (and, in out_clean, without noise): the
-    reading a perfect predictor of the commands' effect could give, for the noise floor. It feeds nothing else."""
+    reading a perfect predictor of the commands' effect could give, for the noise floor. It feeds nothing else.
+    out_td and out_td_int are the distal (in-robot) tensions of the robot and of its unloaded twin: their difference
+    is the load's own tension in each cable, before the guides' friction passes it to the gauge."""
     ns = int(P[P_NS])
     h_rest = P[P_H]
     dt = P[P_DT]
@@ -600,6 +602,8 @@ def run_block(
             out_tp[t_local, i] = tp_state[0, i]
             out_clean[t_local, i] = y_clean[i]
             out_tp_int[t_local, i] = tp_state[n_inst - 1, i]
+            out_td[t_local, i] = td_state[0, i]
+            out_td_int[t_local, i] = td_state[n_inst - 1, i]
             out_wheel[t_local, i] = wheel[0, i]
         if bench and P[P_CREEP_J] > 0.0:
             # creep relaxes toward J*T at the creep rate; the permanent part only ever grows (bedding-in)

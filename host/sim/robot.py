@@ -370,6 +370,8 @@ class SimulatedRobot(Plant):
         out_tip = np.empty((n, 3))
         out_contact = np.empty(n)
         out_clean = np.empty((n, 3))
+        out_td = np.empty((n, 3))
+        out_td_int = np.empty((n, 3))
         K.run_block(
             self.P, self.dirs, self.inertia, self.damping, self.masses,
             np.ascontiguousarray(cables / 1000.0), np.ascontiguousarray(stage / 1000.0),
@@ -381,7 +383,7 @@ class SimulatedRobot(Plant):
             noise,
             out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
             self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg,
-            self.y_clean, out_clean,
+            self.y_clean, out_clean, out_td, out_td_int,
         )
         self._tip_m = out_tip[-1].copy()  # fixes the disks' spacing under axial load for backbone()
         return PlantSamples(
@@ -397,4 +399,5 @@ class SimulatedRobot(Plant):
             contact_force=out_contact,
             stage=np.array(stage, dtype=float),
             tension_clean=(out_clean - self.offset_nominal) / self.gain_nominal,
+            tension_external_distal=out_td - out_td_int,
         )
