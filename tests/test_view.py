@@ -151,9 +151,10 @@ def test_live_telemetry_reads_back_frame_for_frame(sitl_link, tmp_path):
     out = tmp_path / "live.rrd"
     view = rv.View("sitl", shape=True, serve=False, save=out)
     source, shapes = [], []
-    n = rv.stream(link, view, plant=sitl.robot, seconds=1.0, deadband_N=(0.5, 0.5, 0.5), on_batch=source.extend)
+    # by frames, not seconds: the push grows with the tick, so 1000 frames bend the robot as far on any machine
+    n = rv.stream(link, view, plant=sitl.robot, frames=1000, deadband_N=(0.5, 0.5, 0.5), on_batch=source.extend)
     view.close()
-    assert n == len(source) > 50
+    assert n == len(source) == 1000
     logged = read_rrd(out)
     ticks = np.array([f.tick for f in source])
     for i, c in enumerate("ABC"):
@@ -236,6 +237,10 @@ def rendered(png: Path) -> list[str]:
     return missing
 
 
+STALLED_SHOTS = 60  # screenshots in a row that draw nothing new: the viewer is not going to draw
+HANG_MS = 30 * 60 * 1000  # one browser call this long is a hang, whatever the machine
+
+
 def test_the_web_viewer_shows_the_robots_streams(sitl_link, tmp_path):
     rerun_or_skip()
     playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -249,22 +254,33 @@ def test_the_web_viewer_shows_the_robots_streams(sitl_link, tmp_path):
     png = tmp_path / "live-view.png"
     started = time.monotonic()
     missing = ["no screenshot"]
+    # the budget is counted in screenshots without progress, not in seconds: on a loaded machine the software
+    # renderer draws slower and each screenshot takes longer, and the wait stretches with it
+    stalled, shots = 0, 0
     with playwright.sync_playwright() as p:
         browser = p.chromium.launch_persistent_context(
             tempfile.mkdtemp(dir=tmp_path), executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
             viewport={"width": 1280, "height": 800})
         try:
             page = browser.new_page()
+            page.set_default_timeout(HANG_MS)  # a guard against a hung browser only
+            page.set_default_navigation_timeout(HANG_MS)
             page.goto(view.url + "&renderer=webgl")  # WebGPU has no software adapter here; WebGL runs on SwiftShader
-            while missing and time.monotonic() - started < 90:
+            best = None
+            while missing and stalled < STALLED_SHOTS:
                 page.wait_for_timeout(1000)
                 page.screenshot(path=png)
+                shots += 1
                 missing = rendered(png)
+                progress = best is None or len(missing) < best
+                best = len(missing) if best is None else min(best, len(missing))
+                stalled = 0 if progress else stalled + 1
         finally:
             browser.close()
     if os.environ.get("HOST_VIEW_SCREENSHOT"):
         shutil.copy(png, os.environ["HOST_VIEW_SCREENSHOT"])
-    assert not missing, f"the web viewer did not draw, after {time.monotonic() - started:.0f} s: {missing} ({png})"
+    assert not missing, (f"the web viewer did not draw, after {shots} screenshots ({time.monotonic() - started:.0f} "
+                         f"s), the last {stalled} without progress: {missing} ({png})")
 
 
 # --------------------------------------------------------------------------- outputs that must not destroy data
