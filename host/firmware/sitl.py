@@ -190,14 +190,18 @@ class Sitl:
         self._link = link
         link.after_write = lambda: self.advance(1)
 
-    def advance(self, ticks: int, timeout: float = 600.0) -> None:
-        """Paced mode: run `ticks` more ticks and return when they are done."""
+    def advance(self, ticks: int, timeout: float = 60.0) -> None:
+        """Paced mode: run `ticks` more ticks and return when they are done. `timeout` is how long the ticks may
+        stop advancing, not how long they may take: a loaded machine runs them slower."""
         with self._tick_cond:
             target = self.tick + self._granted + ticks
             self._granted += ticks
             self._tick_cond.notify_all()
-            if not self._tick_cond.wait_for(lambda: self.tick >= target or self.error is not None, timeout):
-                raise SitlError("SITL did not advance")
+            seen = self.tick
+            while not (self.tick >= target or self.error is not None):
+                if not self._tick_cond.wait_for(lambda: self.tick != seen or self.error is not None, timeout):
+                    raise SitlError(f"SITL did not advance for {timeout:g} s (tick {self.tick} of {target})")
+                seen = self.tick
         if self.error:
             raise SitlError(self.error)
 

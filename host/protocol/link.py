@@ -195,24 +195,29 @@ class Link:
     def wait_telemetry(self, count: int, timeout: float = 10.0) -> list:
         """Block until `count` more telemetry frames than now have arrived; returns the newest ones."""
         target = self.telemetry_received + count
-        deadline = time.monotonic() + timeout
         with self._cond:
-            while self.telemetry_received < target:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise LinkError(f"telemetry stopped on {self.name}")
-                self._cond.wait(left)
+            self._wait_frames(lambda: self.telemetry_received >= target, timeout, f"telemetry stopped on {self.name}")
             return list(self.telemetry)[-count:]
 
+    def _wait_frames(self, done, timeout: float, failure: str) -> None:
+        """Wait (holding _cond) until done(); LinkError(failure) once no frame has arrived for `timeout` seconds.
+        The budget is the frames' progress, not a total: a loaded machine decodes a long backlog slower, and
+        that is not a stall."""
+        seen, deadline = self.telemetry_received, time.monotonic() + timeout
+        while not done():
+            if self.telemetry_received != seen:
+                seen, deadline = self.telemetry_received, time.monotonic() + timeout
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise LinkError(failure)
+            self._cond.wait(left)
+
     def telemetry_through(self, tick: int, timeout: float = 10.0) -> list:
-        """Every buffered telemetry frame, once the one stamped `tick` (or a later one) has arrived."""
-        deadline = time.monotonic() + timeout
+        """Every buffered telemetry frame, once the one stamped `tick` (or a later one) has arrived. `timeout` is how
+        long the frames may stop coming, not how long they may take."""
         with self._cond:
-            while not self.telemetry or self.telemetry[-1].tick < tick:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise LinkError(f"telemetry up to tick {tick} did not arrive on {self.name}")
-                self._cond.wait(left)
+            self._wait_frames(lambda: bool(self.telemetry) and self.telemetry[-1].tick >= tick, timeout,
+                              f"telemetry up to tick {tick} did not arrive on {self.name}")
             return list(self.telemetry)
 
     def close(self) -> None:

@@ -1,0 +1,37 @@
+"""The link's waits measure the frames' progress, not total time: a slow but steady stream is waited for, a stalled
+one is not."""
+
+import threading
+import time
+
+import pytest
+
+from host.protocol import framing
+from host.protocol import messages as pm
+from host.protocol.link import Link, LinkError
+
+
+def _feed(link, ticks, gap_s):
+    for t in ticks:
+        link.port.write(framing.encode(pm.Telemetry.ID, 0, pm.Telemetry(tick=t).pack()))
+        time.sleep(gap_s)
+
+
+def test_a_slow_steady_stream_is_waited_for_and_a_stalled_one_is_not():
+    with Link("loop://") as link:  # pyserial's loopback: what the test writes, the link reads
+        feeder = threading.Thread(target=_feed, args=(link, range(60), 0.05))
+        started = time.monotonic()
+        feeder.start()
+        # 3 s of frames in all, but never 2 s without one: the wait must not give up
+        frames = link.telemetry_through(59, timeout=2.0)
+        assert frames[-1].tick == 59 and len(frames) == 60
+        assert time.monotonic() - started > 2.0  # it did wait longer than its timeout in total
+        feeder.join()
+        count = link.telemetry_received
+        feeder = threading.Thread(target=_feed, args=(link, range(60, 100), 0.05))
+        feeder.start()
+        assert len(link.wait_telemetry(40, timeout=2.0)) == 40
+        feeder.join()
+        assert link.telemetry_received == count + 40
+        with pytest.raises(LinkError, match="did not arrive"):  # nothing more comes: a stall, refused
+            link.telemetry_through(1000, timeout=0.3)
