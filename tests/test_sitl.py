@@ -1,5 +1,7 @@
 """The firmware application in software-in-the-loop, driven through pyserial as a board would be."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -181,3 +183,27 @@ def test_injected_sensor_readings_replace_the_converter(program):
         settled = readings[np.all(np.abs(readings - [20000, 10000, 5010]) <= 12, axis=1)]
         assert len(settled) > 100  # (counts - 200) x 20 mN: 20 N, 10 N and, from 450.5 counts, 5.01 N
         assert np.abs(readings[-1] - [20000, 10000, 5010]).max() > 1000  # and the converter is back afterwards
+
+
+@pytest.mark.parametrize("what", ["another file", "a directory", "a missing folder"])
+def test_a_flash_file_that_is_no_image_is_refused_and_never_overwritten(program, what, tmp_path, capsys):
+    from host.cli import main
+
+    weights = Path(__file__).resolve().parents[1] / "firmware" / "weights" / "weights.bin"
+    target = {"another file": tmp_path / "copy.bin", "a directory": tmp_path / "dir",
+              "a missing folder": tmp_path / "missing" / "dir" / "f.bin"}[what]
+    if what == "another file":
+        target.write_bytes(weights.read_bytes())
+    elif what == "a directory":
+        target.mkdir()
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    assert main(["sitl", "--flash", str(target), "--seconds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--flash" in err, err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written beside it, no .tmp
+    if what == "another file":
+        assert target.read_bytes() == weights.read_bytes()
+    # a new file in a folder that exists is a new, erased flash, written whole
+    fresh = tmp_path / "fresh.bin"
+    assert main(["sitl", "--flash", str(fresh), "--seconds", "1"]) == 0
+    assert fresh.stat().st_size == 128 * 1024

@@ -23,6 +23,7 @@ public:
 template <size_t SectorSize, size_t Sectors>
 class SimFlash : public Flash {
 public:
+    static constexpr size_t kBytes = SectorSize * Sectors;  // the whole image, as a file keeps it
     SimFlash() {
         for (size_t k = 0; k < sizeof(mem_); ++k) mem_[k] = 0xFF;
     }

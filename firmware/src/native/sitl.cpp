@@ -8,8 +8,10 @@
 // simulator side created). Flash is a SimFlash image kept in --flash FILE across runs.
 #include "sitl.h"
 
+#include <errno.h>
 #include <fcntl.h>
 #include <stdint.h>
+#include <sys/stat.h>
 #include <poll.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -89,21 +91,69 @@ bool write_all(int fd, const void* buf, size_t len) {
     return true;
 }
 
-void load_flash(const char* path) {
+constexpr size_t kFlashBytes = SitlFlash::kBytes;
+
+// The --flash file is either absent (a new, erased flash, written on the first change) or a whole image this port
+// wrote. Anything else (another file, a directory, a path whose folder is missing) is refused in one line and never
+// touched: a file of the wrong size read as erased flash and then saved would be lost.
+bool load_flash(const char* path) {
+    struct stat st;
+    if (stat(path, &st) != 0) {
+        if (errno != ENOENT) {
+            fprintf(stderr, "error: --flash %s: %s\n", path, strerror(errno));
+            return false;
+        }
+        char dir[4096];
+        snprintf(dir, sizeof(dir), "%s", path);
+        char* slash = strrchr(dir, '/');
+        const char* folder = slash ? (slash == dir ? "/" : (*slash = 0, dir)) : ".";
+        struct stat ds;
+        if (stat(folder, &ds) != 0 || !S_ISDIR(ds.st_mode)) {
+            fprintf(stderr, "error: --flash %s: its folder %s does not exist\n", path, folder);
+            return false;
+        }
+        return true;  // first run: erased flash
+    }
+    if (S_ISDIR(st.st_mode)) {
+        fprintf(stderr, "error: --flash %s is a directory; name a file in it\n", path);
+        return false;
+    }
+    if (!S_ISREG(st.st_mode) || size_t(st.st_size) != kFlashBytes) {
+        fprintf(stderr, "error: --flash %s is not a SITL flash image (%lld bytes, an image has %zu); name a new file "
+                "or one SITL wrote\n", path, (long long)st.st_size, kFlashBytes);
+        return false;
+    }
     FILE* f = fopen(path, "rb");
-    if (!f) return;  // first run: erased flash
-    const size_t n = fread(g_flash.raw(), 1, 16384 * 8, f);
+    if (!f) {
+        fprintf(stderr, "error: --flash %s: %s\n", path, strerror(errno));
+        return false;
+    }
+    const size_t n = fread(g_flash.raw(), 1, kFlashBytes, f);
     fclose(f);
-    if (n != 16384 * 8) memset(g_flash.raw(), 0xFF, 16384 * 8);
+    if (n != kFlashBytes) {
+        fprintf(stderr, "error: --flash %s: read %zu of %zu bytes\n", path, n, kFlashBytes);
+        return false;
+    }
+    return true;
 }
 
-void save_flash(const char* path) {
+// Whole or as it was: the image goes to PATH.tmp, then replaces PATH; on any failure PATH is kept and PATH.tmp removed.
+bool save_flash(const char* path) {
     char tmp[4096];
     snprintf(tmp, sizeof(tmp), "%s.tmp", path);
     FILE* f = fopen(tmp, "wb");
-    if (!f) return;
-    const bool ok = fwrite(g_flash.raw(), 1, 16384 * 8, f) == 16384 * 8;
-    if (fclose(f) == 0 && ok) rename(tmp, path);
+    if (!f) {
+        fprintf(stderr, "error: cannot write the flash image %s: %s\n", tmp, strerror(errno));
+        return false;
+    }
+    const bool written = fwrite(g_flash.raw(), 1, kFlashBytes, f) == kFlashBytes;
+    const bool closed = fclose(f) == 0;
+    if (!written || !closed || rename(tmp, path) != 0) {
+        fprintf(stderr, "error: cannot save the flash image %s: %s\n", path, strerror(errno));
+        remove(tmp);
+        return false;
+    }
+    return true;
 }
 
 uint64_t g_rx_total = 0;
@@ -148,7 +198,7 @@ int run_sitl(int argc, char** argv) {
         fprintf(stderr, "error: sitl needs --serial-fd FD and a --rate that divides 20000 Hz\n");
         return 2;
     }
-    if (flash_path) load_flash(flash_path);
+    if (flash_path && !load_flash(flash_path)) return 2;
     fcntl(serial_fd, F_SETFL, fcntl(serial_fd, F_GETFL) | O_NONBLOCK);  // writes wait only through poll()
     const int per_tick = 20000 / rate;
     SitlIo io(serial_fd);
@@ -175,10 +225,10 @@ int run_sitl(int argc, char** argv) {
         memcpy(reply + 13, &faults, 2);
         if (!write_all(1, reply, sizeof(reply))) break;
         if (flash_path && g_flash.writes() != saved_writes) {  // persist every flash change
-            save_flash(flash_path);
+            if (!save_flash(flash_path)) return 3;
             saved_writes = g_flash.writes();
         }
     }
-    if (flash_path) save_flash(flash_path);
+    if (flash_path && !save_flash(flash_path)) return 3;
     return 0;
 }
