@@ -49,6 +49,15 @@ CASES = [
     (["bench", "firmware", "--json", "/proc/forbidden/x.json"], "cannot create output directory"),
     (["xbuild", "--json", "/proc/forbidden/x.json"], "cannot create output directory"),
     (["flash", "JUNK", "--env", "nucleo_f446re"], "is not a model file"),
+    # issue 23: a negative seed and an overflowing length were tracebacks; every seed and duration is one typed option
+    (["collect", "--out", "r", "--minutes", "0.1", "--seed", "-1"], "argument --seed: must be at least 0, not -1"),
+    (["train", "--data", "/nonexistent", "--out", "m", "--seed", "-1"], "argument --seed: must be at least 0"),
+    (["sitl", "--seed", "-1"], "argument --seed: must be at least 0, not -1"),
+    (["experiment", "impulse", "--seed", "-3"], "argument --seed: must be at least 0"),
+    (["compare", "--data", "/nonexistent", "--seed", "2.5"], "argument --seed: must be a whole number"),
+    (["collect", "--out", "r", "--minutes", "1e308"], "argument --minutes: must be at most"),
+    (["collect", "--out", "r", "--hours", "inf"], "argument --hours: must be finite"),
+    (["train", "--data", "/nonexistent", "--out", "m", "--epochs", "1e9"], "argument --epochs: must be a whole number"),
     # issue 16's CLI surprises; BLOB is a weight blob, DIR a directory holding a file
     (["sitl", "--rate", "0"], "argument --rate: must divide 20000 Hz"),
     (["sitl", "--rate", "-5"], "argument --rate: must divide 20000 Hz"),

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import (UserError, _named_plant, _positive, _read_blob, _report, _robot_config, _writable_file, plant_arg,
-                             robot_config_arg, simulator_factory)
+from host.cli.common import (HOURS, MINUTES, SEED, UserError, _named_plant, _positive, _read_blob, _report,
+                             _robot_config, _writable_file, plant_arg, robot_config_arg, simulator_factory)
 
 
 def cmd_bench_sim(args) -> int:
@@ -134,14 +134,14 @@ def register(sub) -> None:
     bench = sub.add_parser("bench", help="benchmarks (tables, optional JSON)").add_subparsers(dest="bench_command", required=True)
     bsim = bench.add_parser("sim", help="simulator speed: 100 Hz data with the sensor chain, vs real time")
     bsim.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
-    bsim.add_argument("--hours", type=_positive(float), default=1.0, help="robot hours per repeat (default 1)")
+    bsim.add_argument("--hours", type=HOURS, default=1.0, help="robot hours per repeat (default 1)")
     bsim.add_argument("--repeat", type=_positive(int), default=3, help="repeats; the median is reported")
-    bsim.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
+    bsim.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     robot_config_arg(bsim)
     bsim.set_defaults(func=cmd_bench_sim)
     bcol = bench.add_parser("collect", help="collection speed: hours of simulated recording, wall time")
     bcol.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
-    bcol.add_argument("--hours", type=_positive(float), default=6.0, help="robot hours to record (default 6)")
+    bcol.add_argument("--hours", type=HOURS, default=6.0, help="robot hours to record (default 6)")
     bcol.add_argument("--repeat", type=_positive(int), default=1, help="repeats; the median is reported")
     robot_config_arg(bcol)
     bcol.set_defaults(func=cmd_bench_collect)
@@ -151,9 +151,9 @@ def register(sub) -> None:
     bfw.set_defaults(func=cmd_bench_firmware)
     bsk = bench.add_parser("soak", help="SITL for hours of robot time with telemetry every tick: frames lost, "
                            "memory growth")
-    bsk.add_argument("--hours", type=_positive(float), default=1.0, help="robot hours to run")
+    bsk.add_argument("--hours", type=HOURS, default=1.0, help="robot hours to run")
     bsk.add_argument("--rate", type=int, default=1000, help="control and telemetry rate in Hz")
-    bsk.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
+    bsk.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     bsk.add_argument("--json", metavar="PATH", help="also write the numbers to PATH")
     bsk.set_defaults(func=cmd_bench_soak)
     brs = bench.add_parser("rest", help="compliant from power-on with nothing touching: how far each cable walks "
@@ -162,7 +162,7 @@ def register(sub) -> None:
     brs.add_argument("--model", help="a .pt model file, exported and stored in the firmware")
     brs.add_argument("--case", action="append", metavar="NAME:ROBOT_TOML:WEIGHTS",
                      help="a robot and its weights (.bin or .pt); either path may be empty for the default; repeatable")
-    brs.add_argument("--minutes", type=_positive(float), default=10.0, help="robot time per seed (default 10)")
+    brs.add_argument("--minutes", type=MINUTES, default=10.0, help="robot time per seed (default 10)")
     brs.add_argument("--beta", type=_positive(float), default=None, help="the deadband law's gain in mm/s per N past "
                      "lambda (default: the shipped one)")
     brs.add_argument("--seeds", type=_positive(int), default=6, help="seeds 0..N-1 per case (default 6)")

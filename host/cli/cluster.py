@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.cli.common import UserError, _band, _output_dir, _positive, _report, _writable_file
+from host.cli.common import HOURS, MINUTES, SEED, UserError, _band, _output_dir, _positive, _report, _writable_file
 
 
 def cluster_args(p, what: str = "jobs", default: str = "one after another, without Ray") -> None:
@@ -207,7 +207,7 @@ def register_bench(bench) -> None:
                    help="scale every row's epochs, as host compare's (small: a benchmark, not the table)")
     b.add_argument("--only", nargs="*", metavar="ROW", help="these rows only (as host compare --only)")
     b.add_argument("--repeat", type=_positive(int), default=3, help="pairs of runs; medians are reported")
-    b.add_argument("--seed", type=int, default=0, help="training seed of every row")
+    b.add_argument("--seed", type=SEED, default=0, help="training seed of every row")
     b.set_defaults(func=cmd_bench_sweep)
 
 
@@ -239,8 +239,8 @@ def register(sub) -> None:
     cv.add_argument("--out", required=True, help="directory: a recording per robot, its robot as NAME.toml, and "
                     "variants.json")
     length = cv.add_mutually_exclusive_group(required=True)
-    length.add_argument("--hours", type=_positive(float), help="robot time to record per robot")
-    length.add_argument("--minutes", type=_positive(float), help="robot time to record per robot")
+    length.add_argument("--hours", type=HOURS, help="robot time to record per robot")
+    length.add_argument("--minutes", type=MINUTES, help="robot time to record per robot")
     cv.add_argument("--robot-config", action="append", default=[], metavar="FILE",
                     help="a robot: TOML file overriding simulator parameters, or a preset name; repeat for each")
     cv.add_argument("--randomize", metavar="SPEC", help="robots drawn from a randomisation spec (TOML, see "
@@ -249,7 +249,7 @@ def register(sub) -> None:
     cv.add_argument("--spec-seed", type=int, default=None, help="seed of --randomize's draws (default: the spec's, "
                     "else 0)")
     cv.add_argument("--band", type=_band, default="5,40", help="tension band LOW,HIGH in N (default 5,40)")
-    cv.add_argument("--seed", type=int, default=0, help="seed of the first robot's motion and plant; robot k gets "
+    cv.add_argument("--seed", type=SEED, default=0, help="seed of the first robot's motion and plant; robot k gets "
                     "seed + k")
     cv.add_argument("--recipe", choices=("coverage", "paper"), default="coverage", help="as host collect's")
     cv.add_argument("--part-seconds", type=_positive(float), default=600.0, help="robot seconds per Parquet part")

@@ -130,19 +130,44 @@ def _speeds(text: str) -> tuple[float, ...]:
     return speeds
 
 
-def _positive(kind):
+def bounded(kind, low=None, high=None, *, above: bool = False):
+    """An argparse type: a number of `kind` (int or float) within [low, high] (low excluded when `above`), finite.
+    Every numeric option is one of these, so that each kind of value is checked once, with one wording."""
+    whole = kind is int
+
     def parse(text: str):
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be positive, not {text}")
-        if value == float("inf"):  # nan is refused above; inf would train on, into nan
+            raise argparse.ArgumentTypeError(f"must be a whole number, not '{text}'" if whole
+                                             else f"'{text}' is not a number") from None
+        if value != value:  # nan
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number")
+        if value in (float("inf"), float("-inf")):  # inf would train on, into nan, or overflow a count
             raise argparse.ArgumentTypeError(f"must be finite, not {text}")
+        if low is not None and (value <= low if above else value < low):
+            raise argparse.ArgumentTypeError(("must be positive" if above and low == 0 else
+                                              f"must be {'above' if above else 'at least'} {low:g}") + f", not {text}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high:g}, not {text}")
         return value
 
     return parse
+
+
+def _positive(kind, high=None):
+    return bounded(kind, 0, high, above=True)
+
+
+def _at_least(minimum, kind=int):
+    return bounded(kind, minimum)
+
+
+# seeds go to numpy's SeedSequence, which takes non-negative integers; 32 bits is what every seed here needs
+SEED = bounded(int, 0, 2 ** 32 - 1)
+# robot time to record or run: positive, and at most about a year, so that a count of ticks stays an integer
+HOURS = bounded(float, 0, 10_000.0, above=True)
+MINUTES = bounded(float, 0, 600_000.0, above=True)
 
 
 def _numbers(text: str, what: str) -> tuple[float, ...]:
@@ -215,19 +240,6 @@ def _control_rate(text: str) -> int:
     if rate < 1 or SAMPLE_RATE_HZ % rate:
         raise argparse.ArgumentTypeError(f"must divide {SAMPLE_RATE_HZ} Hz (e.g. 100, 500, 1000), not {text}")
     return rate
-
-
-def _at_least(minimum, kind=int):
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-        if not value >= minimum:
-            raise argparse.ArgumentTypeError(f"must be at least {minimum}, not {text}")
-        return value
-
-    return parse
 
 
 def _band(text: str):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from host.cli.common import (UserError, _band, _deadband, _new_file, _output_dir, _positive, _robot_config, _tcp_port,
-                             _warn, _writable_file, baud_arg, motion_args, open_view, plant_arg, plant_factory_for,
-                             robot_config_arg)
+from host.cli.common import (HOURS, MINUTES, SEED, UserError, _band, _deadband, _new_file, _output_dir, _positive,
+                             _robot_config, _tcp_port, _warn, _writable_file, baud_arg, motion_args, open_view,
+                             plant_arg, plant_factory_for, robot_config_arg)
 
 
 def cmd_collect(args) -> int:
@@ -161,10 +161,10 @@ def register(sub) -> None:
     col = sub.add_parser("collect", help="record training data (paper Sec. V-C) from the simulator or a robot")
     col.add_argument("--out", required=True, help="recording directory")
     length = col.add_mutually_exclusive_group(required=True)
-    length.add_argument("--hours", type=_positive(float), help="total robot time to record")
-    length.add_argument("--minutes", type=_positive(float), help="total robot time to record")
+    length.add_argument("--hours", type=HOURS, help="total robot time to record")
+    length.add_argument("--minutes", type=MINUTES, help="total robot time to record")
     col.add_argument("--band", type=_band, default="5,40", help="tension band LOW,HIGH in N (default 5,40)")
-    col.add_argument("--seed", type=int, default=0, help="seed of the motion and of the simulated robot (a resume "
+    col.add_argument("--seed", type=SEED, default=0, help="seed of the motion and of the simulated robot (a resume "
                      "keeps the recording's own)")
     col.add_argument("--recipe", choices=("coverage", "paper"), default="coverage",
                      help="coverage (default): the paper's motion plus moves off its surface, rests and power cycles; "

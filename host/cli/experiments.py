@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import (UserError, _deadband, _make_plant, _named_plant, _output_dir, _positive, _read_blob,
-                             _robot_config, plant_arg, robot_config_arg)
+from host.cli.common import (SEED, UserError, _deadband, _make_plant, _named_plant, _output_dir, _positive,
+                             _read_blob, _robot_config, plant_arg, robot_config_arg)
 
 
 def cmd_experiment(args) -> int:
@@ -83,7 +83,7 @@ def register(sub) -> None:
     exp.add_argument("--out", default="out/experiments", help="directory for NAME-RATEhz.png/.json")
     exp.add_argument("--rate", type=_positive(int), nargs="+", default=[100],
                      help="control rate(s) in Hz, e.g. 100 1000")
-    exp.add_argument("--seed", type=int, default=0, help="first seed")
+    exp.add_argument("--seed", type=SEED, default=0, help="first seed")
     exp.add_argument("--seeds", type=_positive(int), default=5, help="seeds to run, from --seed on (default 5): "
                      "mean, standard deviation, min and max of every figure")
     exp.add_argument("--beta", type=_positive(float), help="the deadband law's gain in mm/s per N past lambda, for "

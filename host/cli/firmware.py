@@ -5,8 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.cli.common import (UserError, _control_rate, _make_plant, _named_plant, _model_file, _positive, _relative,
-                             _robot_config, _warn, _writable_file, plant_arg, robot_config_arg)
+from host.cli.common import (SEED, UserError, _control_rate, _make_plant, _model_file, _named_plant, _positive,
+                             _relative, _robot_config, _warn, _writable_file, plant_arg, robot_config_arg)
 
 
 def cmd_sitl(args, qemu: bool = False) -> int:
@@ -146,7 +146,7 @@ def register(sub) -> None:
     """Adds this group's commands to `host`'s subcommands."""
     st = sub.add_parser("sitl", help="run the firmware natively against the simulator; serial protocol on a pty")
     st.add_argument("--rate", type=_control_rate, default=100, help="control rate in Hz, dividing 20000")
-    st.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
+    st.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     st.add_argument("--flash", help="file that keeps the firmware's flash (weights, parameters) across runs")
     st.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
     robot_config_arg(st)
@@ -155,7 +155,7 @@ def register(sub) -> None:
     qm = sub.add_parser("qemu", help="run the STM32F405 image under qemu-system-arm against the simulator; "
                         "protocol on a socket:// URL")
     qm.add_argument("--rate", type=_control_rate, default=100, help="control rate in Hz, dividing 20000")
-    qm.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
+    qm.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     qm.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
     robot_config_arg(qm)
     plant_arg(qm, "the robot behind the firmware; it must give its gauges' analogue level (host.plant.AnalogGauges)")

@@ -6,7 +6,9 @@ import sys
 from pathlib import Path
 
 from host.learn.widths import PLAY_WIDTHS_MM
-from host.cli.common import UserError, _load_model_for, _make_plant, _model_file, _model_out, _named_plant, _output_dir, _positive, _probe_file, _robot_config, _warn, _writable_file, plant_arg, robot_config_arg
+from host.cli.common import (SEED, UserError, _load_model_for, _make_plant, _model_file, _model_out, _named_plant,
+                             _output_dir, _positive, _probe_file, _robot_config, _warn, _writable_file, plant_arg,
+                             robot_config_arg)
 
 
 def cmd_train(args) -> int:
@@ -305,7 +307,7 @@ def register(sub) -> None:
                     help="adam (default: lr 3e-3, cosine decay) or the paper's sgd (momentum 0.9, lr 0.005)")
     tr.add_argument("--lr", type=_positive(float), default=None,
                     help="learning rate (default: 3e-3 with adam, 0.005 with sgd)")
-    tr.add_argument("--seed", type=int, default=0, help="seed of the initial weights and of the training streams")
+    tr.add_argument("--seed", type=SEED, default=0, help="seed of the initial weights and of the training streams")
     tr.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own choice")
     tr.add_argument("--ema", type=float, default=None, help="keep an exponential moving average of the weights with "
                     "this decay per update and save it; 0: off (default with adam: an average over 2 %% of the updates, at most "
@@ -342,7 +344,7 @@ def register(sub) -> None:
     cmp_.add_argument("--only", nargs="*", metavar="ROW", help="train only these rows, each matched whole: a "
                       "label ('LSTM-64 (seq 200)'), a name ('LSTM-64': both seqs) or an architecture ('mlp', "
                       "'window-mlp'); default: every row")
-    cmp_.add_argument("--seed", type=int, default=0, help="training seed of every row")
+    cmp_.add_argument("--seed", type=SEED, default=0, help="training seed of every row")
     cmp_.add_argument("--threads", type=int, default=1, help="torch threads; 0: torch's own choice")
     cmp_.add_argument("--quiet", action="store_true", help="no progress bars")
     from host.cli.cluster import cluster_args

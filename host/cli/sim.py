@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import _make_plant, _named_plant, _positive, _robot_config, _speeds, _writable_dir, plant_arg, robot_config_arg
+from host.cli.common import (SEED, _make_plant, _named_plant, _positive, _robot_config, _speeds, _writable_dir, plant_arg,
+                             robot_config_arg)
 
 
 def cmd_sim_sweep(args) -> int:
@@ -42,7 +43,7 @@ def register(sub) -> None:
     sweep.add_argument("--out", required=True, help="output directory for sweep.png, sweep.csv, sweep.json")
     sweep.add_argument("--speeds", type=_speeds, default=(1.0, 2.5, 10.0), help="cable speeds in mm/s (default 1,2.5,10)")
     sweep.add_argument("--amplitude", type=_positive(float), default=6.0, help="stroke of the pulled cable in mm")
-    sweep.add_argument("--seed", type=int, default=0, help="the simulated robot's seed")
+    sweep.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     sweep.add_argument("--sensor", choices=("fast", "exact"), default="fast",
                        help="sensor chain: per-sample at 20 kHz (exact) or its per-tick equivalent (fast)")
     robot_config_arg(sweep)
