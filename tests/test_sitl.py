@@ -1,5 +1,6 @@
 """The firmware application in software-in-the-loop, driven through pyserial as a board would be."""
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -207,3 +208,27 @@ def test_a_flash_file_that_is_no_image_is_refused_and_never_overwritten(program,
     fresh = tmp_path / "fresh.bin"
     assert main(["sitl", "--flash", str(fresh), "--seconds", "1"]) == 0
     assert fresh.stat().st_size == 128 * 1024
+
+
+class _SlowHost(Link):
+    """A host that falls behind: its reader stops for a while once frames flow, as on a loaded machine."""
+
+    stalls = 3
+
+    def _dispatch(self, frame):
+        if frame.type == pm.Telemetry.ID and self.stalls and self.telemetry_received % 100 == 50:
+            self.stalls -= 1
+            time.sleep(0.6)  # longer than a free-running SITL waits for a reader before it drops a frame
+        super()._dispatch(frame)
+
+
+def test_paced_sitl_waits_for_a_slow_host_and_drops_no_frame(program):
+    with Sitl(program, rate_hz=100, seed=2, paced=True) as sitl, _SlowHost(sitl.port) as link:
+        sitl.attach(link)
+        link.handshake()
+        link.request(params_message(100, sitl.robot.home_cables()))
+        set_mode(link, "idle")
+        sitl.advance(600)
+        frames = link.telemetry_through(sitl.tick)
+    ticks = [t.tick for t in frames]
+    assert ticks[-1] >= 600 and ticks == list(range(ticks[0], ticks[-1] + 1))  # every tick's frame, in order

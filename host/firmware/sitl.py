@@ -285,7 +285,11 @@ class NativeFirmware:
         return self.proc.stdout.read(n)
 
     def error_text(self) -> str:
-        if self.proc.poll() is None:
+        """What the firmware said on its way out ("" while it runs). Called once its pipes have closed, when it
+        may not have exited yet: a moment is allowed for that, so that its last line is not lost to the race."""
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
             return ""
         return self.proc.stderr.read().decode(errors="replace").strip()
 

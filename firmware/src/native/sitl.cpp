@@ -41,9 +41,11 @@ public:
     void serial_write(const uint8_t* data, size_t len) override {
         // Like a UART with a reader that keeps up: wait briefly for a slow reader (lock-step with the host), but
         // when nobody drains the pty, drop frames instead of stalling the simulation, until someone reads again.
+        // Paced, the host reads every frame and the run must not depend on how fast it does: wait for it, and drop
+        // only once it has read nothing for kPacedStallMs (a host that is gone).
         while (len > 0) {
             pollfd p = {fd_, POLLOUT, 0};
-            if (poll(&p, 1, unread_ ? 0 : 200) <= 0) {
+            if (poll(&p, 1, paced_ ? kPacedStallMs : unread_ ? 0 : 200) <= 0) {
                 unread_ = true;
                 ++dropped_;
                 return;
@@ -56,6 +58,7 @@ public:
         }
     }
     uint32_t dropped() const { return dropped_; }
+    void set_paced(bool paced) { paced_ = paced; }
     uint32_t cycle_count() override {
         timespec ts;
         clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -64,7 +67,9 @@ public:
     int32_t command_[tc::kInputs] = {};
 
 private:
+    static constexpr int kPacedStallMs = 60000;
     int fd_;
+    bool paced_ = false;
     bool unread_ = false;
     uint32_t dropped_ = 0;
 };
@@ -214,6 +219,7 @@ int run_sitl(int argc, char** argv) {
             !read_all(0, raw, sizeof(uint16_t) * tc::kInputs * size_t(per_tick)))
             break;  // simulator closed
         const uint32_t expected = head[0];
+        io.set_paced(expected != 0xFFFFFFFFu);
         if (head[1] & 1u) app.overrun();
         for (int s = 0; s < per_tick; ++s) app.sample(raw[s]);
         pump_serial(serial_fd, app, wait_ms, expected);
