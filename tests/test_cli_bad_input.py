@@ -86,6 +86,11 @@ CASES = [
     (["compare", "--data", "/nonexistent", "--json", "c.json", "--only", "XYZ"], "--only 'XYZ' names no row"),
     (["run", "collect", "--port", "sitl"], "invalid choice: 'collect'"),
     (["experiment", "impulse", "--weights", "DIR"], "'DIR': it is a directory"),
+    # issue 23: a missing port was found only after the output's folders had been made
+    (["monitor", "--port", "/dev/ttyNOPE", "--record", "new/deep/x.mcap"], "--port '/dev/ttyNOPE' does not exist"),
+    (["doctor", "--port", "/dev/ttyNOPE", "--json", "new2/d/x.json"], "--port '/dev/ttyNOPE' does not exist"),
+    (["calibrate", "gauges", "--port", "/dev/ttyNOPE", "--json", "new3/x.json"], "does not exist"),
+    (["tare", "--port", "/dev/ttyNOPE", "--json", "new4/x.json"], "does not exist"),
 ]
 
 

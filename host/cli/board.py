@@ -140,6 +140,7 @@ def cmd_monitor(args) -> int:
     def row(values, scale, fmt):
         return " ".join(format(v / scale, fmt) for v in values)
 
+    _check_port(args.port)  # a port that is not there is refused before --record's folders are made
     record, kind = _record_target(args)
     shapes = None
     if kind == "mcap" and args.port == "sitl":  # SITL knows its robot's shape: the file gets the robot in 3-D too
@@ -212,6 +213,7 @@ def cmd_doctor(args) -> int:
 
     if args.excursion > 2.0:
         raise UserError(f"--excursion must be at most 2 mm (a small, safe move), not {args.excursion:g}")
+    _check_port(args.port)  # before --json's folders are made
     if args.json:
         _writable_file(Path(args.json))
     settings = DoctorSettings(excursion_mm=args.excursion, noise_limit_N=args.noise_limit, cycle_hz=args.cycle_hz)
@@ -256,6 +258,7 @@ def cmd_tare(args) -> int:
 
     from host.board.gauges import CalibrationError, tare
 
+    _check_port(args.port)  # before --json's folders are made
     if args.json:
         _writable_file(Path(args.json))
     with _connected(args.port, _baud(args), *_gauge_bench(args)) as (link, sitl):
@@ -287,6 +290,7 @@ def cmd_calibrate_gauges(args) -> int:
             check_planned(loads)
     except ValueError as exc:
         raise UserError(f"--loads: {exc}") from None
+    _check_port(args.port)  # before --json's folders are made
     if args.json:
         _writable_file(Path(args.json))
     with _connected(args.port, _baud(args), *_gauge_bench(args)) as (link, sitl):
