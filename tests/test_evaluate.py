@@ -128,6 +128,8 @@ def test_home_outside_the_region_moves_the_base_pose_but_not_the_power_on_rest()
 
 def _other_robot_recording(own: Path, tmp_path: Path) -> Path:
     copy = tmp_path / "other-robot"
+    if copy.exists():  # made once per test
+        return copy
     shutil.copytree(own, copy)
     meta = json.loads((copy / "meta.json").read_text())
     meta["plant"]["robot_config"]["servo"]["frame_period"]["value"] = 3.0
@@ -158,3 +160,29 @@ def test_bad_input_gives_one_line_and_exit_2(case, trained, tmp_path, capsys):
     assert code == 2
     assert len(lines) == 1 and message in lines[0], err
     assert "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def soft_recording(tmp_path_factory):
+    """A minute of another robot's data (the soft perturbed robot)."""
+    from host.cli.common import simulator_factory
+    from host.data.collect import collect
+    from host.data.surface import TensionBand
+    from host.sim import load_config
+
+    soft = Path(__file__).resolve().parents[1] / "host" / "sim" / "presets" / "perturbed" / "soft.toml"
+    root = tmp_path_factory.mktemp("soft") / "rec"
+    collect(root, simulator_factory(load_config(soft)), 60.0, TensionBand(5.0, 40.0), seed=1, progress=False)
+    return root
+
+
+@pytest.mark.parametrize("flag, says", [("--data", "another robot configuration"),
+                                        ("--region-from", "is of another robot")])
+def test_export_refuses_another_robots_recording_as_evaluate_does(flag, says, soft_recording, tmp_path, capsys):
+    # the same rule where a model meets a robot's data on its way to the firmware (issue 23): the quantization ranges
+    # and the region come from the model's own robot
+    assert main(["export-weights", "models/lstm32.pt", flag, str(soft_recording), "--no-eval", "--out",
+                 str(tmp_path / "w")]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]  # lstm32 also warns: no region
+    assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "w").exists()

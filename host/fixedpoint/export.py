@@ -14,7 +14,7 @@ from host.fixedpoint import quantize as Q
 from host.fixedpoint import blob as wb
 from host.data.region import FACE_NAMES as REGION_FACE_NAMES
 from host._checkout import ROOT
-from host.learn.train import DataError, load_dataset, load_model
+from host.learn.train import DataError, check_same_robot, load_dataset, load_model, model_robot
 
 DEFAULT_OUT = ROOT / "firmware" / "weights"  # only in a checkout: see export()
 BLOB_NAME, HEADER_NAME, SUMMARY_NAME = "weights.bin", "default_weights.h", "weights.json"
@@ -29,6 +29,7 @@ def activation_ranges(file: dict, model, data_path: str | None):
         raise DataError("the model file has no calibration ranges and its training recording is not here; "
                         "give --data RECORDING")
     data = load_dataset(path)
+    check_same_robot(file, data)  # ranges from another robot's commands would quantize for the wrong robot
     data.norm = file["norm"]
     return Q.float_ranges(Q.float_parts(model), Q.calibration_commands(data)), data
 
@@ -43,10 +44,21 @@ def training_region(file: dict, region_from: str | None, warn=None):
             raise DataError(f"recording '{region_from}' (--region-from) does not exist")
         from host.data.recording import RecordingError, open_recording
 
+        from host.plant import plant_identity
+
         try:
-            commands = open_recording(region_from).cable_array("command")
-            return R.from_commands(commands), f"{region_from} ({len(commands)} commands)"
+            recording = open_recording(region_from)
+            commands = recording.cable_array("command")
         except (RecordingError, R.RegionError, KeyError) as exc:
+            raise DataError(f"recording '{region_from}' (--region-from): {exc}") from None
+        theirs = plant_identity(recording.meta.get("plant"))
+        mine = model_robot(file)
+        if mine is not None and theirs is not None and mine != theirs:  # the same rule as --data's
+            raise DataError(f"recording '{region_from}' (--region-from) is of another robot than the model was "
+                            "trained on: the region must come from the model's own training data")
+        try:
+            return R.from_commands(commands), f"{region_from} ({len(commands)} commands)"
+        except R.RegionError as exc:
             raise DataError(f"recording '{region_from}' (--region-from): {exc}") from None
     if file.get("region") is not None:
         return file["region"], "model file"
