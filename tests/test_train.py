@@ -326,3 +326,59 @@ def test_export_can_put_the_papers_deadband_in_the_blob(tmp_path, capsys):
         assert main(["export-weights", "models/lstm64.pt", "--out", str(out), "--no-eval", "--deadband", choice]) == 0
         assert json.loads((out / "weights.json").read_text())["deadband_mN"] == expected
     assert paper != own
+
+
+# --------------------------------------------------------------------------- said up front, not after the run
+@pytest.fixture(scope="module")
+def minute(tmp_path_factory):
+    """A minute of the default robot: too short for a calibration stream (8000 ticks) or the export's evaluation."""
+    root = tmp_path_factory.mktemp("minute") / "rec"
+    collect(root, simulator_factory(load_config()), 60.0, TensionBand(5.0, 40.0), seed=4, progress=False)
+    return root
+
+
+def test_what_a_short_recording_cannot_give_is_said_before_training_and_the_run_still_ends(minute, tmp_path, capsys):
+    from host.cli import main
+
+    out = tmp_path / "m"
+    assert main(["train", "--data", str(minute), "--out", str(out), "--epochs", "1", "--hidden", "48",
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "LSTM-32/64: an LSTM-48 trains and scores here" in err  # the firmware's sizes, from the spec
+    assert main(["train", "--data", str(minute), "--out", str(tmp_path / "m32"), "--epochs", "1", "--hidden", "32",
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "no stretch of the training block is 8000 ticks long" in err
+    file = torch.load(tmp_path / "m32.pt", weights_only=False)
+    assert "activation_ranges" not in file and not (tmp_path / "m32.ckpt").exists()
+
+
+def test_export_says_at_once_that_a_short_recording_cannot_evaluate_it(minute, tmp_path, capsys):
+    import time
+
+    from host.cli import main
+
+    started = time.process_time()
+    assert main(["export-weights", "models/lstm32.pt", "--data", str(minute), "--out", str(tmp_path / "w")]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(err) == 1 and "too short to evaluate the quantized model on" in err[0] and "--no-eval" in err[0], err
+    assert not (tmp_path / "w").exists()
+    assert time.process_time() - started < 20  # before the activation ranges' work (CPU time, not wall)
+
+
+def test_rest_points_are_counted_from_the_commands_before_training(minute):
+    from host.learn.train import REST_POINTS_MIN, rest_points_warning
+
+    data = load_dataset(minute)
+    assert rest_points_warning(data) is None or "rest ticks" in rest_points_warning(data)
+    never_stops = np.cumsum(np.full_like(data.commands, 1e-3), axis=0)  # every tick moves
+    data.commands = never_stops
+    a, b = data.validation[-1]
+    data.validation = [(a + 1, b)]  # not a power-on either (whose first tick is a rest): no rest at all
+    with pytest.raises(DataError, match="no rest long enough"):
+        rest_points_warning(data)
+    few = never_stops.copy()
+    few[a + 300:a + 300 + REST_POINTS_MIN // 4] = few[a + 300]  # one short stop: a few hundred rest ticks
+    data.commands = few
+    line = rest_points_warning(data)
+    assert line is not None and f"fewer than the {REST_POINTS_MIN}" in line

@@ -12,7 +12,8 @@ from host.cli.common import (SEED, UserError, _load_model_for, _make_plant, _mod
 
 
 def cmd_train(args) -> int:
-    from host.learn.train import DataError, DeviceError, TrainConfig, load_dataset, resolve_device, scaled_recipe, train
+    from host.learn.train import (DataError, DeviceError, TrainConfig, load_dataset, resolve_device,
+                                  rest_points_warning, scaled_recipe, train, training_warnings)
 
     cfg = TrainConfig(arch=args.arch, hidden=args.hidden, seq=args.seq, epochs=args.epochs or 120, batch=args.batch or 16,
                       optimizer=args.optimizer, lr=args.lr, seed=args.seed, threads=args.threads, ema=args.ema,
@@ -49,6 +50,16 @@ def cmd_train(args) -> int:
                                         args.batch is not None)
             if not args.quiet:
                 print(f"recipe for this recording: {recipe}", file=sys.stderr)
+            for line in training_warnings(cfg, data):
+                _warn(line)
+            from host.fixedpoint.spec import SUPPORTED_HIDDEN
+
+            if cfg.arch == "lstm" and cfg.hidden not in SUPPORTED_HIDDEN:
+                _warn(f"the firmware runs LSTM-{'/'.join(map(str, SUPPORTED_HIDDEN))}: an LSTM-{cfg.hidden} trains and "
+                      "scores here, but host export-weights will refuse it")
+            few_rests = rest_points_warning(data) if cfg.deadband != "paper" else None
+            if few_rests:  # counted before the run, not found in the model file after it
+                _warn(few_rests)
             file = train(cfg, data, out, resume=args.resume, progress=not args.quiet, independent=independent,
                          device=device.type)
         except DataError as exc:

@@ -20,8 +20,9 @@ DEFAULT_OUT = ROOT / "firmware" / "weights"  # only in a checkout: see export()
 BLOB_NAME, HEADER_NAME, SUMMARY_NAME = "weights.bin", "default_weights.h", "weights.json"
 
 
-def activation_ranges(file: dict, model, data_path: str | None):
-    """Calibration ranges: from the recording if given, else those saved at training, else the training recording."""
+def activation_ranges(file: dict, model, data_path: str | None, evaluate: bool = False):
+    """Calibration ranges: from the recording if given, else those saved at training, else the training recording.
+    evaluate: the recording will also score the quantized model, so its validation block is checked first."""
     if data_path is None and file.get("activation_ranges"):
         return file["activation_ranges"], None
     path = data_path or file.get("data", {}).get("path")
@@ -30,6 +31,8 @@ def activation_ranges(file: dict, model, data_path: str | None):
                         "give --data RECORDING")
     data = load_dataset(path)
     check_same_robot(file, data)  # ranges from another robot's commands would quantize for the wrong robot
+    if evaluate:
+        Q.check_validation_length(data)  # before the ranges' minutes of work, not after them
     data.norm = file["norm"]
     return Q.float_ranges(Q.float_parts(model), Q.calibration_commands(data)), data
 
@@ -100,7 +103,7 @@ def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path:
         raise DataError(f"the firmware runs LSTM-{'/'.join(map(str, Q.fx.SUPPORTED_HIDDEN))}; "
                         f"'{model_path}' has {file['hidden']} units")
     region, region_source = training_region(file, region_from, warn)
-    ranges, data = activation_ranges(file, model, data_path)
+    ranges, data = activation_ranges(file, model, data_path, evaluate)
     q = Q.quantize({**file, **deadband_for(file, deadband)}, model, ranges, region)
     blob = wb.pack(q)
     summary = {"model": str(model_path), "model_id": q.model_id.hex(), "hidden": q.hidden, "blob_bytes": len(blob),

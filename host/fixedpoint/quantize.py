@@ -145,12 +145,26 @@ class Pieces:
         return self.tension_N.shape[0] * self.tension_N.shape[1]
 
 
-def validation_pieces(data: Dataset, streams: int = 32, limit: int | None = None) -> Pieces:
+EVALUATION_STREAMS = 32
+EVALUATION_MIN_TICKS = 100  # scored ticks per stream, after its warm-up
+
+
+def check_validation_length(data: Dataset, streams: int = EVALUATION_STREAMS) -> None:
+    """A DataError, before any work, when the validation block is too short to evaluate the quantized model on."""
+    total = sum(b - a for a, b in data.validation)
+    need = streams * (WARMUP + EVALUATION_MIN_TICKS)
+    if total < need:
+        raise DataError(f"the validation block ({total} ticks) is too short to evaluate the quantized model on: it "
+                        f"needs {need} ticks ({streams} streams of {WARMUP} + {EVALUATION_MIN_TICKS}), so give --data a "
+                        f"longer recording of the same robot, or --no-eval")
+
+
+def validation_pieces(data: Dataset, streams: int = EVALUATION_STREAMS, limit: int | None = None) -> Pieces:
     total = sum(b - a for a, b in data.validation)
     if limit:
         total = min(total, limit)
     length = total // streams - WARMUP
-    if length < 100:
+    if length < EVALUATION_MIN_TICKS:
         raise DataError("the validation block is too short to evaluate the quantized model")
     cx, ty = [], []
     for a, b in data.validation:

@@ -37,11 +37,20 @@ def float_ranges(parts: dict, x: np.ndarray) -> dict:
     return {"cell_max": c_max, "head_max": a_max}
 
 
-def calibration_commands(data: Dataset, streams: int = 16, length: int = 8000) -> np.ndarray:
+CALIBRATION_TICKS = 8000  # the length of each calibration stream: the cell states' slow growth needs this long
+
+
+def can_calibrate(data: Dataset, length: int = CALIBRATION_TICKS) -> bool:
+    """Whether some training range is long enough for one calibration stream (checked before training starts)."""
+    return any(b - a >= length for a, b in data.train)
+
+
+def calibration_commands(data: Dataset, streams: int = 16, length: int = CALIBRATION_TICKS) -> np.ndarray:
     """Normalised training commands (B, T, 3) for the activation ranges: spread over the whole training block."""
     x, _ = data.normalise()
     starts = [s for a, b in data.train for s in range(a, b - length + 1, length)]
     if not starts:
-        raise DataError("the training block is too short to calibrate the quantized model")
+        raise DataError(f"the training block holds no stretch of {length} ticks to calibrate the quantized model "
+                        "on; give host export-weights --data a longer recording of the same robot")
     starts = [starts[i] for i in np.linspace(0, len(starts) - 1, min(streams, len(starts))).astype(int)]
     return np.stack([x[s:s + length] for s in starts]).astype(np.float64)

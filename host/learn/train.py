@@ -209,6 +209,26 @@ def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarr
     return np.concatenate(out)
 
 
+def rest_points_warning(data: Dataset) -> str | None:
+    """A line when the validation block holds fewer than REST_POINTS_MIN rest ticks (as rest_errors counts them,
+    from the commands alone), said before a model is trained to be sized on them; else None. None at all: a
+    DataError, since sizing would fail at the end."""
+    starts, still_ticks, n = run_starts(data), rest_ticks(data), 0
+    for a, b in data.validation:
+        skip = 0 if a in starts else WARMUP
+        if b - a > skip + still_ticks:
+            rest = rest_mask(data.commands[a:b], still_ticks, power_on=skip == 0)
+            n += int(rest[skip:].sum())
+    if n == 0:  # sizing would fail after the whole run
+        raise DataError("the validation block holds no rest long enough to size the deadband (do the commands ever "
+                        "stop?); record longer, or give --deadband paper")
+    if n < REST_POINTS_MIN:
+        return (f"the validation block holds {n} rest ticks, fewer than the {REST_POINTS_MIN} a deadband sized at rest "
+                "needs (do the commands ever stop?): its lambda will be the largest of those few errors; record "
+                "longer, or give --deadband paper")
+    return None
+
+
 def rest_ticks(data: Dataset) -> int:
     """Ticks without a move after which the robot counts as at rest (REST_AFTER_S at the recording's rate)."""
     return max(1, int(round(REST_AFTER_S * data.identity["rate_hz"])))
@@ -473,7 +493,7 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
         "region": data.region, "tension_band_N": tension_band(data), "independent_validation": others,
         "parameters": Mdl.parameter_count(model), "train_seconds": elapsed, "history": history, "device": where.type,
     }
-    if cfg.arch == "lstm" and not cfg.play_widths_mm:  # what `host export-weights` calibrates its formats with
+    if exports_ranges(cfg, data):  # what `host export-weights` calibrates its formats with
         from host.learn.ranges import calibration_commands, float_parts, float_ranges
 
         file["activation_ranges"] = float_ranges(float_parts(model), calibration_commands(data))
@@ -481,6 +501,28 @@ def train(cfg: TrainConfig, data: Dataset, out: Path, resume: bool = False, prog
     torch.save(file, out)
     ckpt_path.unlink(missing_ok=True)
     return file
+
+
+REST_POINTS_MIN = 1000  # a 99.9 % quantile of fewer rest ticks is one of the few largest errors, not a quantile
+
+
+def exports_ranges(cfg: TrainConfig, data: Dataset) -> bool:
+    """Whether training stores the quantization ranges: an LSTM without play inputs, on a block that holds them."""
+    from host.learn.ranges import can_calibrate
+
+    return cfg.arch == "lstm" and not cfg.play_widths_mm and can_calibrate(data)
+
+
+def training_warnings(cfg: TrainConfig, data: Dataset) -> list[str]:
+    """What a run of `cfg` on `data` will not give, said before it starts rather than after it ends."""
+    from host.learn.ranges import CALIBRATION_TICKS, can_calibrate
+
+    out = []
+    if cfg.arch == "lstm" and not cfg.play_widths_mm:
+        if not can_calibrate(data):
+            out.append(f"no stretch of the training block is {CALIBRATION_TICKS} ticks long: the model will carry no "
+                       "quantization ranges, and host export-weights will need --data of a longer recording")
+    return out
 
 
 def load_model(path: str | Path):
