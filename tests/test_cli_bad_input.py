@@ -86,6 +86,14 @@ CASES = [
     (["compare", "--data", "/nonexistent", "--json", "c.json", "--only", "XYZ"], "--only 'XYZ' names no row"),
     (["run", "collect", "--port", "sitl"], "invalid choice: 'collect'"),
     (["experiment", "impulse", "--weights", "DIR"], "'DIR': it is a directory"),
+    # issue 23: unclear one-liners
+    (["export-weights", "JUNK"], "is not a model file (host train writes them"),
+    (["upload-weights", "TEXT.pt", "--port", "sitl"], "'TEXT.pt' is not a model file (host train writes them"),
+    (["monitor", "--port", "socket://127.0.0.1:99999"], "with a TCP port from 1 to 65535"),
+    (["monitor", "--port", "socket://nohost"], "write it as socket://HOST:PORT"),
+    (["monitor", "--port", "sitl", "--baud", "1.5"], "argument --baud: must be a whole number, not '1.5'"),
+    (["collect", "--out", "r", "--port", "sitl", "--travel", "-10,70", "--minutes", "1"],
+     "travel must be MIN,MAX in mm with 0 <= MIN < MAX, not -10,70"),
     # issue 23: a missing port was found only after the output's folders had been made
     (["monitor", "--port", "/dev/ttyNOPE", "--record", "new/deep/x.mcap"], "--port '/dev/ttyNOPE' does not exist"),
     (["doctor", "--port", "/dev/ttyNOPE", "--json", "new2/d/x.json"], "--port '/dev/ttyNOPE' does not exist"),
@@ -98,6 +106,7 @@ CASES = [
 def test_bad_input_gives_one_line_and_a_nonzero_exit(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "JUNK").write_bytes(b"junk\n")
+    (tmp_path / "TEXT.pt").write_text("hello\n")
     shutil.copy(ROOT / "firmware" / "weights" / "weights.bin", tmp_path / "BLOB")
     (tmp_path / "DIR").mkdir()
     (tmp_path / "DIR" / "cat.jpg").write_bytes(b"a photo, not a recording")

@@ -33,9 +33,17 @@ def _default_text(value) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+# a value such as "-10,70" or "-0.5,0,0.5" (--travel, --home, per-cable lists) is a value, not an option: argparse
+# reads a leading '-' as an option unless the word looks like one negative number, and this widens "one number" to
+# a list of them (argparse has no public switch for it; without this attribute the standard rule applies)
+_NEGATIVE_VALUES = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$")
+
+
 def _show_defaults(parser: argparse.ArgumentParser) -> None:
-    """_HelpFormatter for `parser` and every subcommand under it, also those added later by a one-line edit."""
+    """_HelpFormatter for `parser` and every subcommand under it, also those added later by a one-line edit; and
+    negative number lists read as values."""
     parser.formatter_class = _HelpFormatter
+    parser._negative_number_matcher = _NEGATIVE_VALUES
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for child in action.choices.values():

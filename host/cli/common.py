@@ -333,7 +333,14 @@ def _check_port(port: str) -> None:
     """Refuses only a --port that names a filesystem path which is not there: 'sitl', pyserial URLs (loop://,
     socket://, rfc2217://, spy://...) and bare device names such as Windows' COM3 go to pyserial, whose own error
     is clearer than a guess of ours."""
-    if port == "sitl" or "://" in port:
+    if port == "sitl":
+        return
+    if "://" in port:
+        scheme, _, rest = port.partition("://")
+        if scheme in ("socket", "rfc2217"):  # pyserial's own word for a bad TCP port is its option list
+            host, _, tcp = rest.split("?")[0].rpartition(":")
+            if not host or not tcp.isdigit() or not 1 <= int(tcp) <= 65535:
+                raise UserError(f"--port '{port}': write it as {scheme}://HOST:PORT with a TCP port from 1 to 65535")
         return
     looks_like_path = ("/" in port or "\\" in port) and not port.startswith("\\\\.\\")  # \\.\COM10: a device
     if looks_like_path and not os.path.exists(port):
@@ -451,7 +458,8 @@ def _read_blob(weights: str, warn=None) -> bytes:
     except OSError as exc:
         raise UserError(f"cannot read weights '{weights}': {exc.strerror}") from None
     except (BlobError, ValueError, KeyError, RuntimeError) as exc:
-        raise UserError(f"'{weights}': {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UserError(text if weights in text else f"'{weights}': {text}") from None  # the file named once
     return blob
 
 

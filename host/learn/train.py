@@ -533,7 +533,9 @@ def load_model(path: str | Path):
     try:
         file = torch.load(path, weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means the same to the user
-        raise DataError(f"'{path}' is not a model file: {exc}") from None
+        # the unpickler's own words ("Memo value not found at index 101") say nothing to a user
+        raise DataError(f"'{path}' is not a model file (host train writes them; this one does not load: "
+                        f"{type(exc).__name__})") from None
     if not isinstance(file, dict) or file.get("format") != MODEL_FORMAT:
         raise DataError(f"'{path}' is not a {MODEL_FORMAT} model file")
     model = Mdl.build(file["arch"], file["hidden"], file["seq"], input_channels(file["norm"]))
