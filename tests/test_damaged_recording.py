@@ -39,3 +39,19 @@ def test_a_corrupted_part_is_reported_and_training_skips_it(tmp_path, capsys):
                  "--threads", "1"]) == 0
     err = capsys.readouterr().err
     assert err.count("host: warning:") == 1 and victim.name in err
+
+
+def test_a_recording_with_no_readable_part_is_called_damaged_not_empty(tmp_path, capsys):
+    rec_dir = tmp_path / "rec"
+    assert main(["collect", "--out", str(rec_dir), "--minutes", "1", "--quiet"]) == 0
+    for part in rec_dir.glob("part-*.parquet"):
+        part.write_bytes(b"\x00" * 64)  # nothing any reader can open
+    capsys.readouterr()
+    csv = tmp_path / "out" / "rec.csv"
+    assert main(["data", "export", str(rec_dir), "--csv", str(csv)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is damaged: none of its" in err[0] and "can be read" in err[0], err
+    assert not csv.exists() and not csv.parent.exists()  # no header-only file that says 'empty'
+    assert main(["train", "--data", str(rec_dir), "--out", str(tmp_path / "m"), "--epochs", "1", "--quiet"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(err) == 1 and "is damaged" in err[0] and "empty" not in err[0], err

@@ -70,8 +70,11 @@ def cmd_data_export(args) -> int:
         _new_file(out, flag, args.overwrite, recording=Path(args.recording))
     try:
         rec = open_recording(args.recording)
+        damaged = rec.nothing_readable()
     except RecordingError as exc:
         raise UserError(str(exc)) from None
+    if damaged:  # a header-only file would say the recording was empty
+        raise UserError(damaged)
     for out in outs:  # only now: a recording that does not open leaves no directory behind
         _writable_file(out)
     try:

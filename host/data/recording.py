@@ -305,6 +305,15 @@ class Recording:
             return SCHEMA.empty_table()
         return pa.concat_tables(tables)
 
+    def nothing_readable(self) -> str | None:
+        """One line when the recording holds parts but none of them can be read (and no journal rows): damaged, not
+        empty; None otherwise."""
+        unreadable = [d for d in self.damage if "unreadable" in d]
+        if not unreadable or self.table().num_rows:
+            return None
+        return (f"recording '{self.root}' is damaged: none of its {len(self.parts)} part(s) can be read "
+                f"({unreadable[0]})")
+
     def columns(self, *names: str) -> dict[str, np.ndarray]:
         table = self.table()
         return {name: table.column(name).to_numpy() for name in names}

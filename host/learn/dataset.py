@@ -107,7 +107,7 @@ def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: flo
     n = table.num_rows
     rate = float(rec.meta.get("rate_hz", 100.0))
     if n == 0:
-        raise DataError(f"recording '{path}' is empty")
+        raise DataError(rec.nothing_readable() or f"recording '{path}' is empty")
     if n < min_seconds * rate:
         raise DataError(f"recording '{path}' holds {n / rate:.1f} s; at least {min_seconds:g} s are needed")
     commands = rec.cable_array("command").astype(np.float64)

@@ -558,7 +558,8 @@ def suite_table(numbers: dict) -> str:
             extra = (f" {rest['model_deadband_N'][i]:>7.3f} {100 * rest['fraction_above_model_deadband'][i]:>7.2f}%"
                      if "model_deadband_N" in rest else "")
             lines.append(f"{i + 1:<6} " + " ".join(f"{row[k]:>7.3f}" for k in keys) + f" {row['bias']:>+7.3f}" + extra)
-        lines.append("first 2 s after power-on (not scored): max |error| "
+        warmup_s = numbers.get("warmup_ticks", WARMUP) / numbers.get("rate_hz", 100.0)
+        lines.append(f"first {warmup_s:g} s after power-on (not scored): max |error| "
                      + ", ".join(f"{v:.2f}" for v in rest["power_on_warmup_max_abs_N"]) + " N")
     return "\n".join(lines)
 
