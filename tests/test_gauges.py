@@ -412,3 +412,22 @@ def test_interactive_calibration_asks_for_each_load(program, odd_robot, tmp_path
                         "--port", "sitl"], input="0\n5\n", capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         "host: error: no answer on standard input: run this at a terminal, or answer each prompt with a line (Enter)"]
+
+
+def test_a_tare_with_the_cables_still_hooked_says_how_far_it_moved_each_zero(program):
+    from host.board.gauges import TARE_SHIFT_N, tare
+
+    class StillHooked:  # the owner forgot to unhook the cables: the gauges read the robot's pretension
+        def unloaded(self):
+            pass
+
+        def end(self):
+            pass
+
+    with Sitl(program, scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+        link.handshake()
+        result = tare(link, StillHooked())
+    moved = [w for w in result.warnings if "the tare moved cable" in w]
+    assert len(moved) == 3 and all("reads" in w and "N low" in w for w in moved), result.warnings
+    shift = (result.after.zero_counts - result.before.zero_counts) / result.before.counts_per_N
+    assert np.all(shift > TARE_SHIFT_N)  # the pretension, taken for zero

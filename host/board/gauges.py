@@ -42,6 +42,9 @@ MIN_RESPONSE_COUNTS = 5.0  # a gauge whose reading moves less than this over the
 RESIDUAL_SHARE = 0.02  # default residual limit: 2 % of the load span ...
 MIN_RESIDUAL_N = 0.05  # ... and at least this
 UNSTEADY_COUNTS = 3.0  # a filtered reading wandering more than this (sd) while measured: a load still swinging
+# a tare that moves a zero by more than this: the cable was probably still loaded (a working pretension is 10-20 N,
+# an amplifier's zero drifts by a fraction of a newton), and every tension after it reads that much low
+TARE_SHIFT_N = 3.0
 CABLES = (0, 1, 2)
 CALIBRATE_MODES = (pm.Mode.IDLE, pm.Mode.HOLD, pm.Mode.FAULT)  # the modes whose motion does not follow the gauges
 
@@ -552,4 +555,8 @@ def tare(link: Link, rig, log2_samples: int = 14, rail_low: int | None = None, s
     warnings = _rail_warnings(after.zero_counts, after.rail_low)
     warnings += [f"cable {k + 1}'s reading moved while taring (sd {s:.1f} counts): was it loaded or still swinging?"
                  for k, s in enumerate(unloaded.sd_counts) if s > UNSTEADY_COUNTS]
+    shift_N = (after.zero_counts - before.zero_counts) / before.counts_per_N
+    warnings += [f"the tare moved cable {k + 1}'s zero by {v:+.1f} N: was the cable unhooked? With it loaded, every "
+                 f"tension from now on reads {abs(v):.1f} N {'low' if v > 0 else 'high'}"
+                 for k, v in enumerate(shift_N) if abs(v) > TARE_SHIFT_N]
     return TareResult(before, after, unloaded, check, save, warnings)
