@@ -94,4 +94,4 @@ def test_a_bad_baud_is_one_line(capsys):
         main(["monitor", "--port", "sitl", "--baud", "fast"])
     assert exit_.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert "--baud" in err[-1] and "not a number" in err[-1]
+    assert "--baud" in err[-1] and "must be a whole number" in err[-1]

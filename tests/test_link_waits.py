@@ -30,8 +30,10 @@ def test_a_slow_steady_stream_is_waited_for_and_a_stalled_one_is_not():
         count = link.telemetry_received
         feeder = threading.Thread(target=_feed, args=(link, range(60, 100), 0.05))
         feeder.start()
-        assert len(link.wait_telemetry(40, timeout=2.0)) == 40
+        # "20 more than now": some of the 40 may have come before the call, never 20 of them
+        assert len(link.wait_telemetry(20, timeout=2.0)) == 20
         feeder.join()
+        link.telemetry_through(99, timeout=2.0)
         assert link.telemetry_received == count + 40
         with pytest.raises(LinkError, match="did not arrive"):  # nothing more comes: a stall, refused
             link.telemetry_through(1000, timeout=0.3)

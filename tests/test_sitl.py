@@ -232,3 +232,12 @@ def test_paced_sitl_waits_for_a_slow_host_and_drops_no_frame(program):
         frames = link.telemetry_through(sitl.tick)
     ticks = [t.tick for t in frames]
     assert ticks[-1] >= 600 and ticks == list(range(ticks[0], ticks[-1] + 1))  # every tick's frame, in order
+
+
+def test_free_running_sitl_waits_for_a_host_that_lags_for_a_moment(program):
+    # a loaded machine's reader falls behind by a fraction of a second: that is a slow host, not a gone one
+    with Sitl(program, rate_hz=100, seed=2) as sitl, _SlowHost(sitl.port) as link:
+        link.handshake()
+        frames = link.wait_telemetry(400, timeout=30.0)
+    ticks = [t.tick for t in frames]
+    assert ticks == list(range(ticks[0], ticks[0] + 400))  # none dropped across the host's three stalls

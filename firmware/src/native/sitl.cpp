@@ -42,10 +42,10 @@ public:
         // Like a UART with a reader that keeps up: wait briefly for a slow reader (lock-step with the host), but
         // when nobody drains the pty, drop frames instead of stalling the simulation, until someone reads again.
         // Paced, the host reads every frame and the run must not depend on how fast it does: wait for it, and drop
-        // only once it has read nothing for kPacedStallMs (a host that is gone).
+        // only once it has read nothing for kPacedStallMs (a host that is gone); free-running, kFreeStallMs.
         while (len > 0) {
             pollfd p = {fd_, POLLOUT, 0};
-            if (poll(&p, 1, paced_ ? kPacedStallMs : unread_ ? 0 : 200) <= 0) {
+            if (poll(&p, 1, paced_ ? kPacedStallMs : unread_ ? 0 : kFreeStallMs) <= 0) {
                 unread_ = true;
                 ++dropped_;
                 return;
@@ -68,6 +68,8 @@ public:
 
 private:
     static constexpr int kPacedStallMs = 60000;
+    // free-running: a reader this late is gone, not slow (a loaded machine's Python reader lags by 0.2-0.5 s)
+    static constexpr int kFreeStallMs = 2000;
     int fd_;
     bool paced_ = false;
     bool unread_ = false;
