@@ -174,12 +174,17 @@ def test_monitor_and_run_against_sitl(program, capsys):
 
 def test_injected_sensor_readings_replace_the_converter(program):
     """Hardware-in-the-loop: the host's ADC levels drive the firmware's whole sensor chain."""
-    with Sitl(program) as sitl, Link(sitl.port) as link:
+    # paced: the injections land in known ticks whatever the machine's speed (free-running, a slow host could wait
+    # for its frames after the injected stretch had already passed)
+    with Sitl(program, paced=True) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
         link.handshake()
         level = np.full((40, 3), [1200 * 16, 700 * 16, 450 * 16 + 8], "<u2")  # counts x 16; the last one dithered
+        start = sitl.tick
         for _ in range(8):  # 320 ticks: long enough for the filter (12.8 ms) to settle
             link.send(pm.Inject(first_tick=0, adc_q4=level.tobytes()))
-        tel = link.wait_telemetry(800, timeout=30)
+        sitl.advance(800)
+        tel = [t for t in link.telemetry_through(sitl.tick) if t.tick > start]
         readings = np.array([t.tension_mN for t in tel])
         settled = readings[np.all(np.abs(readings - [20000, 10000, 5010]) <= 12, axis=1)]
         assert len(settled) > 100  # (counts - 200) x 20 mN: 20 N, 10 N and, from 450.5 counts, 5.01 N
