@@ -1,4 +1,4 @@
-"""Shared fixtures: simulator factories with deterministic seeds, the native firmware program."""
+"""Shared fixtures: simulator factories with deterministic seeds, short recordings, the native firmware program."""
 
 import numpy as np
 import pytest
@@ -28,3 +28,16 @@ def program():
     from host.firmware.pio import build
 
     return build("native")
+
+
+def collected(tmp_path_factory, name: str, seconds: float, seed: int, robot_config=None):
+    """A recording of `seconds` of the coverage collection on the default robot (or `robot_config`, a preset name
+    or TOML path), in a fresh temporary folder: what a module's recording fixture returns."""
+    from host.cli.common import simulator_factory
+    from host.data.collect import collect
+    from host.data.surface import TensionBand
+
+    root = tmp_path_factory.mktemp(name) / "rec"
+    collect(root, simulator_factory(load_config(robot_config)), seconds, TensionBand(5.0, 40.0), seed=seed,
+            progress=False)
+    return root

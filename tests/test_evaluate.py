@@ -165,15 +165,10 @@ def test_bad_input_gives_one_line_and_exit_2(case, trained, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def soft_recording(tmp_path_factory):
     """A minute of another robot's data (the soft perturbed robot)."""
-    from host.cli.common import simulator_factory
-    from host.data.collect import collect
-    from host.data.surface import TensionBand
-    from host.sim import load_config
+    from conftest import collected
 
     soft = Path(__file__).resolve().parents[1] / "host" / "sim" / "presets" / "perturbed" / "soft.toml"
-    root = tmp_path_factory.mktemp("soft") / "rec"
-    collect(root, simulator_factory(load_config(soft)), 60.0, TensionBand(5.0, 40.0), seed=1, progress=False)
-    return root
+    return collected(tmp_path_factory, "soft", 60.0, seed=1, robot_config=soft)
 
 
 @pytest.mark.parametrize("flag, says", [("--data", "another robot configuration"),

@@ -332,9 +332,9 @@ def test_export_can_put_the_papers_deadband_in_the_blob(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def minute(tmp_path_factory):
     """A minute of the default robot: too short for a calibration stream (8000 ticks) or the export's evaluation."""
-    root = tmp_path_factory.mktemp("minute") / "rec"
-    collect(root, simulator_factory(load_config()), 60.0, TensionBand(5.0, 40.0), seed=4, progress=False)
-    return root
+    from conftest import collected
+
+    return collected(tmp_path_factory, "minute", 60.0, seed=4)
 
 
 def test_what_a_short_recording_cannot_give_is_said_before_training_and_the_run_still_ends(minute, tmp_path, capsys):
