@@ -20,9 +20,9 @@ TINY = dict(arch="lstm", hidden=8, seq=50, epochs=3, batch=8)
 
 @pytest.fixture(scope="module")
 def rec(tmp_path_factory):
-    root = tmp_path_factory.mktemp("unc") / "rec"
-    collect(root, simulator_factory(load_config()), 300.0, TensionBand(5.0, 40.0), seed=4, progress=False)
-    return root
+    from conftest import collected
+
+    return collected(tmp_path_factory, "unc", 300.0, seed=4)
 
 
 @pytest.fixture(scope="module")

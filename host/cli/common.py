@@ -155,8 +155,8 @@ def bounded(kind, low=None, high=None, *, above: bool = False):
     return parse
 
 
-def _positive(kind, high=None):
-    return bounded(kind, 0, high, above=True)
+def _positive(kind):
+    return bounded(kind, 0, above=True)
 
 
 def _at_least(minimum, kind=int):

@@ -14,7 +14,7 @@ from host.fixedpoint import quantize as Q
 from host.fixedpoint import blob as wb
 from host.data.region import FACE_NAMES as REGION_FACE_NAMES
 from host._checkout import ROOT
-from host.learn.train import DataError, check_same_robot, load_dataset, load_model, model_robot
+from host.learn.train import DataError, check_robot_identity, check_same_robot, load_dataset, load_model
 
 DEFAULT_OUT = ROOT / "firmware" / "weights"  # only in a checkout: see export()
 BLOB_NAME, HEADER_NAME, SUMMARY_NAME = "weights.bin", "default_weights.h", "weights.json"
@@ -54,11 +54,11 @@ def training_region(file: dict, region_from: str | None, warn=None):
             commands = recording.cable_array("command")
         except (RecordingError, R.RegionError, KeyError) as exc:
             raise DataError(f"recording '{region_from}' (--region-from): {exc}") from None
-        theirs = plant_identity(recording.meta.get("plant"))
-        mine = model_robot(file)
-        if mine is not None and theirs is not None and mine != theirs:  # the same rule as --data's
+        try:  # the same rule as --data's
+            check_robot_identity(file, plant_identity(recording.meta.get("plant")))
+        except DataError as exc:
             raise DataError(f"recording '{region_from}' (--region-from) is of another robot than the model was "
-                            "trained on: the region must come from the model's own training data")
+                            f"trained on: {exc}") from None
         try:
             return R.from_commands(commands), f"{region_from} ({len(commands)} commands)"
         except R.RegionError as exc:

@@ -171,6 +171,20 @@ def run_ranges(data: Dataset) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
+def rest_stretches(data: "Dataset", ranges, still_ticks: int):
+    """(a, b, skip, rest) for each range long enough to hold a rest: a range that starts where its run starts is a
+    power-on, scored from its first tick (skip 0); others skip WARMUP ticks. rest is the range's rest mask, False
+    over the skipped ticks. The one walk over ranges that the deadband's sizing, its head and its checks share."""
+    starts = run_starts(data)
+    for a, b in ranges:
+        skip = 0 if a in starts else WARMUP
+        if b - a <= skip + still_ticks:
+            continue
+        rest = rest_mask(data.commands[a:b], still_ticks, power_on=skip == 0)
+        rest[:skip] = False
+        yield a, b, skip, rest
+
+
 def rest_mask(commands: np.ndarray, still_ticks: int, power_on: bool) -> np.ndarray:
     """Ticks where the command has not moved for `still_ticks`; with power_on, also every tick before the first move."""
     moved = np.concatenate([[False], np.any(np.abs(np.diff(commands, axis=0)) > 1e-6, axis=1)])

@@ -20,7 +20,7 @@ import torch
 from host.learn import models as Mdl
 from host.learn.dataset import (  # noqa: F401  (re-exported: the dataset layer callers know from here)
     KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, denormalise, errors, input_channels, load_dataset,
-    prefix_fingerprint, rest_mask, run_ranges, run_starts)
+    prefix_fingerprint, rest_mask, rest_stretches, run_ranges, run_starts)
 
 MODEL_FORMAT = "tendon-compliance-model/1"
 DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
@@ -192,16 +192,9 @@ def rest_errors(model, data: Dataset, ranges: list[tuple[int, int]]) -> np.ndarr
     its first tick: that is when a robot switched on in compliant mode is most at risk of walking. Other ranges
     start mid-run and skip WARMUP ticks, as validation does."""
     x, _ = data.normalise()
-    starts = run_starts(data)
-    still_ticks = rest_ticks(data)
     out = []
-    for a, b in ranges:
-        skip = 0 if a in starts else WARMUP
-        if b - a <= skip + still_ticks:
-            continue
+    for a, b, _, rest in rest_stretches(data, ranges, rest_ticks(data)):
         pred = denormalise(predict_streaming(model, x[a:b]), data.norm)
-        rest = rest_mask(data.commands[a:b], still_ticks, power_on=skip == 0)
-        rest[:skip] = False
         out.append((pred - data.tension[a:b])[rest])
     if not sum(len(o) for o in out):  # no range long enough, or ranges without a rest in them
         raise DataError("the validation block holds no rest long enough to size the deadband; record longer, or "
@@ -213,12 +206,7 @@ def rest_points_warning(data: Dataset) -> str | None:
     """A line when the validation block holds fewer than REST_POINTS_MIN rest ticks (as rest_errors counts them,
     from the commands alone), said before a model is trained to be sized on them; else None. None at all: a
     DataError, since sizing would fail at the end."""
-    starts, still_ticks, n = run_starts(data), rest_ticks(data), 0
-    for a, b in data.validation:
-        skip = 0 if a in starts else WARMUP
-        if b - a > skip + still_ticks:
-            rest = rest_mask(data.commands[a:b], still_ticks, power_on=skip == 0)
-            n += int(rest[skip:].sum())
+    n = sum(int(rest.sum()) for _, _, _, rest in rest_stretches(data, data.validation, rest_ticks(data)))
     if n == 0:  # sizing would fail after the whole run
         raise DataError("the validation block holds no rest long enough to size the deadband (do the commands ever "
                         "stop?); record longer, or give --deadband paper")
@@ -554,7 +542,12 @@ def model_robot(file: dict) -> dict | None:
 def check_same_robot(file: dict, data: Dataset) -> None:
     """Refuse to use a model on a recording of another robot, or of one configured differently from the one it
     learned (identities as host.plant.plant_identity gives them; either unknown: no check)."""
-    mine_id, theirs_id = model_robot(file), data.robot
+    check_robot_identity(file, data.robot)
+
+
+def check_robot_identity(file: dict, theirs_id: dict | None) -> None:
+    """check_same_robot against a recording's robot identity alone (host.plant.plant_identity of its meta)."""
+    mine_id = model_robot(file)
     if mine_id is None or theirs_id is None or mine_id == theirs_id:
         return
     mine, theirs = mine_id.get("robot_config"), theirs_id.get("robot_config")

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from host.learn.dataset import WARMUP, DataError, Dataset, denormalise, rest_mask, run_ranges, run_starts
+from host.learn.dataset import DataError, Dataset, denormalise, rest_stretches, run_ranges
 
 FIT_QUANTILE = 0.99  # the head's target: a high quantile the fit still sees well, scaled by the calibration
 CONFIDENT_FRACTION = 0.1  # the floor: the coverage quantile over the rests with the smallest predicted error
@@ -49,15 +49,10 @@ def collect(model, data: Dataset, ranges, still_ticks: int, norm: dict):
     normalisation `norm`: a range that starts where its run starts is a power-on, scored from its first tick; others
     skip WARMUP ticks."""
     x, _ = data.normalise_with(norm)
-    starts = run_starts(data)
     feats, errs, rests = [], [], []
-    for a, b in ranges:
-        skip = 0 if a in starts else WARMUP
-        if b - a <= skip + still_ticks:
-            continue
+    for a, b, skip, rest in rest_stretches(data, ranges, still_ticks):
         z, y = features(model, x[a:b])
         pred = denormalise(y, norm)
-        rest = rest_mask(data.commands[a:b], still_ticks, power_on=skip == 0)
         feats.append(z[skip:])
         errs.append((pred - data.tension[a:b])[skip:])
         rests.append(rest[skip:])
