@@ -62,7 +62,8 @@ def test_suite_through_the_cli_writes_its_numbers(tmp_path, capsys):
     out = tmp_path / "suite.json"
     assert main(["evaluate", str(LSTM64), "--suite", "--seeds", "2", "--json", str(out),
                  "--png", str(tmp_path / "suite.png")]) == 0
-    assert "rest from power-on" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "rest from power-on" in printed and "noise floor [N]" in printed
     numbers = json.loads(out.read_text())  # strict JSON: a NaN would not parse back as a number here
     assert (tmp_path / "suite.png").stat().st_size > 10_000
     validation = torch.load(LSTM64, weights_only=False)["validation"]["streaming"]["mae_N"]
@@ -73,6 +74,8 @@ def test_suite_through_the_cli_writes_its_numbers(tmp_path, capsys):
             assert seed["ratio_to_validation"] == pytest.approx(seed["mae_N"] / validation)
             assert seed["max_abs_N"] >= max(seed["mae_N_per_cable"]) > 0
         assert row["mae_N"]["min"] <= row["mae_N"]["median"] <= row["mae_N"]["max"]
+        # the gauges' own noise (the simulator's tension_clean): no predictor gets under it
+        assert 0.02 < row["noise_floor_mae_N"] < row["mae_N"]["median"]
     rest = numbers["rest_error"]
     for cable in rest["per_cable"]:
         assert 0 < cable["p50"] <= cable["p95"] <= cable["p99"] <= cable["p99.9"] <= cable["max"]

@@ -129,7 +129,7 @@ def test_calibration_through_sitl_recovers_non_default_gauges(program, odd_robot
 
 def test_a_saved_calibration_survives_a_restart_and_reads_true_tensions(program, tmp_path):
     flash = tmp_path / "flash.bin"
-    with Sitl(program, config=_odd_config(), flash=flash, scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+    with Sitl(program, config=_odd_config(), flash=flash, scenario=GaugeRig(), calibrate=False) as sitl, Link(sitl.port) as link:
         link.handshake()
         rig = SimulatedRig(sitl)
         rig.begin()
@@ -138,7 +138,7 @@ def test_a_saved_calibration_survives_a_restart_and_reads_true_tensions(program,
         rig.end()
         cal = calibrate_gauges(link, rig, parse_loads("0,5,10,20"), say=lambda line: None)
         save_calibration(link, cal)
-    with Sitl(program, config=_odd_config(), flash=flash, scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+    with Sitl(program, config=_odd_config(), flash=flash, scenario=GaugeRig(), calibrate=False) as sitl, Link(sitl.port) as link:
         hello = link.handshake()
         stored = board_calibration(hello)
         assert stored.gain_q16 == calibration_q16([f.counts_per_N for f in cal.fits], [f.zero_counts for f in cal.fits])[0]
@@ -189,7 +189,7 @@ class WrongMassRig(SimulatedRig):
 
 
 def test_a_mislabelled_load_is_refused_with_its_residual(program):
-    with Sitl(program, config=_odd_config(), scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+    with Sitl(program, config=_odd_config(), scenario=GaugeRig(), calibrate=False) as sitl, Link(sitl.port) as link:
         link.handshake()
         cal = calibrate_gauges(link, WrongMassRig(sitl), parse_loads("0,5,10,20"), say=lambda line: None)
         assert len(cal.problems) == 1 and cal.problems[0].startswith("cable 2: the reading at 10 N lies")
@@ -201,7 +201,7 @@ def test_a_mislabelled_load_is_refused_with_its_residual(program):
 
 def test_swapped_gauge_channels_are_named(program):
     config = _odd_config().with_overrides({"wiring.gauge_channel": ([2, 1, 3], "")})
-    with Sitl(program, config=config, scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+    with Sitl(program, config=config, scenario=GaugeRig(), calibrate=False) as sitl, Link(sitl.port) as link:
         link.handshake()
         cal = calibrate_gauges(link, SimulatedRig(sitl), parse_loads("0,5,10"), say=lambda line: None)
     assert cal.fits[0].problems[0].startswith("cable 1: its gauge did not answer its loads")
@@ -424,7 +424,7 @@ def test_a_tare_with_the_cables_still_hooked_says_how_far_it_moved_each_zero(pro
         def end(self):
             pass
 
-    with Sitl(program, scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+    with Sitl(program, scenario=GaugeRig(), calibrate=False) as sitl, Link(sitl.port) as link:
         link.handshake()
         result = tare(link, StillHooked())
     moved = [w for w in result.warnings if "the tare moved cable" in w]

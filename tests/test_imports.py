@@ -84,7 +84,7 @@ def test_the_cycle_finder_finds_a_cycle_hidden_in_a_function():
 
 # host/'s stages, lowest first: a module may import its own stage and the stages before it, never one after it.
 # docs/development.md draws the same picture; a new subpackage has to be placed here before it can be imported.
-LAYERS = ["host._extras", "host._checkout", "host.plant", "host.sim", "host.data", "host.learn", "host.fixedpoint",
+LAYERS = ["host._extras", "host._checkout", "host.limits", "host.plant", "host.sim", "host.data", "host.learn", "host.fixedpoint",
           "host.protocol", "host.firmware", "host.board", "host.bench", "host.interop", "host.cluster",
           "host.experiments", "host.cli", "host.__main__"]
 

@@ -82,9 +82,10 @@ def test_a_save_while_compliant_is_refused_and_run_idle_saves_after_going_idle(p
             link.handshake()
             link.request(params_message(100, sitl.robot.home_cables()))
             set_mode(link, "compliant")
+        before = flash.read_bytes()  # SITL's board as calibrated from its plant
         err = _one_line_error(["run", "compliant", "--port", sitl.port, "--home", "14", "--save", "--boot"], capsys)
         assert "the board is in compliant mode: switch it to idle" in err and "before saving the parameters" in err
-        assert not flash.exists()  # nothing written
+        assert flash.read_bytes() == before  # nothing written
         assert main(["run", "idle", "--port", sitl.port, "--home", "14", "--save"]) == 0
         with Link(sitl.port) as link:
             assert link.handshake().mode == pm.Mode.IDLE

@@ -140,6 +140,8 @@ def test_collect_train_evaluate_with_another_plant(springs_recording, tmp_path, 
                  "--json", str(tmp_path / "s.json")]) == 0
     suite = json.loads((tmp_path / "s.json").read_text())
     assert suite["robot"]["matches_model"] and suite["robot"]["plant"] == "springs"
+    # the noise floor from the plant's tension_clean: the springs' 4 counts rms, filtered, at 50 counts/N
+    assert all(0.0 < row["noise_floor_mae_N"] < 0.1 for row in suite["scenarios"].values())
     # the built-in simulator's robot is another robot: its recordings are refused to this model, and back
     import torch
 
@@ -283,7 +285,9 @@ class WrappedSimulator(Plant):
         return self.inner.home_cables()
 
     def describe(self):
-        return {"plant": "wrapped", "identity": {"kind": "wrapped stiff simulator"}, "calibration": {}}
+        # the amplifier it reads through, which SITL gives its board before anything else
+        return {"plant": "wrapped", "identity": {"kind": "wrapped stiff simulator"},
+                "calibration": self.inner.describe()["calibration"]}
 
 
 def test_an_experiment_runs_against_another_plant(program):
@@ -312,6 +316,7 @@ def test_the_rest_bench_runs_another_plant_and_the_default_model_refuses_to_act_
     assert case["plant"] == "springs" and case["name"] == "springs"
     assert seed["faults_seen"] == ["region"] and seed["max_excursion_mm"] == 0.0
     assert max(abs(f) for f in seed["final_f_ext_N"]) > 5.0  # far outside any deadband: only the guard held it
+    assert seed["travel_limits_mm"] == [0.0, 45.0]  # the spring robot's own travel (PlantLimits), not 0-60 mm
 
 
 def test_the_rest_bench_takes_a_plant_or_cases_not_both(capsys):

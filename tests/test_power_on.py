@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from host import limits
 from host.protocol import messages as pm
 from host.protocol.commands import params_message, set_mode
 from host.protocol.link import Link, LinkError
 from host.firmware.sitl import Sitl, Trace
 
 RATE = 100
-RAMP_NM_PER_TICK = 2_000_000 // RATE  # the firmware's ramp speed, 2 mm/s
+RAMP_NM_PER_TICK = limits.RAMP_SPEED_NM_S // RATE  # the firmware's ramp speed
 
 
 class Pulses(Trace):
@@ -30,7 +31,8 @@ class Pulses(Trace):
 
 
 def _board(program, flash=None, trace=None):
-    sitl = Sitl(program, rate_hz=RATE, paced=True, flash=flash, scenario=trace)
+    # calibrate=False: a new board, and no message before the ones each test counts from power-on
+    sitl = Sitl(program, rate_hz=RATE, paced=True, flash=flash, scenario=trace, calibrate=False)
     if trace is not None:
         trace.sitl = sitl
     link = Link(sitl.port)
@@ -63,6 +65,8 @@ def test_a_board_without_a_stored_home_sends_no_pulses_and_allows_only_idle(prog
         assert np.allclose(trace.rows[first][5], home, atol=1e-6)
         assert all(trace.pulses[first:])
         assert link.telemetry_through(sitl.tick)[-1].servo == pm.Servo.ON
+        link.request(pm.Tare(log2_samples=10))  # a new board's gauges (see test_calibration_gate.py)
+        sitl.advance(8)  # 1024 samples: 5.1 ticks
         set_mode(link, "compliant")  # now allowed
 
 

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from host.protocol import messages as pm
-from host.protocol.commands import board_region, fault_names, outside_region, set_mode
+from host import limits
+from host.protocol.commands import DEFAULT_SLACK_N, board_region, fault_names, outside_region, set_mode
 from host.protocol.link import Link, LinkError, slot_report, slot_states, version_text
 
 # the firmware's default calibration (app.cpp default_params: the simulator's nominal amplifier): a board that
@@ -52,9 +53,8 @@ class DoctorSettings:
     boot_settle_s: float = 2.0     # the servos drive home at power-on: the rest window starts after this much
     min_response_N: float = 0.5    # smallest change that counts as a gauge answering (the sim's robot: ~4 N)
     noise_limit_N: float = 0.1     # rms at rest (the sim's gauges: ~0.005 N)
-    slack_N: float = 0.5           # below it at home a cable carries no tension (the firmware's slack default)
+    slack_N: float = DEFAULT_SLACK_N  # below it at home a cable carries no tension (the firmware's slack default)
     max_rise_N: float = 10.0       # a test stops when a tension rises this much above rest
-    cycle_hz: float = 168e6        # what loop_cycles counts: the STM32 ports' core clock; the native build counts ns
     loop_limit: float = 0.8        # of a tick: above it a loop has no margin left
     telemetry_timeout_s: float = 3.0
 
@@ -183,7 +183,8 @@ class Doctor:
         settle = self.s.boot_settle_s * self.rate
         since = 0  # power-on, unless a ramp is seen ending
         t = first
-        deadline = time.monotonic() + 60.0  # a ramp crosses the whole travel in 30 s at 2 mm/s
+        # twice what a ramp takes across the whole default travel
+        deadline = time.monotonic() + 2.0 * (limits.TRAVEL_MAX_NM - limits.TRAVEL_MIN_NM) / limits.RAMP_SPEED_NM_S
         while t.servo == pm.Servo.RAMP or t.tick < since + settle:
             if t.servo == pm.Servo.RAMP:
                 since = t.tick + 1
@@ -309,13 +310,18 @@ class Doctor:
     def _check_loop(self) -> None:
         r, s = self.report, self.s
         loop = np.array(self._loop, float)
-        tick = s.cycle_hz / self.rate
+        cycle_hz = float(self.hello.cycle_hz)  # the board says what loop_cycles counts (hello_reply)
+        if not cycle_hz:
+            r.row("loop work", "not measured (the board has no cycle counter)")
+            return
+        tick = cycle_hz / self.rate
         median, worst = float(np.median(loop)), float(loop.max())
         overruns = int(self._overruns[-1]) if self._overruns else 0
         during = overruns - int(self._overruns[0]) if self._overruns else 0
         r.data["loop"] = {"median_cycles": median, "max_cycles": worst, "cycles_per_tick": tick,
                           "median_fraction": median / tick, "overruns": overruns, "overruns_during_check": during}
-        result = f"median {median:.0f}, max {worst:.0f} cycles = {100 * median / tick:.1f} % of a tick at {s.cycle_hz / 1e6:g} MHz"
+        unit = "ns" if cycle_hz == 1e9 else f"cycles at {cycle_hz / 1e6:g} MHz"
+        result = f"median {median:.0f}, max {worst:.0f} {unit} = {100 * median / tick:.1f} % of a tick"
         if median > s.loop_limit * tick:
             r.problem("loop work", result, f"the control loop uses {100 * median / tick:.0f} % of a "
                                            f"{1e3 / self.rate:g} ms tick: lower the control rate or the model size")

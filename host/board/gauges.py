@@ -30,9 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from host.fixedpoint import spec as fx
 from host.protocol import messages as pm
-from host.protocol.commands import fault_names, request
+from host.protocol.commands import fault_names, gauge_message, gauge_q16, request
 from host.protocol.link import Link, LinkError
 
 Q16 = 1 << 16
@@ -89,21 +88,10 @@ def board_calibration(hello: pm.HelloReply) -> BoardCalibration:
 
 def calibration_q16(counts_per_N, zero_counts) -> tuple[tuple, tuple]:
     """(gain_q16, offset_q16) per cable for the board from counts per N and zero readings in counts."""
-    gain = tuple(int(round(1000.0 / float(c) * Q16)) for c in counts_per_N)
-    offset = tuple(int(round(float(z) * Q16)) for z in zero_counts)
-    limit = fx.ADC_MAX << fx.FILTER_FRAC  # the firmware's bound on an offset
-    if any(g <= 0 or g > 2 ** 31 - 1 for g in gain) or any(abs(o) > limit for o in offset):
-        raise CalibrationError("the calibration is beyond what the board can hold: a gain of more than "
-                               "0.03 counts per N and a zero within the converter's range are needed")
-    return gain, offset
-
-
-def gauge_message(gain_q16, offset_q16, rail_low, rail_high, save: bool) -> pm.SetParams:
-    """A set_params of the gauge group alone: the board keeps its motion settings, in force and stored."""
-    return pm.SetParams(groups=int(pm.ParamGroup.GAUGES), gauge_gain_q16=tuple(int(v) for v in gain_q16),
-                        gauge_offset_q16=tuple(int(v) for v in offset_q16),
-                        rail_low_counts=tuple(int(v) for v in rail_low),
-                        rail_high_counts=tuple(int(v) for v in rail_high), save=int(save))
+    try:
+        return gauge_q16(counts_per_N, zero_counts)
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
 
 
 def low_rail_for(zero_counts: float) -> int:
@@ -270,13 +258,23 @@ class SimulatedRig:
     """SITL's bench (host.firmware.sitl.GaugeRig): the simulator unhooks the cables and hangs each load on its gauge itself;
     with no planned loads it asks for them like a person would be asked, and hangs what is typed."""
 
-    def __init__(self, sitl, prompt: PromptRig | None = None):
+    def __init__(self, sitl, prompt: PromptRig | None = None, loads=None):
         from host.firmware.sitl import GaugeRig
 
-        if not isinstance(sitl.scenario, GaugeRig):
+        if loads is None and not isinstance(sitl.scenario, GaugeRig):
             raise CalibrationError("this SITL has no calibration bench (start it with host.firmware.sitl.GaugeRig)")
-        self.loads = sitl.scenario.loads_N
+        self.loads = sitl.scenario.loads_N if loads is None else loads
         self.prompt = prompt or PromptRig()
+
+    @classmethod
+    def remote(cls, port: str, prompt: PromptRig | None = None) -> "SimulatedRig":
+        """The bench of the `host sitl` board on `port`, in another process (host.firmware.sitl_bench)."""
+        from host.firmware.sitl_bench import BenchClient, BenchError
+
+        try:
+            return cls(None, prompt, _RemoteLoads(BenchClient(port)))
+        except BenchError as exc:
+            raise CalibrationError(str(exc)) from None
 
     def begin(self) -> None:
         self.loads[:] = 0.0
@@ -298,6 +296,24 @@ class SimulatedRig:
 
     def end(self) -> None:
         self.loads[:] = np.nan  # back on the robot
+
+
+class _RemoteLoads:
+    """The loads on a `host sitl` board's gauges, as SimulatedRig sets them (loads[k] = x, loads[:] = x): each
+    change is sent to the board's bench at once."""
+
+    def __init__(self, client):
+        self._client = client
+        self._loads = np.full(3, np.nan)
+
+    def __setitem__(self, index, value) -> None:
+        from host.firmware.sitl_bench import BenchError
+
+        self._loads[index] = value
+        try:
+            self._client.set_loads(self._loads)
+        except (BenchError, OSError, ValueError) as exc:
+            raise CalibrationError(f"the simulated bench: {exc}") from None
 
 
 # --------------------------------------------------------------------------- calibration

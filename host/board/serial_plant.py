@@ -18,7 +18,8 @@ import numpy as np
 import serial
 
 from host.protocol import messages as pm
-from host.protocol.commands import board_home, params_message, request, set_mode, wait_at_home
+from host.protocol.commands import (DEFAULT_SPEED_MM_S, DEFAULT_TRAVEL_MM, MAX_TENSION_N, board_home, params_message,
+                                    request, set_mode, wait_at_home)
 from host.board.gauges import board_calibration
 from host.protocol.link import Link, LinkError, slot_states
 from host.plant import Plant, PlantLimits, PlantSamples
@@ -32,8 +33,9 @@ class LinkLost(LinkError):
 
 
 class SerialPlant(Plant):
-    def __init__(self, port: str, home_mm=None, sitl=None, reconnect_s: float = 30.0, baudrate: int = pm.LINK_BAUD, q_range_mm=(0.0, 60.0),
-                 max_speed_mm_s: float = 20.0, max_safe_tension_N: float = 65.0):
+    def __init__(self, port: str, home_mm=None, sitl=None, reconnect_s: float = 30.0, baudrate: int = pm.LINK_BAUD,
+                 q_range_mm=DEFAULT_TRAVEL_MM, max_speed_mm_s: float = DEFAULT_SPEED_MM_S,
+                 max_safe_tension_N: float = MAX_TENSION_N):
         """sitl: the software-in-the-loop firmware behind `port`, if this plant started it (closed with it);
         baudrate: the line rate set on a serial device. home_mm (per cable), q_range_mm (travel) and max_speed_mm_s
         go to the board's parameters (not stored); without home_mm the board's own: the pose it holds in idle.
@@ -170,8 +172,10 @@ class SerialPlant(Plant):
                 raise LinkError(f"the firmware holds (flags {pm.Fault(t.faults)!r}): it missed setpoints")
 
     def close(self) -> None:
+        # idle, not hold: the board then ramps home and takes what comes next (an upload, a parameter save), which
+        # it refuses in hold
         try:
-            set_mode(self.link, "hold")
+            set_mode(self.link, "idle")
         except LinkError:
             pass
         self.link.close()
@@ -179,19 +183,20 @@ class SerialPlant(Plant):
             self.sitl.close()
 
 
-def open_port(port: str, seed: int = 0, rate_hz: int = 100, config=None, scenario=None):
+def open_port(port: str, seed: int = 0, rate_hz: int = 100, config=None, scenario=None, calibrate: bool = True):
     """(link port name, Sitl or None): the word 'sitl' starts the software-in-the-loop firmware for this command
-    (scenario: what happens to its robot, e.g. host.firmware.sitl.GaugeRig for a calibration)."""
+    (scenario: what happens to its robot, e.g. host.firmware.sitl.GaugeRig for a calibration; calibrate: see
+    Sitl, False for a new board's gauges)."""
     if port != "sitl":
         return port, None
     from host.firmware.sitl import Sitl
 
-    sitl = Sitl(rate_hz=rate_hz, seed=seed, config=config, scenario=scenario)
+    sitl = Sitl(rate_hz=rate_hz, seed=seed, config=config, scenario=scenario, calibrate=calibrate)
     return sitl.port, sitl
 
 
-def serial_plant_factory(port: str, config=None, baudrate: int = pm.LINK_BAUD, home_mm=None, q_range_mm=(0.0, 60.0),
-                         max_speed_mm_s: float = 20.0):
+def serial_plant_factory(port: str, config=None, baudrate: int = pm.LINK_BAUD, home_mm=None,
+                         q_range_mm=DEFAULT_TRAVEL_MM, max_speed_mm_s: float = DEFAULT_SPEED_MM_S):
     """plant_factory(seed, run) for `host collect --port`: the same robot for every run. home_mm: per cable (default:
     SITL's simulated robot's, or the board's own)."""
     from host.sim import load_config

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from host.limits import SAMPLE_RATE_HZ
+
 from host.cli.common import (HOURS, MINUTES, SEED, UserError, _named_plant, _positive, _read_blob, _report,
                              _robot_config, _writable_file, plant_arg, robot_config_arg, simulator_factory)
 
@@ -24,8 +26,8 @@ def cmd_bench_soak(args) -> int:
 
     if args.json:
         _writable_file(Path(args.json))
-    if args.rate < 1 or 20000 % args.rate:
-        raise UserError(f"--rate must divide 20000 Hz, not {args.rate}")
+    if args.rate < 1 or SAMPLE_RATE_HZ % args.rate:
+        raise UserError(f"--rate must divide {SAMPLE_RATE_HZ} Hz, not {args.rate}")
     result = bench_soak(hours=args.hours, rate_hz=args.rate, seed=args.seed)
     _report(result, args.json, SOAK_TABLE)
     return 1 if result["frames_lost"] or result["undecodable_frames"] else 0
@@ -95,9 +97,12 @@ def cmd_bench_rest(args) -> int:
 
     if args.json:
         _writable_file(Path(args.json))
-    if args.rate < 1 or 20000 % args.rate:
-        raise UserError(f"--rate must divide 20000 Hz, not {args.rate}")
+    if args.rate < 1 or SAMPLE_RATE_HZ % args.rate:
+        raise UserError(f"--rate must divide {SAMPLE_RATE_HZ} Hz, not {args.rate}")
     cases = _rest_cases(args)
+    if any(c.plant for c in cases):
+        print("the simulated board's gauges are calibrated from the plant's own calibration (describe()), and the "
+              "travel judged is the plant's (its limits)", flush=True)
     print(HEADER, flush=True)
     try:
         result = bench_rest(cases, range(args.seeds), minutes=args.minutes, rate_hz=args.rate, jobs=args.jobs,

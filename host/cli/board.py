@@ -216,7 +216,7 @@ def cmd_doctor(args) -> int:
     _check_port(args.port)  # before --json's folders are made
     if args.json:
         _writable_file(Path(args.json))
-    settings = DoctorSettings(excursion_mm=args.excursion, noise_limit_N=args.noise_limit, cycle_hz=args.cycle_hz)
+    settings = DoctorSettings(excursion_mm=args.excursion, noise_limit_N=args.noise_limit)
     with _connected(args.port, _baud(args)) as (link, sitl):
         try:
             if sitl is not None and link.hello.servo == pm.Servo.OFF:
@@ -245,12 +245,18 @@ def _gauge_bench(args):
     return _robot_config(args), GaugeRig()
 
 
-def _gauge_rig(sitl, gravity: float):
-    """Who hangs the loads: SITL's simulated bench, else the person at the terminal."""
+def _gauge_rig(sitl, gravity: float, port: str):
+    """Who hangs the loads: SITL's simulated bench (this command's own, or that of the `host sitl` board on the
+    port), else the person at the terminal."""
     from host.board.gauges import PromptRig, SimulatedRig
+    from host.firmware.sitl_bench import BenchClient
 
     prompt = PromptRig(gravity)
-    return SimulatedRig(sitl, prompt) if sitl else prompt
+    if sitl:
+        return SimulatedRig(sitl, prompt)
+    if BenchClient.available(port):
+        return SimulatedRig.remote(port, prompt)
+    return prompt
 
 
 def cmd_tare(args) -> int:
@@ -261,9 +267,9 @@ def cmd_tare(args) -> int:
     _check_port(args.port)  # before --json's folders are made
     if args.json:
         _writable_file(Path(args.json))
-    with _connected(args.port, _baud(args), *_gauge_bench(args)) as (link, sitl):
+    with _connected(args.port, _baud(args), *_gauge_bench(args), calibrate=False) as (link, sitl):
         try:
-            result = tare(link, _gauge_rig(sitl, 9.80665), log2_samples=args.samples_log2, rail_low=args.rail_low,
+            result = tare(link, _gauge_rig(sitl, 9.80665, args.port), log2_samples=args.samples_log2, rail_low=args.rail_low,
                           save=args.save)
         except CalibrationError as exc:
             raise UserError(str(exc)) from None
@@ -293,9 +299,9 @@ def cmd_calibrate_gauges(args) -> int:
     _check_port(args.port)  # before --json's folders are made
     if args.json:
         _writable_file(Path(args.json))
-    with _connected(args.port, _baud(args), *_gauge_bench(args)) as (link, sitl):
+    with _connected(args.port, _baud(args), *_gauge_bench(args), calibrate=False) as (link, sitl):
         try:
-            cal = calibrate_gauges(link, _gauge_rig(sitl, gravity), loads, settle_s=args.settle,
+            cal = calibrate_gauges(link, _gauge_rig(sitl, gravity, args.port), loads, settle_s=args.settle,
                                    average_s=args.average, max_residual_N=args.max_residual)
             print("\n".join(calibration_table(cal)))
             for line in cal.warnings + (rail_warnings(cal, args.rail_low) if args.save else []):
@@ -368,9 +374,6 @@ def register(sub) -> None:
                     help="take-up and let-out of each cable about home, at most 2 (default %(default)s mm)")
     dr.add_argument("--noise-limit", type=_positive(float), default=0.1, metavar="N",
                     help="largest rms gauge noise at rest (default %(default)s N)")
-    dr.add_argument("--cycle-hz", type=_positive(float), default=168e6, metavar="HZ",
-                    help="what telemetry's loop_cycles counts per second: the STM32 core clock (default 168e6); "
-                         "1e9 for the native build, which counts ns")
     dr.add_argument("--clear-fault", action="store_true",
                     help="clear a latched fault first (once its cause is fixed); the checks show whether it returns")
     dr.set_defaults(func=cmd_doctor)

@@ -8,6 +8,9 @@ import os
 import sys
 from pathlib import Path
 
+from host.limits import SAMPLE_RATE_HZ
+from host.protocol.commands import DEFAULT_SPEED_MM_S, DEFAULT_TRAVEL_MM
+
 
 EXIT_USAGE = 2
 
@@ -222,17 +225,14 @@ def _motion_given(args) -> bool:
     return args.home is not None or args.travel != DEFAULT_TRAVEL or args.speed != DEFAULT_SPEED
 
 
-DEFAULT_TRAVEL = (0.0, 60.0)  # mm, params_message's
+DEFAULT_TRAVEL = DEFAULT_TRAVEL_MM  # mm, params_message's (host/limits.py)
 
 
-DEFAULT_SPEED = 20.0  # mm/s
-
-
-SAMPLE_RATE_HZ = 20_000  # the gauges' sample rate (host.firmware.sitl's, the firmware's): a control rate divides it
+DEFAULT_SPEED = DEFAULT_SPEED_MM_S  # mm/s
 
 
 def _control_rate(text: str) -> int:
-    """--rate of the firmware's control loop: a whole number of Hz dividing the 20 kHz sample rate."""
+    """--rate of the firmware's control loop: a whole number of Hz dividing the sample rate (host/limits.py)."""
     try:
         rate = int(text)
     except ValueError:
@@ -356,17 +356,23 @@ def _baud(args) -> int:
 
 
 @contextlib.contextmanager
-def _connected(port: str, baud: int | None = None, config=None, scenario=None):
+def _connected(port: str, baud: int | None = None, config=None, scenario=None, calibrate: bool = True):
     """(Link, Sitl or None) for --port at `baud` (default: the boards' rate), handshaken; 'sitl' starts the
-    software-in-the-loop firmware for this command (its robot from `config`, what happens to it from `scenario`).
-    Link failures inside the block become one-line errors; both are closed on the way out."""
+    software-in-the-loop firmware for this command (its robot from `config`, what happens to it from `scenario`;
+    calibrate: its gauges from the plant's calibration first, else a new board's). Link failures inside the block
+    become one-line errors; both are closed on the way out."""
     from host.protocol import messages as pm
     from host.protocol.link import Link, LinkError, slot_report
     from host.board.serial_plant import open_port
     from host.fixedpoint.blob import BlobError
 
+    from host.firmware.sitl import SitlError
+
     _check_port(port)
-    name, sitl = open_port(port, config=config, scenario=scenario)
+    try:
+        name, sitl = open_port(port, config=config, scenario=scenario, calibrate=calibrate)
+    except SitlError as exc:
+        raise UserError(str(exc)) from None
     link = None
     try:
         link = Link(name, baudrate=baud or pm.LINK_BAUD)

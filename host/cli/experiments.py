@@ -22,6 +22,9 @@ def cmd_experiment(args) -> int:
     names = list(E.EXPERIMENTS) if args.name == "all" else [args.name]
     seeds = range(args.seed, args.seed + args.seeds)
     results = []
+    if named is not None:
+        print(f"the simulated board's gauges are calibrated from {args.plant}'s own calibration (describe()) before "
+              "each run, as a calibration bench would", flush=True)
     with _output_dir(out):  # one refused at its start (a rate the robot cannot run) leaves no empty directory
         for name in names:
             for rate in args.rate:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from host.limits import SAMPLE_RATE_HZ
 from host.cli.common import (SEED, UserError, _control_rate, _make_plant, _model_file, _named_plant, _positive,
                              _relative, _robot_config, _warn, _writable_file, plant_arg, robot_config_arg)
 
@@ -12,26 +13,36 @@ from host.cli.common import (SEED, UserError, _control_rate, _make_plant, _model
 def cmd_sitl(args, qemu: bool = False) -> int:
     import time
 
-    from host.firmware.sitl import Sitl, SitlError
+    from host.firmware.sitl import GaugeRig, Sitl, SitlError
 
     named = _named_plant(args, "--robot-config")
     config = _robot_config(args)
     plant = _make_plant(named, args.seed, args.rate) if named is not None else None
     try:
+        # with --flash, a persistent board: it comes up as its flash says (a new file: a new board, uncalibrated)
         sitl = Sitl(rate_hz=args.rate, seed=args.seed, config=None if plant else config, plant=plant,
-                    flash=None if qemu else args.flash, qemu=qemu)
+                    flash=None if qemu else args.flash, qemu=qemu, calibrate=qemu or args.flash is None,
+                    scenario=GaugeRig())
     except SitlError as exc:
         raise UserError(str(exc)) from None
     what = "STM32F405 image under QEMU" if qemu else "SITL firmware"
     robot = f"--plant {args.plant}" if plant else "the simulator"
-    print(f"{what} on {sitl.port} ({args.rate} Hz control, 20 kHz sensors from {robot}); Ctrl-C stops",
-          flush=True)
+    print(f"{what} on {sitl.port} ({args.rate} Hz control, {SAMPLE_RATE_HZ // 1000} kHz sensors from {robot}); "
+          "Ctrl-C stops", flush=True)
+    from host.firmware.sitl_bench import BenchServer
+
+    bench = BenchServer(sitl.port, sitl.scenario.loads_N)
+    print(sitl.calibration or "the gauges as its flash holds them (a new flash: uncalibrated, so compliant mode is "
+          "refused until host tare or host calibrate gauges)", flush=True)
+    print("host tare and host calibrate gauges on this port unhook the simulated cables and hang the loads "
+          "themselves", flush=True)
     try:
         while sitl.error is None and (args.seconds is None or sitl.tick < args.seconds * args.rate):
             time.sleep(0.1)
     except KeyboardInterrupt:
         pass
     finally:
+        bench.close()
         sitl.close()
     if sitl.error:
         raise UserError(f"{what} stopped: {sitl.error}")
@@ -145,7 +156,7 @@ def cmd_fuzz(args) -> int:
 def register(sub) -> None:
     """Adds this group's commands to `host`'s subcommands."""
     st = sub.add_parser("sitl", help="run the firmware natively against the simulator; serial protocol on a pty")
-    st.add_argument("--rate", type=_control_rate, default=100, help="control rate in Hz, dividing 20000")
+    st.add_argument("--rate", type=_control_rate, default=100, help=f"control rate in Hz, dividing {SAMPLE_RATE_HZ}")
     st.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     st.add_argument("--flash", help="file that keeps the firmware's flash (weights, parameters) across runs")
     st.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
@@ -154,7 +165,7 @@ def register(sub) -> None:
     st.set_defaults(func=cmd_sitl)
     qm = sub.add_parser("qemu", help="run the STM32F405 image under qemu-system-arm against the simulator; "
                         "protocol on a socket:// URL")
-    qm.add_argument("--rate", type=_control_rate, default=100, help="control rate in Hz, dividing 20000")
+    qm.add_argument("--rate", type=_control_rate, default=100, help=f"control rate in Hz, dividing {SAMPLE_RATE_HZ}")
     qm.add_argument("--seed", type=SEED, default=0, help="the simulated robot's seed")
     qm.add_argument("--seconds", type=_positive(float), help="stop after this much robot time")
     robot_config_arg(qm)

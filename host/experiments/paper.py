@@ -463,7 +463,8 @@ def run(name: str, out: Path | None, seeds=range(5), rate_hz: int = 100, program
             progress(per_seed[-1])
     labels = list(per_seed[0]["runs"])
     result = {"experiment": name, "rate_hz": rate_hz, "seeds": [m["seed"] for m in per_seed],
-              "robot_config": robot_config or "default", "weights": weights or "compiled-in",
+              # a plant is the robot: no robot configuration of the built-in simulator stands beside it
+              "robot_config": None if plant is not None else robot_config or "default", "weights": weights or "compiled-in",
               "plant": plant_name or ("another plant" if plant is not None else "built-in simulator"),
               "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items() if k != "plant"},
               "paper": PAPER.get(name, {"alpha": 1 / 3.04}),
@@ -603,7 +604,7 @@ def table(result: dict) -> str:
     labels = list(result["figures"])
     seeds = result["seeds"]
     head = (f"{result['experiment']} @ {result['rate_hz']} Hz, {len(seeds)} seed{'s' if len(seeds) > 1 else ''} "
-            f"({', '.join(map(str, seeds))}), robot {result['robot_config']}, weights {result['weights']}")
+            f"({', '.join(map(str, seeds))}), robot {result['robot_config'] or result['plant']}, weights {result['weights']}")
     width = max(len(label) for _, label, _ in HEADLINES[result["experiment"]])
     lines = [head, f"  {'':<{width}}  " + "".join(f"{label:<34}" for label in labels)]
     for path, label, fmt in HEADLINES[result["experiment"]]:

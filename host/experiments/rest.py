@@ -22,14 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from host.protocol import messages as pm
-from host.protocol.commands import BETA_MM_S_N, params_message, upload_weights
+from host.protocol.commands import BETA_MM_S_N, params_message, plant_limits, upload_weights
 from host.protocol.link import Link
 from host.plant import PlantSpecError, plant_at
 from host.sim import load_config
 from host.firmware.sitl import Scenario, Sitl
 
 THRESHOLD_MM = 0.5  # the criterion: the largest excursion of any cable allowed at rest
-Q_RANGE_MM = (0.0, 60.0)  # the firmware's travel limits (params_message's default)
 TELEMETRY_EVERY = 10  # ticks per telemetry frame: decoding every frame in Python would cost more than the run
 
 
@@ -80,7 +79,7 @@ def provision_flash(flash: Path, program, rate_hz: int, config, blob: bytes | No
         if blob is not None:
             upload_weights(link, blob)
         home = sitl.robot.home_cables()
-        link.request(params_message(rate_hz, home, beta_mm_s_N=beta, q_range_mm=Q_RANGE_MM,
+        link.request(params_message(rate_hz, home, beta_mm_s_N=beta, **plant_limits(sitl.robot),
                                     telemetry_divider=TELEMETRY_EVERY, boot_mode="compliant", lambda_N=lambda_N,
                                     save=True))
         model_id = bytes(link.handshake().model_id).hex()
@@ -101,8 +100,10 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
         own_flash = Path(tmp) / "flash.bin"
         shutil.copyfile(flash, own_flash)  # each boot starts from the same stored state, whatever a run writes
         started = time.perf_counter()
+        # calibrate=False: the provisioned flash holds the calibration, and nothing may be written before the rest
         with Sitl(program, rate_hz=rate_hz, seed=seed, config=config, flash=own_flash, scenario=recorder,
-                  paced=True, plant=robot) as sitl, Link(sitl.port) as link:
+                  paced=True, plant=robot, calibrate=False) as sitl, Link(sitl.port) as link:
+            travel = plant_limits(sitl.robot)["q_range_mm"]  # judged by the robot's own travel, as set
             sitl.attach(link)  # nothing is ever written: the firmware runs from power-on on its own
             sitl.advance(ticks)
             telemetry = link.telemetry_through(ticks - ticks % TELEMETRY_EVERY)
@@ -113,7 +114,7 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
     excursion_mm = np.abs(recorder.command_nm - start_nm) / 1e6  # (ticks, 3)
     worst = excursion_mm.max(axis=1)
     over = np.flatnonzero(worst > threshold_mm)
-    q_lo, q_hi = (round(v * 1e6) for v in Q_RANGE_MM)
+    q_lo, q_hi = (round(v * 1e6) for v in travel)
     at_limit = np.flatnonzero(np.any((recorder.command_nm <= q_lo) | (recorder.command_nm >= q_hi), axis=1))
     seen_faults = int(np.bitwise_or.reduce(recorder.faults))
     last = telemetry[-1]
@@ -127,6 +128,7 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
         "max_excursion_per_cable_mm": [float(v) for v in excursion_mm.max(axis=0)],
         "final_excursion_mm": [float((recorder.command_nm[-1, k] - start_nm[k]) / 1e6) for k in range(3)],
         "first_over_threshold_s": float((over[0] + 1) / rate_hz) if len(over) else None,
+        "travel_limits_mm": [float(v) for v in travel],
         "travel_limit_reached": bool(len(at_limit)),
         "first_at_travel_limit_s": float((at_limit[0] + 1) / rate_hz) if len(at_limit) else None,
         "modes_seen": sorted({pm.Mode(int(m)).name.lower() for m in np.unique(recorder.mode)}),
@@ -221,7 +223,7 @@ def bench_rest(cases: list[RestCase], seeds, minutes: float = 10.0, rate_hz: int
     robot_seconds = minutes * 60 * len(runs)
     return {"benchmark": "rest", "criterion": f"no cable moves more than {THRESHOLD_MM} mm and none reaches a travel "
             f"limit, compliant from power-on with nothing touching", "threshold_mm": THRESHOLD_MM,
-            "travel_limits_mm": list(Q_RANGE_MM), "minutes": minutes, "rate_hz": rate_hz, "seeds": list(seeds),
+            "minutes": minutes, "rate_hz": rate_hz, "seeds": list(seeds),
             "beta_mm_s_N": beta, "lambda_N": list(lambda_N),
             "telemetry_every_ticks": TELEMETRY_EVERY, "cases": results, "passed": all(c["passed"] for c in results),
             "jobs": jobs, "robot_seconds": robot_seconds, "wall_seconds": wall,

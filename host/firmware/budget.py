@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from host import limits
 from host.fixedpoint import spec as fx
 from host.fixedpoint import blob as wb
 from host.protocol.commands import params_message
@@ -38,7 +39,7 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     rate = info.model_rate_hz or 100
     # the simulator's nominal amplifier (50 counts per N from 200 counts) and the host's default parameters
     gain, offset = np.full(3, round((1000 / 50) * (1 << fx.GAIN_FRAC))), np.full(3, 200 << fx.FILTER_FRAC)
-    p = params_message(rate, np.full(3, 14.5))
+    p = params_message(rate, np.full(3, limits.HOME_NM / 1e6))
     # lambda 0: the shipped setting, the model's own deadband of each tick (its head; the fixed one for a blob without)
     control = {"lambda_mN": np.zeros(3, np.int64), "gain_q16": p.beta_gain_q16,
                "max_step_nm": p.max_step_nm, "q_min_nm": p.q_min_nm, "q_max_nm": p.q_max_nm}
@@ -48,8 +49,8 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     if hidden != info.hidden:
         raise RuntimeError(f"the image did not boot LSTM-{info.hidden} into compliant mode (got {hidden})")
     raw = rng.integers(900, 1300, size=(ticks, 20, 3)).astype("<u2")
-    setpoints = (14_500_000 + rng.integers(-2_000_000, 2_000_000, size=(ticks, 3))).astype("<i4")
-    setpoints[0] = 14_500_000  # the pipelines start from the home pose
+    setpoints = (limits.HOME_NM + rng.integers(-2_000_000, 2_000_000, size=(ticks, 3))).astype("<i4")
+    setpoints[0] = limits.HOME_NM  # the pipelines start from the home pose
     sample, app_tick, step, control_only = [], [], [], []
     out_addr = cm.put(60_200, bytes(12))
     commands = []

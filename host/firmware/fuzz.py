@@ -14,6 +14,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from host import limits
 from host.protocol import framing
 from host.protocol import messages as pm
 from host.firmware.pio import ROOT, checkout
@@ -87,8 +88,8 @@ def seed_inputs() -> dict[str, bytes]:
 
     from host.protocol.commands import params_message
 
-    messages["set_params"] = params_message(1000, np.array([14.5, 14.5, 14.5]))
-    messages["setpoints"] = pm.Setpoints(first_tick=0, q_nm=np.full(6, 14_500_000, "<i4").tobytes())
+    messages["set_params"] = params_message(1000, np.full(3, limits.HOME_NM / 1e6))
+    messages["setpoints"] = pm.Setpoints(first_tick=0, q_nm=np.full(6, limits.HOME_NM, "<i4").tobytes())
     messages["inject"] = pm.Inject(first_tick=0, adc_q4=np.full(6, 1000 * 16, "<u2").tobytes())
     seeds = {}
     for k, (name, m) in enumerate(sorted(messages.items())):

@@ -25,7 +25,8 @@ from host.plant import AnalogGauges
 from host.sim import SimulatedRobot, load_config
 from host.sim.sensor import raw_samples
 
-SAMPLE_RATE_HZ = 20_000
+from host.limits import SAMPLE_RATE_HZ
+
 REPLY_BYTES = 15  # 3 x int32 command (nm), u8 mode, u16 faults
 NO_PULSE = -2 ** 31  # a reply's command when the servos get no pulses
 
@@ -130,11 +131,15 @@ class Sitl:
 
     def __init__(self, program: str | Path | None = None, rate_hz: int = 100, seed: int = 0, config=None,
                  flash: str | Path | None = None, scenario: Scenario | None = None, wait_ms: int = 2000,
-                 paced: bool = False, qemu: bool = False, plant=None):
+                 paced: bool = False, qemu: bool = False, plant=None, calibrate: bool = True):
         """qemu: run the STM32F405 image (`program` is its ELF, default the cross-built QEMU env) under
         qemu-system-arm instead of the native build; its protocol port is then a `socket://` URL.
         plant: the robot behind the firmware (default: the built-in simulator with `config` and `seed`), a Plant
-        that is a host.plant.AnalogGauges, running at `rate_hz`; wired as labelled unless it is the simulator."""
+        that is a host.plant.AnalogGauges, running at `rate_hz`; wired as labelled unless it is the simulator.
+        calibrate: a board whose gauges were never calibrated (none stored in its flash) gets the plant's own
+        calibration over the protocol before this returns and stores it, as a calibration bench would (`calibration`
+        says in one line what the board now reads with; None when not asked); False: it comes up as a new board, which refuses compliant
+        mode until `host calibrate gauges` or `host tare`."""
         if SAMPLE_RATE_HZ % rate_hz:
             raise SitlError(f"the control rate must divide {SAMPLE_RATE_HZ} Hz, got {rate_hz}")
         self.rate_hz = rate_hz
@@ -174,9 +179,48 @@ class Sitl:
         self._granted = 0
         self._tick_cond = threading.Condition()
         self._link = None
+        self._written_before = 0  # bytes earlier paced links wrote: the firmware counts all it received
         self.error: str | None = None
         self._thread = threading.Thread(target=self._run, name="sitl", daemon=True)
         self._thread.start()
+        self.calibration: str | None = None
+        if calibrate:
+            try:
+                self.calibration = self._calibrate_from_plant()
+            except Exception as exc:
+                said = self.firmware.error_text() if self.error is None and not self._thread.is_alive() else self.error
+                self.close()
+                if said or not isinstance(exc, SitlError):
+                    raise SitlError(said or f"calibrating the simulated board: {exc}") from None
+                raise
+            except BaseException:
+                self.close()
+                raise
+
+    def _calibrate_from_plant(self) -> str | None:
+        """Give a board that knows no calibration the plant's (describe()["calibration"]); a one-line account."""
+        from host.protocol.commands import default_rails, gauge_message, gauge_q16, request
+        from host.protocol.link import Link
+
+        with Link(self.port) as link:
+            if self.paced:
+                self.attach(link)
+            if link.handshake().gauges_set:
+                return "the gauges' calibration stored in its flash"  # it stands, as on a board
+            stated = self.robot.describe().get("calibration") or {}
+            gains, zeros = stated.get("gain_counts_per_newton"), stated.get("offset_counts")
+            if gains is None or zeros is None:
+                raise SitlError(f"{type(self.robot).__name__} states no gauge calibration (describe()['calibration'] "
+                                "needs gain_counts_per_newton and offset_counts), so SITL cannot calibrate its board")
+            try:
+                gain, offset = gauge_q16(gains, zeros)
+            except ValueError as exc:
+                raise SitlError(f"the plant's gauge calibration: {exc}") from None
+            low, high = default_rails(self.adc_max)
+            request(link, gauge_message(gain, offset, (low,) * 3, (high,) * 3, save=True),
+                    "calibrating the simulated gauges")
+        return ("gauges calibrated from the plant: " + ", ".join(f"{float(g):g} counts/N at {float(z):g} counts"
+                                                                for g, z in zip(gains, zeros)))
 
     def _analog_now(self, samples) -> np.ndarray:
         return self.robot.gauge_counts(self.scenario.gauge_tension(self.tick, samples.tension_true[0]))
@@ -187,6 +231,8 @@ class Sitl:
 
     def attach(self, link) -> None:
         """Pace this link's messages: each write is followed by one tick that hands them to the firmware."""
+        if self._link is not None and self._link is not link:
+            self._written_before += self._link.bytes_written
         self._link = link
         link.after_write = lambda: self.advance(1)
 
@@ -218,7 +264,8 @@ class Sitl:
                         self._granted -= 1
                 expected = 0xFFFFFFFF
                 if self.paced:
-                    expected = self._link.bytes_written & 0xFFFFFFFF if self._link is not None else 0
+                    written = self._link.bytes_written if self._link is not None else 0
+                    expected = (self._written_before + written) & 0xFFFFFFFF
                 stage, tip_force = self.scenario.inputs(self.tick)
                 samples = self.robot.step(self.wiring.cables(self.command_mm)[None], stage=stage, tip_force=tip_force)
                 analog = self._analog_now(samples)

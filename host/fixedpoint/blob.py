@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from host.fixedpoint import spec as fx
+from host.limits import SAMPLE_RATE_HZ
 
 MAGIC = b"TCLW"
 # 2: model_rate_hz in the header; 3: the training region's bounds, a 128-byte header; 4: the deadband head (its
@@ -180,7 +181,7 @@ def check(blob: bytes) -> BlobInfo:
         raise BlobError("weight blob made for other activation tables or number formats")
     if not fx.CELL_FRAC_RANGE[0] <= cell_frac <= fx.CELL_FRAC_RANGE[1] or head_frac > fx.Q15:
         raise BlobError(f"weight blob has invalid formats (cell {cell_frac}, head {head_frac} fractional bits)")
-    if not 1 <= model_rate <= 20000:
+    if not 1 <= model_rate <= SAMPLE_RATE_HZ:
         raise BlobError(f"weight blob has an invalid model rate of {model_rate} Hz")
     if any(a > b for a, b in zip(region_lo, region_hi)):
         raise BlobError("weight blob has a malformed region (a face's lower bound above its upper bound)")

@@ -390,6 +390,7 @@ def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS
     reference = float(file["validation"]["streaming"]["mae_N"])
     predict = _Predictor(model, file)
     per_seed: dict[str, list[dict]] = {s: [] for s in scenarios}
+    noise: dict[str, list[np.ndarray]] = {s: [] for s in scenarios}  # |reading - noise-free reading|, scored ticks
     rest_err: dict[str, list[np.ndarray]] = {s: [] for s in REST_SCENARIOS}
     warmup_err: list[np.ndarray] = []
     worst: dict[str, tuple[float, Trace]] = {}
@@ -405,6 +406,7 @@ def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS
             err = pred - samples.tension
             pooled[run.scenario].append(err[run.scored])
             pooled_true[run.scenario].append((pred - samples.tension_true)[run.scored])
+            noise[run.scenario].append(np.abs(samples.tension - samples.clean())[run.scored])
             if run.scenario in rest_err:
                 rest_err[run.scenario].append(err[run.rest])
             if run.scenario == "rest from power-on":
@@ -421,8 +423,11 @@ def run_suite(model_path, seeds: int = 3, robot_config=None, scenarios=SCENARIOS
     table = {}
     for s in scenarios:
         rows = per_seed[s]
+        floor = np.concatenate(noise[s])
         table[s] = {"runs": runs_meta[s], "seconds_scored": seconds[s], "per_seed": rows,
-                    **{key: _spread([r[key] for r in rows]) for key in SPREAD_KEYS if key in rows[0]}}
+                    **{key: _spread([r[key] for r in rows]) for key in SPREAD_KEYS if key in rows[0]},
+                    # what no predictor can take out; None where the plant gives no noise-free reading
+                    "noise_floor_mae_N": float(floor.mean()) if np.all(np.isfinite(floor)) else None}
     if cfg is not None:
         robot_doc = cfg.as_document()
         robot_numbers = {"matches_model": file.get("robot_config") in (None, robot_doc),
@@ -540,13 +545,15 @@ def suite_table(numbers: dict) -> str:
                      f"{geo['home_outside_along']}; the scenarios start at a base pose inside it "
                      f"({', '.join(f'{v:.2f}' for v in geo['base_mm'])} mm), rest from power-on stays at home")
     lines.append(f"{'scenario':<20} {'s':>6} {'MAE [N]':>20} {'max |err| [N]':>20} {'bias per cable [N]':>20} "
-                 f"{'MAE / validation':>22}")
+                 f"{'MAE / validation':>22} {'noise floor [N]':>16}")
     for name, row in numbers["scenarios"].items():
         def cell(key, digits=3):
             m = row[key]
             return f"{m['median']:.{digits}f} [{m['min']:.{digits}f}-{m['max']:.{digits}f}]"
+        floor = row.get("noise_floor_mae_N")
         lines.append(f"{name:<20} {row['seconds_scored']:>6.0f} {cell('mae_N'):>20} {cell('max_abs_N', 2):>20} "
-                     f"{_fmt3(row['bias_N_per_cable']['median']):>20} {cell('ratio_to_validation', 2):>22}")
+                     f"{_fmt3(row['bias_N_per_cable']['median']):>20} {cell('ratio_to_validation', 2):>22} "
+                     f"{'-' if floor is None else f'{floor:.3f}':>16}")
     rest = numbers.get("rest_error")
     if rest:
         lines.append(f"rest |error| per cable over {', '.join(rest['scenarios'])} ({rest['points_per_cable']} points "

@@ -6,13 +6,20 @@ import zlib
 
 import numpy as np
 
+from host import limits
 from host.protocol import messages as pm
 from host.fixedpoint import blob as wb
 from host.protocol.link import Link, LinkError
 
 CHUNK = 200  # bytes per upload_chunk (the schema's maximum)
 MODES = {m.name.lower(): m for m in pm.Mode}
-RAMP_SPEED_MM_S = 2.0  # the firmware's idle move to home (App::kRampSpeed_nm_s), at most the speed limit
+# the firmware's limits and defaults (host/limits.py, from messages.toml) in the host's units
+RAMP_SPEED_MM_S = limits.RAMP_SPEED_NM_S / 1e6  # the firmware's idle move to home, at most the speed limit
+DEFAULT_SPEED_MM_S = limits.MAX_SPEED_NM_S / 1e6
+DEFAULT_TRAVEL_MM = (limits.TRAVEL_MIN_NM / 1e6, limits.TRAVEL_MAX_NM / 1e6)
+MAX_TENSION_N = limits.MAX_TENSION_MN / 1e3  # the safe limit's default and the firmware's ceiling
+DEFAULT_DEADLINE_S = limits.DEADLINE_MS / 1e3
+DEFAULT_SLACK_N = limits.SLACK_MN / 1e3
 MAX_SPEED_MM_S = 1000.0  # the largest speed limit params_message accepts: far above any servo's
 
 
@@ -27,6 +34,10 @@ def refusal(link: Link, message, status: pm.Status, doing: str) -> LinkError:
     if status == pm.Status.BUSY:  # it writes flash; an erase stalls the board's CPU, so only in idle or fault
         return LinkError(f"the board is in {board_mode(link)} mode: switch it to idle (host run idle --port "
                          f"{link.name}) before {doing}")
+    if status == pm.Status.UNCALIBRATED:
+        return LinkError("the board's gauges were never calibrated nor tared, so it reads no tension of this robot: "
+                         f"run host calibrate gauges --port {link.name} (or host tare --port {link.name} with the "
+                         "cables unloaded) before compliant mode")
     if status == pm.Status.NO_HOME:
         return LinkError("the board has no home pose stored, so its servos are off: set one first (host run idle "
                          f"--port {link.name} --home A,B,C --save, the take-up in mm each cable is parked at)")
@@ -111,7 +122,7 @@ def wait_at_home(link: Link, home_mm, speed_mm_s: float) -> None:
 
     speed = min(RAMP_SPEED_MM_S, speed_mm_s)
     frame = link.wait_telemetry(1, timeout=2.0)[-1]
-    distance = 60.0 if home_mm is None else \
+    distance = DEFAULT_TRAVEL_MM[1] - DEFAULT_TRAVEL_MM[0] if home_mm is None else \
         float(np.max(np.abs(np.asarray(home_mm, float) - np.asarray(frame.command_nm, float) / 1e6)))
     deadline = time.monotonic() + 2.0 + 1.5 * distance / speed
     while frame.servo == pm.Servo.RAMP:
@@ -120,21 +131,30 @@ def wait_at_home(link: Link, home_mm, speed_mm_s: float) -> None:
         frame = link.wait_telemetry(1, timeout=max(0.1, deadline - time.monotonic()))[-1]
 
 
-BETA_MM_S_N = 5.0  # the deadband law's gain (paper eq. 8, hand-tuned there): cable speed per newton past lambda
+BETA_MM_S_N = limits.BETA_UM_S_PER_N / 1e3  # the deadband law's gain (paper eq. 8): cable speed per newton past lambda
 
 
-def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N, max_speed_mm_s: float = 20.0,
-                   q_range_mm=(0.0, 60.0), max_tension_N: float = 65.0, deadline_s: float = 0.2,
+def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
+                   max_speed_mm_s: float = DEFAULT_SPEED_MM_S, q_range_mm=DEFAULT_TRAVEL_MM,
+                   max_tension_N: float = MAX_TENSION_N, deadline_s: float = DEFAULT_DEADLINE_S,
                    telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=(0.0, 0.0, 0.0),
-                   save: bool = False, overrun_limit: int = 10, slack_N: float = 0.5) -> pm.SetParams:
+                   save: bool = False, overrun_limit: int = limits.OVERRUN_LIMIT,
+                   slack_N: float = DEFAULT_SLACK_N) -> pm.SetParams:
     """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband; overrun_limit: control
-    overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for 50 ms is reported
+    overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for SLACK_MS is reported
     slack, 0 for never. home_mm: per cable; q_range_mm: the travel (min, max) every command is kept in;
     max_speed_mm_s: the speed limit of the compliant controller and of idle's move home (check_motion: ValueError
     on settings that make no sense)."""
     from host.fixedpoint.spec import control_gain_q16
 
     check_motion(home_mm, q_range_mm, max_speed_mm_s)
+    if not (np.isfinite(max_tension_N) and 0.0 < max_tension_N <= MAX_TENSION_N):
+        raise ValueError(f"the safe tension must be above 0 and at most {MAX_TENSION_N:g} N (the firmware's ceiling), "
+                         f"not {max_tension_N:g}")
+    if not (np.isfinite(slack_N) and 0.0 <= slack_N < max_tension_N):
+        raise ValueError(f"the slack threshold must be 0 (never) or more, below the safe tension, not {slack_N:g} N")
+    if not deadline_s > 0:
+        raise ValueError(f"the command deadline must be above 0 s, not {deadline_s:g}")
 
     return pm.SetParams(
         lambda_mN=tuple(int(round(v * 1000)) for v in lambda_N), beta_gain_q16=control_gain_q16(beta_mm_s_N, rate_hz),
@@ -144,6 +164,43 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N, ma
         telemetry_divider=telemetry_divider, boot_mode=int(MODES[boot_mode]), save=int(save),
         overrun_limit=overrun_limit, slack_mN=int(round(slack_N * 1000)),
         groups=int(pm.ParamGroup.MOTION))  # the board keeps its gauge calibration (host/board/gauges.py sets that)
+
+
+def gauge_q16(counts_per_N, zero_counts) -> tuple[tuple, tuple]:
+    """(gain_q16, offset_q16) per cable as set_params carries them, from counts per N and zero readings in counts;
+    ValueError where the board cannot hold them."""
+    from host.fixedpoint import spec as fx
+
+    gain = tuple(int(round(1000.0 / float(c) * 65536)) for c in counts_per_N)
+    offset = tuple(int(round(float(z) * 65536)) for z in zero_counts)
+    limit = fx.ADC_MAX << fx.FILTER_FRAC  # the firmware's bound on an offset
+    if any(g <= 0 or g > 2 ** 31 - 1 for g in gain) or any(abs(o) > limit for o in offset):
+        raise ValueError("the calibration is beyond what the board can hold: a gain of more than 0.03 counts per N "
+                         "and a zero within the converter's range are needed")
+    return gain, offset
+
+
+def gauge_message(gain_q16, offset_q16, rail_low, rail_high, save: bool) -> pm.SetParams:
+    """A set_params of the gauge group alone: the board keeps its motion settings, in force and stored."""
+    return pm.SetParams(groups=int(pm.ParamGroup.GAUGES), gauge_gain_q16=tuple(int(v) for v in gain_q16),
+                        gauge_offset_q16=tuple(int(v) for v in offset_q16),
+                        rail_low_counts=tuple(int(v) for v in rail_low),
+                        rail_high_counts=tuple(int(v) for v in rail_high), save=int(save))
+
+
+def default_rails(adc_max: int) -> tuple[int, int]:
+    """The firmware's default railed thresholds (low, high) for a converter of full scale adc_max (app.cpp)."""
+    return 1, int(adc_max - (adc_max + 1) // 64)
+
+
+def plant_limits(plant) -> dict:
+    """params_message's travel and safe tension for the robot behind the firmware, from its PlantLimits (the
+    firmware's defaults where it states none; the safe tension never above the firmware's ceiling)."""
+    stated = plant.limits
+    if stated is None:
+        return {"q_range_mm": DEFAULT_TRAVEL_MM, "max_tension_N": MAX_TENSION_N}
+    return {"q_range_mm": tuple(float(v) for v in stated.travel_mm),
+            "max_tension_N": min(float(stated.max_safe_tension_N), MAX_TENSION_N)}
 
 
 def board_region(hello: pm.HelloReply) -> dict | None:

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import ClassVar
 
-PROTOCOL_VERSION = 6
-SCHEMA_HASH = 0x8a784bfc
+PROTOCOL_VERSION = 7
+SCHEMA_HASH = 0xc7eb43c3
 MAX_PAYLOAD = 245
 LINK_BAUD = 921600  # the board images' serial line rate, the default for a port
 
@@ -57,6 +57,7 @@ class Status(IntEnum):
     UNKNOWN = 5
     BUSY = 6
     NO_HOME = 7
+    UNCALIBRATED = 8
 
 
 class ParamGroup(IntEnum):
@@ -98,8 +99,8 @@ class HelloReply:
     ID: ClassVar[int] = 2
     RELIABLE: ClassVar[bool] = False
     SENDER: ClassVar[str] = 'firmware'
-    MAX_PAYLOAD: ClassVar[int] = 132
-    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B7i7iBH3i3i3H3H')
+    MAX_PAYLOAD: ClassVar[int] = 137
+    _FIXED: ClassVar[struct.Struct] = struct.Struct('<HII16BHHIB2B7i7iBH3i3i3H3HIB')
     protocol_version: int = 0  # protocol_version of the firmware's schema
     schema_hash: int = 0  # CRC-32 of the firmware's messages.toml; a mismatch is refused
     firmware_version: int = 0  # major << 16 | minor << 8 | patch
@@ -117,9 +118,11 @@ class HelloReply:
     gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts, Q16; each gauge's zero, in force
     rail_low_counts: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts; railed-low threshold per cable, in force
     rail_high_counts: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts; railed-high threshold per cable, in force
+    cycle_hz: int = 0  # Hz; the rate of the counter telemetry's loop_cycles counts in (the STM32 ports: the core clock; native SITL: 1e9, nanoseconds); 0: no counter
+    gauges_set: int = 0  # 1 once the gauges were calibrated (set_params' gauge group) or tared, stored or since power-on; compliant mode needs it
 
     def pack(self) -> bytes:
-        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots, *self.region_lo_nm, *self.region_hi_nm, self.servo, self.adc_max, *self.gauge_gain_q16, *self.gauge_offset_q16, *self.rail_low_counts, *self.rail_high_counts)
+        return self._FIXED.pack(self.protocol_version, self.schema_hash, self.firmware_version, *self.model_id, self.hidden, self.control_rate_hz, self.sample_rate_hz, self.mode, *self.weight_slots, *self.region_lo_nm, *self.region_hi_nm, self.servo, self.adc_max, *self.gauge_gain_q16, *self.gauge_offset_q16, *self.rail_low_counts, *self.rail_high_counts, self.cycle_hz, self.gauges_set)
 
     @classmethod
     def unpack(cls, payload: bytes):
@@ -127,7 +130,7 @@ class HelloReply:
         if len(payload) != n:
             raise MessageError(f"bad hello_reply payload of {len(payload)} bytes")
         v = cls._FIXED.unpack_from(payload)
-        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]), tuple(v[25:32]), tuple(v[32:39]), v[39], v[40], tuple(v[41:44]), tuple(v[44:47]), tuple(v[47:50]), tuple(v[50:53]))
+        return cls(v[0], v[1], v[2], tuple(v[3:19]), v[19], v[20], v[21], v[22], tuple(v[23:25]), tuple(v[25:32]), tuple(v[32:39]), v[39], v[40], tuple(v[41:44]), tuple(v[44:47]), tuple(v[47:50]), tuple(v[50:53]), v[53], v[54])
 
 
 @dataclass
@@ -214,13 +217,13 @@ class SetParams:
     q_min_nm: int = 0  # nm; lower end of the travel
     q_max_nm: int = 0  # nm; upper end of the travel
     home_nm: tuple = field(default_factory=lambda: (0, 0, 0,))  # nm; pose of idle, fault and the compliant setpoint
-    max_tension_mN: int = 0  # mN; safe limit: above it, release and latch a fault
-    deadline_ticks: int = 0  # ticks; host-driven modes hold after this many ticks without a command
+    max_tension_mN: int = 0  # mN; safe limit: above it, release and latch a fault; 1 up to the ceiling max_tension_mN (limits)
+    deadline_ticks: int = 0  # ticks; host-driven modes hold after this many ticks without a command; at least 1
     telemetry_divider: int = 0  # ticks; one telemetry frame every N ticks, 0 for none
     boot_mode: int = 0  # enum mode; mode entered at power-up
     save: int = 0  # 1: also store in flash
     overrun_limit: int = 0  # fault after this many control overruns; 0 never
-    slack_mN: int = 0  # mN; below it for 50 ms a cable is slack; 0 never
+    slack_mN: int = 0  # mN; below it for slack_ms (limits) a cable is slack; 0 never, else below max_tension_mN
     groups: int = 0  # enum param_group; which groups this message sets; the others keep their values in force and, with save, their stored ones (save stores the groups set here into the stored record, or into the defaults)
     gauge_gain_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN/count, Q16; tension (mN) = gain x (filtered reading - offset) per cable; gain > 0 (50 counts per N is 20 mN per count: 20 << 16)
     gauge_offset_q16: tuple = field(default_factory=lambda: (0, 0, 0,))  # counts, Q16; the filtered reading at zero tension
@@ -282,7 +285,7 @@ class Telemetry:
     tension_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; measured tension
     f_int_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; predicted internal tension
     f_ext_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; external tension, measured - predicted
-    loop_cycles: int = 0  # cycles (native: ns); work of the last tick
+    loop_cycles: int = 0  # counts of hello_reply cycle_hz; work of the last tick
     overruns: int = 0  # control overruns counted
     bad_frames: int = 0  # malformed frames received
     queued: int = 0  # setpoints waiting

@@ -72,6 +72,15 @@ class Schema:
     link_baud: int  # the serial line rate of the board images and the host's default
     enum_docs: dict[str, dict[str, str]] = field(default_factory=dict)  # per enum: "" for the enum, then per value
     history: dict[int, str] = field(default_factory=dict)  # what each protocol version changed
+    limits: dict[str, "Limit"] = field(default_factory=dict)  # the firmware's limits and defaults, by name
+
+
+@dataclass(frozen=True)
+class Limit:
+    """One of the firmware's limits or defaults ([limits] of the schema): an integer in the firmware's units."""
+    value: int
+    unit: str
+    doc: str
 
 
 def load(path: Path = SCHEMA_PATH) -> Schema:
@@ -105,4 +114,10 @@ def load(path: Path = SCHEMA_PATH) -> Schema:
     if not isinstance(baud, int) or baud <= 0:
         raise ValueError(f"{path}: link_baud must be a positive integer (the serial line rate)")
     history = {int(k): str(v) for k, v in doc.get("protocol_history", {}).items()}
-    return Schema(int(doc["protocol_version"]), zlib.crc32(raw), enums, tuple(messages), baud, enum_docs, history)
+    limits = {}
+    for name, entry in doc.get("limits", {}).items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("value"), int) or not -2**31 <= entry["value"] < 2**31:
+            raise ValueError(f"{path}: limits.{name} must be {{ value = N, unit, doc }} with a 32-bit integer N")
+        limits[name] = Limit(entry["value"], entry.get("unit", ""), entry.get("doc", ""))
+    return Schema(int(doc["protocol_version"]), zlib.crc32(raw), enums, tuple(messages), baud, enum_docs, history,
+                  limits)

@@ -6,13 +6,13 @@ namespace tc {
 Params default_params(uint16_t control_rate_hz, uint16_t adc_max) {
     Params p = {};
     p.version = App::kParamsVersion;
-    // beta = 5 mm/s per N of excess force, as nm per tick per mN in Q16
-    p.beta_gain_q16 = int32_t((int64_t(5000) << kControlGainFrac) / control_rate_hz);
-    p.max_step_nm = int32_t(20000000 / control_rate_hz);  // 20 mm/s
-    p.q_min_nm = 0;
-    p.q_max_nm = 60000000;
+    // beta in um/s per N is nm/s per mN: as nm per tick per mN in Q16
+    p.beta_gain_q16 = int32_t((int64_t(limits::kBetaUmSPerN) << kControlGainFrac) / control_rate_hz);
+    p.max_step_nm = int32_t(limits::kMaxSpeedNmS / control_rate_hz);
+    p.q_min_nm = limits::kTravelMinNm;
+    p.q_max_nm = limits::kTravelMaxNm;
     for (int k = 0; k < kInputs; ++k) {
-        p.home_nm[k] = 14500000;
+        p.home_nm[k] = limits::kHomeNm;
         p.gain_q16[k] = 20 << kGainFrac;        // 50 counts per N: the simulator's nominal amplifier
         p.offset_q16[k] = 200 << kFilterFrac;  // its nominal zero
         // low: a reading of 0, as before (it latches only in collect and compliant, so an amplifier whose zero
@@ -21,12 +21,13 @@ Params default_params(uint16_t control_rate_hz, uint16_t adc_max) {
         p.rail_low_counts[k] = 1;
         p.rail_high_counts[k] = uint16_t(adc_max - (adc_max + 1) / 64);
     }
-    p.max_tension_mN = 65000;  // the paper's maximum safe operating force
-    p.deadline_ticks = uint16_t(control_rate_hz / 5);  // 200 ms
+    p.max_tension_mN = limits::kMaxTensionMn;
+    p.deadline_ticks = uint16_t(limits::kDeadlineMs * control_rate_hz / 1000 > 0 ? limits::kDeadlineMs * control_rate_hz / 1000 : 1);
     p.telemetry_divider = 1;
     p.boot_mode = uint8_t(msg::Mode::idle);
-    p.overrun_limit = 10;
-    p.slack_mN = 500;
+    p.overrun_limit = uint16_t(limits::kOverrunLimit);
+    p.slack_mN = limits::kSlackMn;
+    p.gauges_set = 0;
     return p;
 }
 
@@ -85,10 +86,16 @@ bool App::load_stored_params(Params* out) const {
     if (len != sizeof(Params) && len != kParamsV2Bytes) return false;
     Params p = default_params(config_.control_rate_hz, config_.adc_max);  // the fields a shorter record lacks
     if (!storage_.load_params(reinterpret_cast<uint8_t*>(&p), len)) return false;
-    if (len == kParamsV2Bytes) {
-        if (p.version != 2) return false;
+    if (len == kParamsV2Bytes || len == kParamsV3Bytes) {
+        if (p.version != (len == kParamsV2Bytes ? 2u : 3u)) return false;
+        if (p.version == 2) p.has_home = 1;  // every version 2 record was stored by a set_params, which carried a home
+        // an older record does not say whether its gauges were calibrated: they were unless they are still the
+        // compiled-in nominal amplifier
+        const Params nominal = default_params(config_.control_rate_hz, config_.adc_max);
+        p.gauges_set = 0;
+        for (int k = 0; k < kInputs; ++k)
+            if (p.gain_q16[k] != nominal.gain_q16[k] || p.offset_q16[k] != nominal.offset_q16[k]) p.gauges_set = 1;
         p.version = kParamsVersion;
-        p.has_home = 1;  // every version 2 record was stored by a set_params, which carried a home
     } else if (p.version != kParamsVersion) {
         return false;
     }
@@ -159,8 +166,10 @@ void App::enter(msg::Mode mode) {
         faults_ |= msg::kFault_weights;
         mode = msg::Mode::idle;
     }
+    if (mode == msg::Mode::compliant && !params_.gauges_set) mode = msg::Mode::idle;  // a boot mode: hello says why
+    // the pose commanded last (reset_pipeline sets it at boot, so it is always one; 0 nm is a pose like any other)
     if (mode == msg::Mode::compliant)
-        for (int k = 0; k < kInputs; ++k) compliant_setpoint_[k] = last_.command_nm[k] ? last_.command_nm[k] : setpoint_[k];
+        for (int k = 0; k < kInputs; ++k) compliant_setpoint_[k] = last_.command_nm[k];
     if (mode == msg::Mode::collect) {
         queued_ = 0;
         queue_head_ = 0;
@@ -197,6 +206,7 @@ void App::sample(const uint16_t raw[kInputs]) {
     }
     if (taring_ && tare_.add(use)) {
         for (int k = 0; k < kInputs; ++k) params_.offset_q16[k] = tare_.offset_q16(k);
+        params_.gauges_set = 1;
         taring_ = false;
         apply_params();
     }
@@ -336,6 +346,8 @@ void App::send_hello() {
         r.region_hi_nm[f] = info_.region.hi_nm[f];
     }
     r.adc_max = config_.adc_max;
+    r.cycle_hz = config_.cycle_hz;
+    r.gauges_set = params_.gauges_set;
     for (int k = 0; k < kInputs; ++k) {  // the calibration in force: a recording through the board carries it
         r.gauge_gain_q16[k] = params_.gain_q16[k];
         r.gauge_offset_q16[k] = params_.offset_q16[k];
@@ -376,8 +388,12 @@ msg::Status App::handle_set_params(const msg::SetParams& m) {
     const bool motion = m.groups & kMotion, gauges = m.groups & kGauges;
     if (m.groups == 0 || (m.groups & ~(kMotion | kGauges))) return msg::Status::bad_value;
     // a speed of 0 would leave the controller and idle's ramp unable to move
+    // a deadline of 0 ticks would hold at once; the safe tension may be lowered, never raised past the ceiling;
+    // a slack threshold at or above it would report every cable slack while over-tension releases it
     if (motion && (m.q_min_nm >= m.q_max_nm || m.max_step_nm <= 0 || m.beta_gain_q16 < 0 || m.max_tension_mN <= 0 ||
-                   m.boot_mode > uint8_t(msg::Mode::hold) || m.boot_mode == uint8_t(msg::Mode::collect)))
+                   m.max_tension_mN > limits::kMaxTensionMn || m.deadline_ticks == 0 || m.slack_mN < 0 ||
+                   m.slack_mN >= m.max_tension_mN || m.boot_mode > uint8_t(msg::Mode::hold) ||
+                   m.boot_mode == uint8_t(msg::Mode::collect)))
         return msg::Status::bad_value;
     for (int k = 0; motion && k < kInputs; ++k)
         if (m.lambda_mN[k] < 0 || m.home_nm[k] < m.q_min_nm || m.home_nm[k] > m.q_max_nm) return msg::Status::bad_value;
@@ -414,6 +430,7 @@ msg::Status App::handle_set_params(const msg::SetParams& m) {
             params_.rail_low_counts[k] = m.rail_low_counts[k];
             params_.rail_high_counts[k] = m.rail_high_counts[k];
         }
+        params_.gauges_set = 1;
         taring_ = false;  // these replace the offsets a tare still averaging would set
     }
     apply_params();
@@ -433,6 +450,7 @@ msg::Status App::handle_set_params(const msg::SetParams& m) {
             out.rail_low_counts[k] = from.rail_low_counts[k];
             out.rail_high_counts[k] = from.rail_high_counts[k];
         }
+        out.gauges_set = from.gauges_set;
         if (!storage_.save_params(reinterpret_cast<const uint8_t*>(&out), sizeof(out))) return msg::Status::storage;
     }
     return msg::Status::ok;
@@ -476,6 +494,8 @@ void App::handle_frame() {
                 s = msg::Status::bad_state;
             else if (!homed_ && m.mode != uint8_t(msg::Mode::idle))
                 s = msg::Status::no_home;  // the servos are off: nothing to collect with, control or hold
+            else if (m.mode == uint8_t(msg::Mode::compliant) && !params_.gauges_set)
+                s = msg::Status::uncalibrated;  // F_ext from a nominal amplifier is no measurement of this robot
             else {
                 faults_ &= uint16_t(~msg::kFault_deadline);
                 enter(msg::Mode(m.mode));
@@ -597,7 +617,9 @@ void App::handle_frame() {
                 weight_slots_[slot] = uint8_t(ok ? msg::Slot::running : msg::Slot::rejected);
             }
             apply_params();
-            reset_pipeline(last_.command_nm[0] ? last_.command_nm : params_.home_nm);
+            int32_t commanded[kInputs];  // from the pose commanded last: the servos do not move
+            for (int k = 0; k < kInputs; ++k) commanded[k] = last_.command_nm[k];
+            reset_pipeline(commanded);
             if (ok) faults_ &= uint16_t(~msg::kFault_weights);
             ack(type, seq, ok ? msg::Status::ok : msg::Status::storage);
             return;

@@ -7,6 +7,7 @@
 #include <stdint.h>
 
 #include "framing.h"
+#include "generated/limits.h"
 #include "generated/protocol.h"
 #include "pipeline.h"
 #include "storage.h"
@@ -21,7 +22,7 @@ public:
     // instead of write_servos every tick until it knows a home pose (see App::tick)
     virtual void servos_off() = 0;
     virtual void serial_write(const uint8_t* data, size_t len) = 0;
-    virtual uint32_t cycle_count() = 0;  // free-running counter for the loop-time figure
+    virtual uint32_t cycle_count() = 0;  // free-running counter for the loop-time figure, at AppConfig::cycle_hz
 };
 
 struct AppConfig {
@@ -31,10 +32,12 @@ struct AppConfig {
     const uint8_t* default_weights;  // compiled in, used when flash holds none
     size_t default_weights_len;
     uint16_t adc_max;  // the converter's full scale, counts: the default railed-high threshold sits just below it
+    uint32_t cycle_hz;  // what BoardIo::cycle_count counts per second (0: no counter), reported in hello_reply
 };
 
 // Persisted parameters (one flash record); version bumps when the layout changes. Version 3 appended the railed
-// thresholds to version 2's record, which boot() still reads (kParamsV2Bytes; the thresholds then default).
+// thresholds to version 2's record, version 4 the gauges_set flag to version 3's; boot() reads both older records
+// (kParamsV2Bytes, kParamsV3Bytes; the missing fields then default, see load_stored_params).
 struct Params {
     uint32_t version;
     int32_t lambda_mN[kInputs];  // 0: the model's own deadband
@@ -56,21 +59,26 @@ struct Params {
     int32_t offset_q16[kInputs];   // the filtered reading at zero tension, ADC counts
     uint16_t rail_low_counts[kInputs];   // a raw sample below it is railed low (0: never)
     uint16_t rail_high_counts[kInputs];  // at or above it, railed high
+    // 1 once a set_params of the gauge group or a tare made the gauge fields: until then they are the compiled-in
+    // nominal amplifier, no calibration of this robot, and compliant mode is refused (status uncalibrated)
+    uint8_t gauges_set;
+    uint8_t reserved[3];
 };
 
 inline constexpr size_t kParamsV2Bytes = offsetof(Params, rail_low_counts);  // the version 2 record
+inline constexpr size_t kParamsV3Bytes = offsetof(Params, gauges_set);       // the version 3 record
 
 Params default_params(uint16_t control_rate_hz, uint16_t adc_max);
 
 class App {
 public:
-    static constexpr uint32_t kParamsVersion = 3;
+    static constexpr uint32_t kParamsVersion = 4;
     static constexpr int kQueueTicks = 128;
-    static constexpr int kRailedSamples = 200;  // 10 ms at 20 kHz
-    static constexpr int kSlackMs = 50;
+    static constexpr int kRailedSamples = limits::kRailedSamples;
+    static constexpr int kSlackMs = limits::kSlackMs;
     // Speed of the moves the firmware makes on its own: idle's move to the home pose (a new home, the end of
     // another mode). At most the speed parameter (max_step_nm). See App::tick for the power-on reasoning.
-    static constexpr int32_t kRampSpeed_nm_s = 2000000;  // 2 mm/s
+    static constexpr int32_t kRampSpeed_nm_s = limits::kRampSpeedNmS;
 
     // Flash may be written (erased, programmed) only in these modes. A sector erase stalls the STM32F4's CPU
     // for up to 2 s (a 128 KB weight sector; 16 KB parameter sectors take up to 0.5 s) and byte programming 16 us
@@ -133,7 +141,7 @@ private:
     bool bind_weights(const uint8_t* blob, size_t len);
     void survey_weight_slots(int running, const bool rejected[2]);
     void apply_params();
-    // the newest stored parameter record, a version 2 one read as version 3; false when none is usable
+    // the newest stored parameter record, a version 2 or 3 one read as version 4; false when none is usable
     bool load_stored_params(Params* out) const;
     void reset_pipeline(const int32_t setpoint[kInputs]);
     void enter(msg::Mode mode);

@@ -2,6 +2,7 @@
 #include "weights.h"
 
 #include "generated/blob_layout.h"
+#include "generated/limits.h"
 
 namespace tc {
 
@@ -72,7 +73,7 @@ BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
     const int head_frac = blob[kHeader_head_frac];
     if (cell_frac < kCellFracMin || cell_frac > kCellFracMax || head_frac > kQ15) return BlobStatus::bad_formats;
     const uint32_t model_rate = read_u32(blob + kHeader_model_rate_hz);
-    if (model_rate < 1 || model_rate > 20000) return BlobStatus::bad_rate;
+    if (model_rate < 1 || model_rate > uint32_t(limits::kSampleRateHz)) return BlobStatus::bad_rate;
     Region region;
     for (int f = 0; f < kRegionFaces; ++f) {
         region.lo_nm[f] = int32_t(read_u32(blob + kHeader_region_lo_nm + 4 * f));

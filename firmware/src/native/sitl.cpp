@@ -201,16 +201,17 @@ int run_sitl(int argc, char** argv) {
             return 2;
         }
     }
-    if (serial_fd < 0 || rate < 1 || rate > 20000 || 20000 % rate != 0) {
-        fprintf(stderr, "error: sitl needs --serial-fd FD and a --rate that divides 20000 Hz\n");
+    constexpr int kSampleRateHz = tc::limits::kSampleRateHz;
+    if (serial_fd < 0 || rate < 1 || rate > kSampleRateHz || kSampleRateHz % rate != 0) {
+        fprintf(stderr, "error: sitl needs --serial-fd FD and a --rate that divides %d Hz\n", kSampleRateHz);
         return 2;
     }
     if (flash_path && !load_flash(flash_path)) return 2;
     fcntl(serial_fd, F_SETFL, fcntl(serial_fd, F_GETFL) | O_NONBLOCK);  // writes wait only through poll()
-    const int per_tick = 20000 / rate;
+    const int per_tick = kSampleRateHz / rate;
     SitlIo io(serial_fd);
-    const tc::AppConfig config = {uint16_t(rate), 20000, kFirmwareVersion, tc::kDefaultWeights,
-                                  sizeof(tc::kDefaultWeights), 4095};
+    const tc::AppConfig config = {uint16_t(rate), uint32_t(kSampleRateHz), kFirmwareVersion, tc::kDefaultWeights,
+                                  sizeof(tc::kDefaultWeights), 4095, 1000000000u};  // cycle_count: nanoseconds
     static tc::App app(io, g_flash, kLayout, config);
     app.boot();
     static uint16_t raw[1000][tc::kInputs];

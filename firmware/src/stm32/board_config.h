@@ -4,6 +4,7 @@
 
 #include <stdint.h>
 
+#include "generated/limits.h"
 #include "generated/protocol.h"
 #include "registers.h"
 
@@ -73,7 +74,7 @@ constexpr bool baud_reachable(uint32_t clock) {
     return brr >= 16 && error * 50 <= kBaud;
 }
 static_assert(baud_reachable(kApb1Hz) && baud_reachable(kApb2Hz), "link_baud is beyond 2 % of what the UART makes");
-constexpr uint32_t kSampleRateHz = 20000;
+constexpr uint32_t kSampleRateHz = uint32_t(tc::limits::kSampleRateHz);  // firmware/protocol/messages.toml
 constexpr uint16_t kControlRateHz = 1000;
 
 // Servo pulse for a cable command: the paper's 20 mm wheel turns 180 degrees over 62.8 mm of cable, which a

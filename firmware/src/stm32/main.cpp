@@ -16,7 +16,7 @@
 namespace {
 
 constexpr int kPerTick = int(board::kSampleRateHz / board::kControlRateHz);
-static_assert(board::kSampleRateHz % board::kControlRateHz == 0, "the control rate must divide 20 kHz");
+static_assert(board::kSampleRateHz % board::kControlRateHz == 0, "the control rate must divide the sample rate");
 
 board::SerialPort g_serial;
 board::InternalFlash g_flash;
@@ -50,7 +50,7 @@ tc::App* g_app = nullptr;
 
 tc::App& make_app(uint16_t control_rate_hz) {
     const tc::AppConfig config = {control_rate_hz, board::kSampleRateHz, kFirmwareVersion, tc::kDefaultWeights,
-                                  sizeof(tc::kDefaultWeights), 4095};
+                                  sizeof(tc::kDefaultWeights), 4095, board::kSysclkHz};
     g_app = new (g_app_storage) tc::App(g_io, g_flash, board::kStorageLayout, config);
     g_app->boot();
     return *g_app;

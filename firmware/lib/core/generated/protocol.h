@@ -9,8 +9,8 @@
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 6;
-inline constexpr uint32_t kSchemaHash = 0x8a784bfcu;
+inline constexpr uint16_t kProtocolVersion = 7;
+inline constexpr uint32_t kSchemaHash = 0xc7eb43c3u;
 inline constexpr uint32_t kLinkBaud = 921600;  // the protocol UART's line rate, 8N1
 inline constexpr size_t kMaxPayload = 245;
 
@@ -50,6 +50,7 @@ enum class Status : uint8_t {
     unknown = 5,
     busy = 6,
     no_home = 7,
+    uncalibrated = 8,
 };
 
 enum class ParamGroup : uint8_t {
@@ -76,7 +77,7 @@ struct Hello {
 struct HelloReply {
     static constexpr uint8_t kId = 2;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 132;
+    static constexpr size_t kMaxPayload = 137;
     uint16_t protocol_version = {};  // protocol_version of the firmware's schema
     uint32_t schema_hash = {};  // CRC-32 of the firmware's messages.toml; a mismatch is refused
     uint32_t firmware_version = {};  // major << 16 | minor << 8 | patch
@@ -94,6 +95,8 @@ struct HelloReply {
     int32_t gauge_offset_q16[3] = {};  // counts, Q16; each gauge's zero, in force
     uint16_t rail_low_counts[3] = {};  // counts; railed-low threshold per cable, in force
     uint16_t rail_high_counts[3] = {};  // counts; railed-high threshold per cable, in force
+    uint32_t cycle_hz = {};  // Hz; the rate of the counter telemetry's loop_cycles counts in (the STM32 ports: the core clock; native SITL: 1e9, nanoseconds); 0: no counter
+    uint8_t gauges_set = {};  // 1 once the gauges were calibrated (set_params' gauge group) or tared, stored or since power-on; compliant mode needs it
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(protocol_version);
@@ -113,6 +116,8 @@ struct HelloReply {
         w.put(gauge_offset_q16, 3);
         w.put(rail_low_counts, 3);
         w.put(rail_high_counts, 3);
+        w.put(cycle_hz);
+        w.put(gauges_set);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -134,6 +139,8 @@ struct HelloReply {
         r.get(gauge_offset_q16, 3);
         r.get(rail_low_counts, 3);
         r.get(rail_high_counts, 3);
+        r.get(&cycle_hz);
+        r.get(&gauges_set);
         return r.ok() && r.at_end();
     }
 };
@@ -200,13 +207,13 @@ struct SetParams {
     int32_t q_min_nm = {};  // nm; lower end of the travel
     int32_t q_max_nm = {};  // nm; upper end of the travel
     int32_t home_nm[3] = {};  // nm; pose of idle, fault and the compliant setpoint
-    int32_t max_tension_mN = {};  // mN; safe limit: above it, release and latch a fault
-    uint16_t deadline_ticks = {};  // ticks; host-driven modes hold after this many ticks without a command
+    int32_t max_tension_mN = {};  // mN; safe limit: above it, release and latch a fault; 1 up to the ceiling max_tension_mN (limits)
+    uint16_t deadline_ticks = {};  // ticks; host-driven modes hold after this many ticks without a command; at least 1
     uint16_t telemetry_divider = {};  // ticks; one telemetry frame every N ticks, 0 for none
     uint8_t boot_mode = {};  // enum mode; mode entered at power-up
     uint8_t save = {};  // 1: also store in flash
     uint16_t overrun_limit = {};  // fault after this many control overruns; 0 never
-    int32_t slack_mN = {};  // mN; below it for 50 ms a cable is slack; 0 never
+    int32_t slack_mN = {};  // mN; below it for slack_ms (limits) a cable is slack; 0 never, else below max_tension_mN
     uint8_t groups = {};  // enum param_group; which groups this message sets; the others keep their values in force and, with save, their stored ones (save stores the groups set here into the stored record, or into the defaults)
     int32_t gauge_gain_q16[3] = {};  // mN/count, Q16; tension (mN) = gain x (filtered reading - offset) per cable; gain > 0 (50 counts per N is 20 mN per count: 20 << 16)
     int32_t gauge_offset_q16[3] = {};  // counts, Q16; the filtered reading at zero tension
@@ -293,7 +300,7 @@ struct Telemetry {
     int32_t tension_mN[3] = {};  // mN; measured tension
     int32_t f_int_mN[3] = {};  // mN; predicted internal tension
     int32_t f_ext_mN[3] = {};  // mN; external tension, measured - predicted
-    uint32_t loop_cycles = {};  // cycles (native: ns); work of the last tick
+    uint32_t loop_cycles = {};  // counts of hello_reply cycle_hz; work of the last tick
     uint16_t overruns = {};  // control overruns counted
     uint16_t bad_frames = {};  // malformed frames received
     uint16_t queued = {};  // setpoints waiting
