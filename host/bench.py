@@ -82,6 +82,13 @@ def bench_collect(plant_factory, hours: float = 6.0, repeat: int = 1) -> dict:
             "wall_seconds_for_6h": wall * 6.0 / hours, "machine": machine_info()}
 
 
+def _other_recording(which: str, trained_on: dict, identity: dict) -> str:
+    start = "from its start" if trained_on.get("prefix_sha256") != identity.get("prefix_sha256") else \
+        "after its first 10 minutes"
+    return (f"the {which} model was trained on another recording (data fingerprint {trained_on.get('sha256')}, this "
+            f"one {identity.get('sha256')}; they differ {start})")
+
+
 def bench_train(data_path, reference_path, epochs: int = 120, threads: int = 0, candidate_path=None) -> dict:
     """LSTM-64 with the default recipe against a long run of the same model on the same recording.
 
@@ -91,12 +98,12 @@ def bench_train(data_path, reference_path, epochs: int = 120, threads: int = 0, 
     """
     import tempfile
 
-    from host.learn.train import DataError, TrainConfig, _quick_val_error, load_dataset, load_model, train
+    from host.learn.train import DataError, TrainConfig, _quick_val_error, load_dataset, load_model, same_recording, train
 
     data = load_dataset(data_path)
     reference, ref_file = load_model(reference_path)
-    if ref_file["data"]["sha256"] != data.identity["sha256"]:
-        raise DataError("the reference model was trained on another recording")
+    if not same_recording(ref_file["data"], data.identity):
+        raise DataError(_other_recording("reference", ref_file["data"], data.identity))
     target = 1.05 * _quick_val_error(reference, data)
     if candidate_path is None:
         with tempfile.TemporaryDirectory() as tmp:
@@ -104,8 +111,8 @@ def bench_train(data_path, reference_path, epochs: int = 120, threads: int = 0, 
                          Path(tmp) / "bench", progress=False)
     else:
         _, file = load_model(candidate_path)
-        if file["data"]["sha256"] != data.identity["sha256"]:
-            raise DataError("the candidate model was trained on another recording")
+        if not same_recording(file["data"], data.identity):
+            raise DataError(_other_recording("candidate", file["data"], data.identity))
     reached = next((h for h in file["history"] if h["val_mae_N"] <= target), None)
     final = file["validation"]["streaming"]["mae_N"]
     long_final = ref_file["validation"]["streaming"]["mae_N"]

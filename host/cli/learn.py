@@ -104,7 +104,7 @@ def cmd_deadband(args) -> int:
     """Size a trained model's deadband again on its own training recording, by another method, without retraining."""
     import torch
 
-    from host.learn.train import DataError, load_dataset, load_model, rest_ticks, size_deadband, tension_band
+    from host.learn.train import DataError, load_dataset, load_model, rest_ticks, same_recording, size_deadband, tension_band
     from host.learn.uncertainty import coverage_report
 
     _model_file(args.model)
@@ -115,10 +115,7 @@ def cmd_deadband(args) -> int:
         model, file = load_model(args.model)
         data = load_dataset(args.data)
         trained_on = file["data"]
-        same = (data.identity["sha256"] == trained_on.get("sha256") or (  # the prefix, as tests/test_reproducible
-            trained_on.get("prefix_sha256") and data.identity.get("prefix_sha256") == trained_on["prefix_sha256"]
-            and data.identity["rows"] == trained_on.get("rows")))
-        if not same:  # its validation block must be the one training held out
+        if not same_recording(trained_on, data.identity):  # its validation block must be the one training held out
             raise DataError(f"'{args.data}' is not the recording '{args.model}' was trained on: the deadband is "
                             "calibrated on that recording's validation block, which training never saw")
         data.norm = file["norm"]

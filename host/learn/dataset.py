@@ -4,7 +4,6 @@ error measure every stage scores with. Below train, quantize and evaluate, so no
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,29 +67,33 @@ def input_channels(norm: dict) -> int:
     return 3 + 3 * len(norm.get("play_widths_mm") or ())
 
 
-def _stable_meta(meta: dict) -> dict:
-    """What identifies a recording's content: everything in meta.json but when and by which build it was made, so the
-    documented collection command reproduces the fingerprint a committed model was trained on."""
-    volatile = {"created", "software_version", "runs"}
-    stable = {k: v for k, v in meta.items() if k not in volatile}
-    stable["run_starts"] = [r.get("t_start") for r in meta.get("runs", [])]
-    return stable
-
-
 PREFIX_SECONDS = 600.0  # the fingerprint of a recording's first minutes: what a short collection must reproduce
 
 
+def data_fingerprint(commands: np.ndarray, tension: np.ndarray, rate_hz: float) -> str:
+    """A digest of a recording's data alone: its rate and every row of commands and tensions (rounded to 1 nm and
+    1 uN). Nothing else goes in (not meta.json, which gains fields as the collector grows, nor the time column, whose
+    last digit depends on how it is summed), so the same collection command gives the same fingerprint as long as
+    it gives the same data. A model file keeps the fingerprint of what it was trained on ("sha256")."""
+    digest = hashlib.sha256(f"{float(rate_hz):.6f} {len(commands)}".encode())
+    digest.update(np.ascontiguousarray(np.round(commands, 6)).tobytes())
+    digest.update(np.ascontiguousarray(np.round(tension, 6)).tobytes())
+    return digest.hexdigest()[:16]
+
+
 def prefix_fingerprint(commands: np.ndarray, tension: np.ndarray, rate_hz: float) -> str:
-    """A digest of the first PREFIX_SECONDS of commands and tensions (rounded to 1 nm and 1 uN). The collector draws
-    nothing from the recording's length until its very end, so a 10-minute collection with the same seed and
-    robot reproduces it: a quick check that the documented long collection still makes the data a reference model
-    was trained on."""
+    """The data fingerprint of the first PREFIX_SECONDS. The collector draws nothing from the recording's length
+    until its very end, so a 10-minute collection with the same seed and robot reproduces it: it tells whether two
+    recordings that differ differ from their start."""
     rows = int(round(PREFIX_SECONDS * rate_hz))
     if len(commands) < rows:
         return ""
-    digest = hashlib.sha256(np.round(commands[:rows], 6).tobytes())
-    digest.update(np.round(tension[:rows], 6).tobytes())
-    return digest.hexdigest()[:16]
+    return data_fingerprint(commands[:rows], tension[:rows], rate_hz)
+
+
+def same_recording(trained_on: dict, identity: dict) -> bool:
+    """Whether a model trained on `trained_on` (its file's "data") was trained on the recording of `identity`."""
+    return bool(trained_on.get("sha256")) and trained_on.get("sha256") == identity.get("sha256")
 
 
 def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: float = 30.0) -> Dataset:
@@ -128,10 +131,7 @@ def load_dataset(path: str | Path, train_fraction: float = 0.8, min_seconds: flo
     if not np.all(np.isfinite(internal)):
         internal = None
     split = split_blocks(n, train_fraction, blocks=1, gap=WARMUP, run_ids=runs)
-    digest = hashlib.sha256(json.dumps(_stable_meta(rec.meta), sort_keys=True).encode())
-    digest.update(np.ascontiguousarray(commands[:: max(1, n // 10000)]).tobytes())
-    digest.update(str(n).encode())
-    identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": digest.hexdigest()[:16],
+    identity = {"path": str(rec.root), "rows": n, "rate_hz": rate, "sha256": data_fingerprint(commands, tension, rate),
                 "prefix_sha256": prefix_fingerprint(commands, tension, rate),
                 "t_range": [float(table.column("t")[0].as_py()), float(table.column("t")[-1].as_py())]}
     data = Dataset(commands, tension, runs, split.train, split.validation, identity,

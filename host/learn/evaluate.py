@@ -22,7 +22,7 @@ import numpy as np
 
 from host.data import region as Region
 from host.sim.sweep import QUASI_STATIC_SPEED, motion_profile
-from host.learn.dataset import model_inputs
+from host.learn.dataset import model_inputs, same_recording
 from host.learn.train import WARMUP, DataError, check_same_robot, denormalise, errors, load_dataset, load_model, \
     predict_streaming, run_ranges
 
@@ -488,7 +488,7 @@ def evaluate_recording(model, file: dict, path) -> dict:
     if abs(data.identity["rate_hz"] - model_rate) > 1e-9:
         raise DataError(f"recording '{path}' runs at {data.identity['rate_hz']:g} Hz but the model was trained at "
                         f"{model_rate:g} Hz")
-    own = data.identity["sha256"] == file["data"]["sha256"]
+    own = same_recording(file["data"], data.identity)
     warnings = list(data.warnings)
     trained_on = file["data"]
     if not own and Path(trained_on.get("path", "")).resolve() == Path(data.identity["path"]).resolve() \

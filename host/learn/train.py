@@ -19,8 +19,8 @@ import torch
 
 from host.learn import models as Mdl
 from host.learn.dataset import (  # noqa: F401  (re-exported: the dataset layer callers know from here)
-    KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, _stable_meta, denormalise, errors, input_channels, load_dataset,
-    prefix_fingerprint, rest_mask, rest_stretches, run_ranges, run_starts)
+    KG, PREFIX_SECONDS, WARMUP, DataError, Dataset, data_fingerprint, denormalise, errors, input_channels, load_dataset,
+    prefix_fingerprint, rest_mask, rest_stretches, run_ranges, run_starts, same_recording)
 
 MODEL_FORMAT = "tendon-compliance-model/1"
 DEADBAND_FACTOR = 1.25  # paper Sec. IV: lambda = 1.25 x the validation mean error
