@@ -44,3 +44,11 @@ def test_the_readme_links_the_guide_and_gives_its_short_path():
     section = readme.split("## On a real robot", 1)[1].split("\n## ", 1)[0]
     steps = re.findall(r"^(\d+)\. ", section, flags=re.M)
     assert steps == [str(i) for i in range(1, len(steps) + 1)] and len(steps) >= 8
+
+
+def test_the_readme_flashing_step_names_the_offline_build():
+    """Without PlatformIO's registry `pio run -e nucleo_f446re` fails after a minute: step 2 says what to do instead."""
+    section = (ROOT / "README.md").read_text().split("## On a real robot", 1)[1].split("\n## ", 1)[0]
+    step2 = re.search(r"^2\. (.*?)(?=^3\. )", section, flags=re.M | re.S).group(1)
+    assert "pio run -e nucleo_f446re" in step2 and "host xbuild --env nucleo_f446re" in step2
+    build_parser().parse_args(["xbuild", "--env", "nucleo_f446re"])
