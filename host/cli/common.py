@@ -365,7 +365,6 @@ def _connected(port: str, baud: int | None = None, config=None, scenario=None, c
     from host.protocol.link import Link, LinkError, slot_report
     from host.board.serial_plant import open_port
     from host.fixedpoint.blob import BlobError
-
     from host.firmware.sitl import SitlError
 
     _check_port(port)

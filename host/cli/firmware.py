@@ -14,6 +14,7 @@ def cmd_sitl(args, qemu: bool = False) -> int:
     import time
 
     from host.firmware.sitl import GaugeRig, Sitl, SitlError
+    from host.firmware.sitl_bench import BenchServer
 
     named = _named_plant(args, "--robot-config")
     config = _robot_config(args)
@@ -29,8 +30,6 @@ def cmd_sitl(args, qemu: bool = False) -> int:
     robot = f"--plant {args.plant}" if plant else "the simulator"
     print(f"{what} on {sitl.port} ({args.rate} Hz control, {SAMPLE_RATE_HZ // 1000} kHz sensors from {robot}); "
           "Ctrl-C stops", flush=True)
-    from host.firmware.sitl_bench import BenchServer
-
     bench = BenchServer(sitl.port, sitl.scenario.loads_N)
     print(sitl.calibration or "the gauges as its flash holds them (a new flash: uncalibrated, so compliant mode is "
           "refused until host tare or host calibrate gauges)", flush=True)

@@ -104,7 +104,8 @@ def cmd_deadband(args) -> int:
     """Size a trained model's deadband again on its own training recording, by another method, without retraining."""
     import torch
 
-    from host.learn.train import DataError, load_dataset, load_model, rest_ticks, same_recording, size_deadband, tension_band
+    from host.learn.train import (DataError, load_dataset, load_model, rest_ticks, same_recording, size_deadband,
+                                  tension_band)
     from host.learn.uncertainty import coverage_report
 
     _model_file(args.model)

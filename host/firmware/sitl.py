@@ -137,9 +137,9 @@ class Sitl:
         plant: the robot behind the firmware (default: the built-in simulator with `config` and `seed`), a Plant
         that is a host.plant.AnalogGauges, running at `rate_hz`; wired as labelled unless it is the simulator.
         calibrate: a board whose gauges were never calibrated (none stored in its flash) gets the plant's own
-        calibration over the protocol before this returns and stores it, as a calibration bench would (`calibration`
-        says in one line what the board now reads with; None when not asked); False: it comes up as a new board, which refuses compliant
-        mode until `host calibrate gauges` or `host tare`."""
+        calibration over the protocol before this returns and stores it, as a calibration bench would
+        (`calibration` says in one line what the board now reads with; None when not asked); False: it comes up as
+        a new board, which refuses compliant mode until `host calibrate gauges` or `host tare`."""
         if SAMPLE_RATE_HZ % rate_hz:
             raise SitlError(f"the control rate must divide {SAMPLE_RATE_HZ} Hz, got {rate_hz}")
         self.rate_hz = rate_hz
@@ -199,13 +199,14 @@ class Sitl:
 
     def _calibrate_from_plant(self) -> str | None:
         """Give a board that knows no calibration the plant's (describe()["calibration"]); a one-line account."""
-        from host.protocol.commands import default_rails, gauge_message, gauge_q16, request
+        from host.protocol.commands import gauge_message, gauge_q16, request
         from host.protocol.link import Link
 
         with Link(self.port) as link:
             if self.paced:
                 self.attach(link)
-            if link.handshake().gauges_set:
+            hello = link.handshake()
+            if hello.gauges_set:
                 return "the gauges' calibration stored in its flash"  # it stands, as on a board
             stated = self.robot.describe().get("calibration") or {}
             gains, zeros = stated.get("gain_counts_per_newton"), stated.get("offset_counts")
@@ -216,8 +217,8 @@ class Sitl:
                 gain, offset = gauge_q16(gains, zeros)
             except ValueError as exc:
                 raise SitlError(f"the plant's gauge calibration: {exc}") from None
-            low, high = default_rails(self.adc_max)
-            request(link, gauge_message(gain, offset, (low,) * 3, (high,) * 3, save=True),
+            # the railed thresholds stay the board's own (its defaults, on a board never calibrated)
+            request(link, gauge_message(gain, offset, hello.rail_low_counts, hello.rail_high_counts, save=True),
                     "calibrating the simulated gauges")
         return ("gauges calibrated from the plant: " + ", ".join(f"{float(g):g} counts/N at {float(z):g} counts"
                                                                 for g, z in zip(gains, zeros)))

@@ -188,11 +188,6 @@ def gauge_message(gain_q16, offset_q16, rail_low, rail_high, save: bool) -> pm.S
                         rail_high_counts=tuple(int(v) for v in rail_high), save=int(save))
 
 
-def default_rails(adc_max: int) -> tuple[int, int]:
-    """The firmware's default railed thresholds (low, high) for a converter of full scale adc_max (app.cpp)."""
-    return 1, int(adc_max - (adc_max + 1) // 64)
-
-
 def plant_limits(plant) -> dict:
     """params_message's travel and safe tension for the robot behind the firmware, from its PlantLimits (the
     firmware's defaults where it states none; the safe tension never above the firmware's ceiling)."""

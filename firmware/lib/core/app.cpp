@@ -22,7 +22,8 @@ Params default_params(uint16_t control_rate_hz, uint16_t adc_max) {
         p.rail_high_counts[k] = uint16_t(adc_max - (adc_max + 1) / 64);
     }
     p.max_tension_mN = limits::kMaxTensionMn;
-    p.deadline_ticks = uint16_t(limits::kDeadlineMs * control_rate_hz / 1000 > 0 ? limits::kDeadlineMs * control_rate_hz / 1000 : 1);
+    const int32_t deadline_ticks = limits::kDeadlineMs * control_rate_hz / 1000;
+    p.deadline_ticks = uint16_t(deadline_ticks > 0 ? deadline_ticks : 1);  // set_params refuses 0
     p.telemetry_divider = 1;
     p.boot_mode = uint8_t(msg::Mode::idle);
     p.overrun_limit = uint16_t(limits::kOverrunLimit);

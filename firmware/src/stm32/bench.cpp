@@ -62,8 +62,8 @@ TC_BENCH_ENTRY int tc_bench_init(const uint8_t* blob, uint32_t len, uint32_t con
     params.has_home = 1;  // as a set_params with a home would have stored it
     params.gauges_set = 1;  // and a calibration the gauges
     tc::Storage(g_bench_flash, kBenchLayout).save_params(reinterpret_cast<const uint8_t*>(&params), sizeof(params));
-    const tc::AppConfig config = {uint16_t(control_rate_hz), uint32_t(tc::limits::kSampleRateHz), kFirmwareVersion, blob, len,
-                                  4095, 0};
+    const tc::AppConfig config = {uint16_t(control_rate_hz), uint32_t(tc::limits::kSampleRateHz), kFirmwareVersion,
+                                  blob, len, 4095, 0};
     g_app = new (g_bench_app) tc::App(g_bench_io, g_bench_flash, kBenchLayout, config);
     g_app->boot();
     tc::Calibration cal = {};
