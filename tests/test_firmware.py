@@ -60,17 +60,18 @@ def _replay(recording, blob_path, ticks, samples_per_tick=200, compliant_every=5
                    q_min_nm=int(span.min() * 1e6) + 500_000, q_max_nm=int(span.max() * 1e6) - 500_000)
     compliant = (np.arange(ticks) % compliant_every) >= compliant_every * 4 // 5  # 20% of ticks, in windows
     tare_raw = None
+    n = commands.shape[1]
     if tare:
-        tare_raw = np.random.default_rng(seed + 1).normal(ZERO_COUNTS, 6, (1024, 3)).round().astype(np.uint16)
+        tare_raw = np.random.default_rng(seed + 1).normal(ZERO_COUNTS, 6, (1024, n)).round().astype(np.uint16)
     return R.Replay(np.round(commands * 1e6).astype(np.int64), R.raw_from_recording(counts, samples_per_tick, 6.0, seed),
-                    fx.gain_q16([1000.0 / COUNTS_PER_N] * 3), np.full(3, int(ZERO_COUNTS) << 16), control, compliant,
+                    fx.gain_q16([1000.0 / COUNTS_PER_N] * n), np.full(n, int(ZERO_COUNTS) << 16), control, compliant,
                     tare_raw, model_divider=model_divider), q
 
 
 def _compare(program, blob, replay, model, tmp_path):
     replay.write(tmp_path / "in.bin")
     R.run_native(program, blob, tmp_path / "in.bin", tmp_path / "out.bin")
-    native = R.read_output(tmp_path / "out.bin")
+    native = R.read_output(tmp_path / "out.bin", replay.cables)
     reference = replay.reference(model)
     for name in R.OUTPUT_COLUMNS + R.OUTPUT_FLAGS:
         mismatch = np.argwhere(native[name] != reference[name])

@@ -14,6 +14,7 @@
 namespace tc {
 
 constexpr int kDefaultWeightsHidden = 64;
+constexpr int kDefaultWeightsCables = 3;
 constexpr size_t kDefaultWeightsSize = 41716;
 constexpr uint32_t kDefaultWeightsCrc = 0xdeab2dc4u;
 alignas(8) inline const uint8_t kDefaultWeights[41716] = {

@@ -21,10 +21,19 @@ from host.firmware.cortex_m import CortexM4
 from host.firmware.pio import ROOT
 
 CLOCK_HZ = 168_000_000
-# tick: LSTM-64 step, its deadband head and the controller with both guards (25 000 before the head)
-GOALS = {"tick": 26_000, "sample": 150, "flash": 96 * 1024, "ram": 32 * 1024}
+# tick: LSTM-64 step, its deadband head and the controller with both guards (25 000 before the head); the
+# six-cable build (two segments): 30 000 per tick and at most twice the three-cable figure per sample
+GOALS = {"tick": 26_000, "sample": 150, "flash": 96 * 1024, "ram": 32 * 1024, "tick_6": 30_000,
+         "sample_6_over_3": 2.0, "cpu_1khz": 0.25}
 DEFAULT_BLOBS = {64: ROOT / "firmware" / "weights" / "weights.bin",
                  32: ROOT / "models" / "lstm32-weights" / "weights.bin"}
+# the six-cable build's model (the two-segment robot's), counted on the six-cable image and compiled into its boards'
+SIX_CABLE_WEIGHTS = ROOT / "models" / "two-segment"
+
+
+def six_cable_defines() -> dict:
+    """The -D flags of a six-cable build with the two-segment model compiled in."""
+    return {"TC_CABLES": 6, "TC_DEFAULT_WEIGHTS_HEADER": f'"{SIX_CABLE_WEIGHTS / "default_weights.h"}"'}
 
 
 def _median(values) -> int:
@@ -37,22 +46,23 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
     info = wb.check(blob)
     addr = cm.put(0, blob)
     rate = info.model_rate_hz or 100
+    n = info.cables
     # the simulator's nominal amplifier (50 counts per N from 200 counts) and the host's default parameters
-    gain, offset = np.full(3, round((1000 / 50) * (1 << fx.GAIN_FRAC))), np.full(3, 200 << fx.FILTER_FRAC)
-    p = params_message(rate, np.full(3, limits.HOME_NM / 1e6))
+    gain, offset = np.full(n, round((1000 / 50) * (1 << fx.GAIN_FRAC))), np.full(n, 200 << fx.FILTER_FRAC)
+    p = params_message(rate, np.full(n, limits.HOME_NM / 1e6))
     # lambda 0: the shipped setting, the model's own deadband of each tick (its head; the fixed one for a blob without)
-    control = {"lambda_mN": np.zeros(3, np.int64), "gain_q16": p.beta_gain_q16,
+    control = {"lambda_mN": np.zeros(n, np.int64), "gain_q16": p.beta_gain_q16,
                "max_step_nm": p.max_step_nm, "q_min_nm": p.q_min_nm, "q_max_nm": p.q_max_nm}
     words = np.concatenate([gain, offset, control["lambda_mN"],
                             [control[k] for k in ("gain_q16", "max_step_nm", "q_min_nm", "q_max_nm")]])
     hidden, _ = cm.call("tc_bench_init", addr, len(blob), rate, cm.put(50_000, words.astype("<i4").tobytes()))
     if hidden != info.hidden:
         raise RuntimeError(f"the image did not boot LSTM-{info.hidden} into compliant mode (got {hidden})")
-    raw = rng.integers(900, 1300, size=(ticks, 20, 3)).astype("<u2")
-    setpoints = (limits.HOME_NM + rng.integers(-2_000_000, 2_000_000, size=(ticks, 3))).astype("<i4")
+    raw = rng.integers(900, 1300, size=(ticks, 20, n)).astype("<u2")
+    setpoints = (limits.HOME_NM + rng.integers(-2_000_000, 2_000_000, size=(ticks, n))).astype("<i4")
     setpoints[0] = limits.HOME_NM  # the pipelines start from the home pose
     sample, app_tick, step, control_only = [], [], [], []
-    out_addr = cm.put(60_200, bytes(12))
+    out_addr = cm.put(60_200, bytes(4 * n))
     commands = []
     for t in range(ticks):
         for s in range(raw.shape[1]):
@@ -60,13 +70,14 @@ def count_model(cm: CortexM4, blob: bytes, ticks: int = 6, seed: int = 0) -> dic
             cm.call("tc_bench_pipeline_sample", cm.put(60_000, raw[t, s].tobytes()))
         app_tick.append(cm.call("tc_bench_app_tick")[1])
         step.append(cm.call("tc_bench_pipeline_tick", cm.put(60_100, setpoints[t].tobytes()), 1, out_addr)[1])
-        commands.append(np.frombuffer(cm.get(out_addr, 12), "<i4").copy())
+        commands.append(np.frombuffer(cm.get(out_addr, 4 * n), "<i4").copy())
     for _ in range(3):
         control_only.append(cm.call("tc_bench_pipeline_tick", cm.put(60_100, setpoints[-1].tobytes()), 0, out_addr)[1])
     ref = fx.run_pipeline(wb.unpack(blob), setpoints.astype(np.int64), raw, gain, offset, control, True)
     if not np.array_equal(ref["command_nm"], np.array(commands)):
         raise RuntimeError("the emulated Cortex-M4 pipeline disagrees with host/fixedpoint/spec.py")
-    return {"hidden": info.hidden, "model_rate_hz": rate, "macs": 4 * info.hidden * (info.hidden + 3) + 32 * info.hidden + 2 * 96,
+    return {"hidden": info.hidden, "cables": n, "model_rate_hz": rate,
+            "macs": 4 * info.hidden * (info.hidden + n) + 32 * info.hidden + 2 * 32 * n,
             "sample": _median(sample), "model_step_and_control": _median(step),
             "control_only": _median(control_only), "app_tick": _median(app_tick)}
 
@@ -81,6 +92,11 @@ def bench_firmware(elf: str | Path | None = None, blobs: dict | None = None) -> 
     for hidden in sorted(blobs):
         cm = CortexM4(elf)  # a fresh image per model: no state carried over
         rows.append(count_model(cm, Path(blobs[hidden]).read_bytes()))
+    six = SIX_CABLE_WEIGHTS / "weights.bin"
+    if six.exists():
+        elf6 = build("qemu_netduinoplus2", out_dir=ROOT / ".pio" / "xbuild-6" / "qemu_netduinoplus2",
+                      defines=six_cable_defines()).elf
+        rows.append(count_model(CortexM4(elf6), six.read_bytes()))
     for r in rows:
         per_ms = 20 * r["sample"] + r["app_tick"]
         r["per_1khz_tick_total"] = per_ms
@@ -94,21 +110,25 @@ def bench_firmware(elf: str | Path | None = None, blobs: dict | None = None) -> 
     for env in BOARD_ENVS:
         im = build(env)
         images[env] = {"flash": im.flash, "ram": im.ram}
+        if six.exists():
+            im = build(env, out_dir=ROOT / ".pio" / "xbuild-6" / env, defines=six_cable_defines())
+            images[f"{env} (6 cables)"] = {"flash": im.flash, "ram": im.ram}
     return {"benchmark": "firmware", "clock_hz": CLOCK_HZ, "goals": GOALS, "models": rows, "images": images,
             "counting": "executed Cortex-M4 instructions in unicorn; one cycle each for the CPU share (lower bound)"}
 
 
 def print_budget(result: dict) -> None:
     goals = result["goals"]
-    header = f"{'model':<8} {'sample':>7} {'LSTM+ctrl':>10} {'ctrl only':>10} {'app tick':>9} {'1 ms total':>11} " \
-             f"{'CPU @1kHz':>10} {'instr/MAC':>9} {'1 ms avg*':>10}"
+    header = f"{'model':<8} {'cables':>6} {'sample':>7} {'LSTM+ctrl':>10} {'ctrl only':>10} {'app tick':>9} " \
+             f"{'1 ms total':>11} {'CPU @1kHz':>10} {'instr/MAC':>9} {'1 ms avg*':>10}"
     print(header)
     for r in result["models"]:
-        print(f"LSTM-{r['hidden']:<3} {r['sample']:>7} {r['model_step_and_control']:>10} {r['control_only']:>10} "
-              f"{r['app_tick']:>9} {r['per_1khz_tick_total']:>11} {100 * r['cpu_share_1khz']:>9.1f}% "
-              f"{r['instructions_per_mac']:>9.2f} {r['per_1khz_ms_average']:>10.0f}")
+        print(f"LSTM-{r['hidden']:<3} {r.get('cables', 3):>6} {r['sample']:>7} {r['model_step_and_control']:>10} "
+              f"{r['control_only']:>10} {r['app_tick']:>9} {r['per_1khz_tick_total']:>11} "
+              f"{100 * r['cpu_share_1khz']:>9.1f}% {r['instructions_per_mac']:>9.2f} {r['per_1khz_ms_average']:>10.0f}")
     print("* per ms at 1 kHz with the model stepping at its training rate, the firmware's default")
     print(f"goals: sample <= {goals['sample']}, LSTM-64 + control <= {goals['tick']} instructions "
-          f"(25 % of 168 MHz at 1 kHz)")
+          f"(25 % of 168 MHz at 1 kHz); six cables: <= {goals.get('tick_6')} per tick, per sample <= "
+          f"{goals.get('sample_6_over_3')}x the three-cable figure")
     for env, im in result["images"].items():
         print(f"{env}: flash {im['flash']} B (goal <= {goals['flash']}), RAM {im['ram']} B (goal <= {goals['ram']})")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from host.fixedpoint import spec as fx
 from host.fixedpoint import blob as wb
+from host.data import region as _region
 
 from host._checkout import ROOT
 GENERATED = ROOT / "firmware" / "lib" / "core" / "generated"
@@ -28,9 +29,18 @@ def _array(name: str, values, per_line: int = 12) -> list[str]:
     return out
 
 
+def _per_count(make) -> list[str]:
+    """`make(n)`'s lines for each cable count a build can take, under #if TC_CABLES == n."""
+    lines = []
+    for k, n in enumerate(fx.FIRMWARE_CABLES):
+        lines += [f"#{'if' if k == 0 else 'elif'} TC_CABLES == {n}"] + make(n)
+    counts = f"{fx.FIRMWARE_CABLES[0]} to {fx.FIRMWARE_CABLES[-1]}"
+    return lines + ["#else", f'#error "TC_CABLES: a build drives {counts} cables"', "#endif"]
+
+
 def formats_header() -> str:
     consts = [
-        ("kInputs", fx.INPUTS), ("kOutputs", fx.OUTPUTS), ("kHead", fx.HEAD),
+        ("kInputs", "TC_CABLES"), ("kOutputs", "TC_CABLES"), ("kHead", fx.HEAD),
         ("kXFrac", fx.X_FRAC), ("kZFrac", fx.Z_FRAC), ("kQ15", fx.Q15),
         ("kCellFracMin", fx.CELL_FRAC_RANGE[0]), ("kCellFracMax", fx.CELL_FRAC_RANGE[1]),
         ("kLutBits", fx.LUT_BITS), ("kSigmoidRangeLog2", fx.SIGMOID_RANGE_LOG2), ("kTanhRangeLog2", fx.TANH_RANGE_LOG2),
@@ -38,14 +48,20 @@ def formats_header() -> str:
         ("kGainFrac", fx.GAIN_FRAC), ("kControlGainFrac", fx.CONTROL_GAIN_FRAC), ("kYFrac", fx.Y_FRAC),
         ("kExcessLimit_mN", fx.EXCESS_LIMIT_mN),
     ]
-    lines = [BANNER.format(src="host/fixedpoint/spec.py"), "#pragma once", "", "#include <stdint.h>", "", "namespace tc {", ""]
+    lines = [BANNER.format(src="host/fixedpoint/spec.py"), "#pragma once", "", "#include <stdint.h>", "",
+             "// the cables a build drives, a compile-time size: -DTC_CABLES=N (platformio.ini's envs, `host` builds)",
+             "#ifndef TC_CABLES", f"#define TC_CABLES {fx.INPUTS}", "#endif", "", "namespace tc {", ""]
     lines += [f"inline constexpr int32_t {name} = {value};" for name, value in consts]
     hidden = ", ".join(str(h) for h in fx.SUPPORTED_HIDDEN)
     lines += ["", f"inline constexpr int kSupportedHidden[{len(fx.SUPPORTED_HIDDEN)}] = {{{hidden}}};", ""]
     # the region guard's faces (host.data.region): a pose q is inside when lo_f <= sum_k d[f][k] q[k] <= hi_f
-    rows = ", ".join("{" + ", ".join(str(int(v)) for v in row) + "}" for row in fx.REGION_DIRECTIONS)
-    lines += [f"inline constexpr int kRegionFaces = {fx.REGION_FACES};",
-              f"inline constexpr int8_t kRegionDirections[{fx.REGION_FACES}][{fx.INPUTS}] = {{{rows}}};", ""]
+    def faces(n: int) -> list[str]:
+        directions = _region.directions(n)
+        rows = ", ".join("{" + ", ".join(str(int(v)) for v in row) + "}" for row in directions)
+        return [f"inline constexpr int kRegionFaces = {len(directions)};",
+                f"inline constexpr int8_t kRegionDirections[{len(directions)}][{n}] = {{{rows}}};"]
+
+    lines += _per_count(faces) + [""]
     lines += ["// sigmoid over [0, 2^kSigmoidRangeLog2] and tanh over [0, 2^kTanhRangeLog2], Q0.15"]
     lines += _array("kSigmoidTable", fx.SIGMOID_TABLE) + [""] + _array("kTanhTable", fx.TANH_TABLE)
     lines += ["", "}  // namespace tc", ""]
@@ -54,21 +70,29 @@ def formats_header() -> str:
 
 def layout_header() -> str:
     lines = [BANNER.format(src="host/fixedpoint/blob.py"), "#pragma once", "", "#include <stddef.h>", "#include <stdint.h>",
-             "", "namespace tc {", "",
+             "", '#include "formats.h"', "", "namespace tc {", "",
              f"inline constexpr char kBlobMagic[5] = \"{wb.MAGIC.decode()}\";",
              f"inline constexpr uint16_t kBlobFormatVersion = {wb.FORMAT_VERSION};",
-             f"inline constexpr size_t kBlobHeaderBytes = {wb.HEADER_BYTES};", "",
-             "// byte offsets of the header fields"]
-    lines += [f"inline constexpr size_t kHeader_{name} = {off};" for name, off in wb.header_offsets().items()]
-    lines += ["", "// payload sections for each supported LSTM size: byte offsets from the blob start",
-              "template <int H> struct BlobLayout;"]
-    for h in fx.SUPPORTED_HIDDEN:
-        lines += ["", f"template <> struct BlobLayout<{h}> {{",
-                  f"    static constexpr size_t kPayloadBytes = {wb.payload_bytes(h)};",
-                  f"    static constexpr size_t kTotalBytes = {wb.blob_bytes(h)};"]
-        for name, ctype, n, off in wb.layout(h):
-            lines.append(f"    static constexpr size_t {name} = {off};  // {ctype}[{n}]")
-        lines.append("};")
+             "", "// the cable count (inputs) sits at the same offset in every count's header",
+             f"inline constexpr size_t kHeader_inputs = {wb.header_offsets()['inputs']};", "",
+             "template <int H> struct BlobLayout;", ""]
+
+    def count_layout(cables: int) -> list[str]:
+        out = [f"inline constexpr size_t kBlobHeaderBytes = {wb.header_bytes(cables)};",
+               "// byte offsets of the header fields"]
+        out += [f"inline constexpr size_t kHeader_{name} = {off};" for name, off in wb.header_offsets(cables).items()
+                if name != "inputs"]
+        out += ["// payload sections for each supported LSTM size: byte offsets from the blob start"]
+        for h in fx.SUPPORTED_HIDDEN:
+            out += [f"template <> struct BlobLayout<{h}> {{",
+                    f"    static constexpr size_t kPayloadBytes = {wb.payload_bytes(h, cables)};",
+                    f"    static constexpr size_t kTotalBytes = {wb.blob_bytes(h, cables)};"]
+            for name, ctype, n, off in wb.layout(h, cables):
+                out.append(f"    static constexpr size_t {name} = {off};  // {ctype}[{n}]")
+            out.append("};")
+        return out
+
+    lines += _per_count(count_layout)
     lines += ["", "// total blob bytes for a hidden size, 0 when unsupported",
               "inline constexpr size_t blob_total_bytes(int hidden) {", "    switch (hidden) {"]
     lines += [f"        case {h}: return BlobLayout<{h}>::kTotalBytes;" for h in fx.SUPPORTED_HIDDEN]
@@ -84,7 +108,10 @@ def replay_header() -> str:
              f"inline constexpr int32_t kReplayVersion = {replay.VERSION};", "",
              "// indices of the int32 words of a replay file's header", "enum ReplayField : int {"]
     lines += [f"    kReplay_{name} = {k}," for k, name in enumerate(replay.REPLAY_FIELDS)]
-    lines += [f"    kReplayHeaderWords = {len(replay.REPLAY_FIELDS)},", "};", "", "}  // namespace tc", ""]
+    lines += [f"    kReplayHeaderWords = {len(replay.REPLAY_FIELDS)},", "};", "",
+              "// after the header: kInputs words of each, in this order", "enum ReplayPerCable : int {"]
+    lines += [f"    kReplayPerCable_{name} = {k}," for k, name in enumerate(replay.PER_CABLE_FIELDS)]
+    lines += [f"    kReplayPerCableFields = {len(replay.PER_CABLE_FIELDS)},", "};", "", "}  // namespace tc", ""]
     return "\n".join(lines)
 
 
@@ -98,16 +125,40 @@ def _comment(f, lead: str) -> str:
     return f"{lead} {'; '.join(parts)}" if parts else ""
 
 
+def _cpp_length(f) -> str:
+    """A field's array length in C++: a number, or the build's constant for a symbolic count."""
+    from host.protocol import schema as ps
+
+    return ps.SYMBOLIC_COUNTS[f.count] if f.symbolic else str(f.count)
+
+
+def _cpp_payload(m) -> str:
+    """A message's largest payload in C++: bytes, plus per cable and per face for the build's counts."""
+    import struct
+
+    from host.protocol import schema as ps
+
+    fixed = sum(struct.calcsize("<" + ps.TYPES[f.type][0]) * f.count for f in m.fields if not f.is_bytes and not f.symbolic)
+    fixed += sum(1 + f.max for f in m.fields if f.is_bytes)
+    terms = [str(fixed)]
+    for symbol, constant in ps.SYMBOLIC_COUNTS.items():
+        per = sum(struct.calcsize("<" + ps.TYPES[f.type][0]) for f in m.fields if f.count == symbol)
+        if per:
+            terms.append(f"{per} * {constant}")
+    return " + ".join(terms)
+
+
 def protocol_header() -> str:
     from host.protocol import schema as ps
 
     sc = ps.load()
+    largest = ", ".join(f"{m.class_name}::kMaxPayload" for m in sc.messages)
     lines = [BANNER.format(src="firmware/protocol/messages.toml"), "#pragma once", "", "#include <stddef.h>",
-             "#include <stdint.h>", "", '#include "../wire.h"', "", "namespace tc {", "namespace msg {", "",
+             "#include <stdint.h>", "", '#include "../wire.h"', '#include "formats.h"', "", "namespace tc {",
+             "namespace msg {", "",
              f"inline constexpr uint16_t kProtocolVersion = {sc.version};",
              f"inline constexpr uint32_t kSchemaHash = 0x{sc.hash:08x}u;",
-             f"inline constexpr uint32_t kLinkBaud = {sc.link_baud};  // the protocol UART's line rate, 8N1",
-             f"inline constexpr size_t kMaxPayload = {max(m.max_payload for m in sc.messages)};", ""]
+             f"inline constexpr uint32_t kLinkBaud = {sc.link_baud};  // the protocol UART's line rate, 8N1", ""]
     for enum, values in sc.enums.items():
         if enum == "fault":
             lines += [f"inline constexpr uint16_t kFault_{k} = {v};" for k, v in values.items()] + [""]
@@ -120,22 +171,22 @@ def protocol_header() -> str:
                   f"struct {m.class_name} {{",
                   f"    static constexpr uint8_t kId = {m.id};",
                   f"    static constexpr bool kReliable = {'true' if m.reliable else 'false'};",
-                  f"    static constexpr size_t kMaxPayload = {m.max_payload};"]
+                  f"    static constexpr size_t kMaxPayload = {_cpp_payload(m)};"]
         for f in m.fields:
             if f.is_bytes:
                 lines += [f"    uint8_t {f.name}_len = 0;", f"    uint8_t {f.name}[{f.max}] = {{}};{_comment(f, '  //')}"]
             else:
                 ctype = ps.TYPES[f.type][1]
-                lines.append(f"    {ctype} {f.name}{f'[{f.count}]' if f.count > 1 else ''} = {{}};{_comment(f, '  //')}")
+                lines.append(f"    {ctype} {f.name}{f'[{_cpp_length(f)}]' if f.is_array else ''} = {{}};{_comment(f, '  //')}")
         enc = ["    size_t encode(uint8_t* out) const {", "        Writer w(out);"]
         dec = ["    bool decode(const uint8_t* in, size_t len) {", "        Reader r(in, len);"]
         for f in m.fields:
             if f.is_bytes:
                 enc.append(f"        w.put_bytes({f.name}, {f.name}_len);")
                 dec.append(f"        r.get_bytes({f.name}, &{f.name}_len, {f.max});")
-            elif f.count > 1:
-                enc.append(f"        w.put({f.name}, {f.count});")
-                dec.append(f"        r.get({f.name}, {f.count});")
+            elif f.is_array:
+                enc.append(f"        w.put({f.name}, {_cpp_length(f)});")
+                dec.append(f"        r.get({f.name}, {_cpp_length(f)});")
             else:
                 enc.append(f"        w.put({f.name});")
                 dec.append(f"        r.get(&{f.name});")
@@ -145,6 +196,11 @@ def protocol_header() -> str:
             enc = ["    size_t encode(uint8_t*) const { return 0; }"]
             dec = ["    bool decode(const uint8_t*, size_t len) { return len == 0; }"]
         lines += enc + dec + ["};", ""]
+    lines += ["// the largest payload of any message in this build",
+              "inline constexpr size_t max_of(size_t a) { return a; }",
+              "template <typename... T>",
+              "inline constexpr size_t max_of(size_t a, size_t b, T... rest) { return max_of(a > b ? a : b, rest...); }",
+              f"inline constexpr size_t kMaxPayload = max_of({largest});", ""]
     lines += ["}  // namespace msg", "}  // namespace tc", ""]
     return "\n".join(lines)
 
@@ -153,13 +209,50 @@ def protocol_python() -> str:
     from host.protocol import schema as ps
 
     sc = ps.load()
+    counts = tuple(fx.FIRMWARE_CABLES)
+    faces = {n: ps.faces_of(n) for n in counts}
+    largest = max(m.max_payload(n) for m in sc.messages for n in counts)
     lines = ['"""The serial protocol\'s messages, generated by host/firmware/codegen.py from firmware/protocol/messages.toml.',
+             "", "A message with per-cable or per-face fields is sized by the firmware build's cable count: pack() takes it",
+             "from the fields' lengths, unpack() from the payload's length (or `cables`, when given).",
              "", 'Do not edit: run `python -m host.firmware.codegen`."""', "", "from __future__ import annotations", "",
-             "import struct", "from dataclasses import dataclass, field", "from enum import IntEnum, IntFlag",
-             "from typing import ClassVar", "", f"PROTOCOL_VERSION = {sc.version}",
-             f"SCHEMA_HASH = 0x{sc.hash:08x}", f"MAX_PAYLOAD = {max(m.max_payload for m in sc.messages)}",
-             f"LINK_BAUD = {sc.link_baud}  # the board images' serial line rate, the default for a port", "", "",
-             "class MessageError(ValueError):", '    """A payload that does not decode as its message type."""', ""]
+             "import functools", "import struct", "from dataclasses import dataclass, field",
+             "from enum import IntEnum, IntFlag", "from typing import ClassVar", "", f"PROTOCOL_VERSION = {sc.version}",
+             f"SCHEMA_HASH = 0x{sc.hash:08x}", f"MAX_PAYLOAD = {largest}  # the largest of any build",
+             f"LINK_BAUD = {sc.link_baud}  # the board images' serial line rate, the default for a port",
+             f"CABLE_COUNTS = {counts}  # the cable counts a firmware build can have",
+             f"DEFAULT_CABLES = {ps.DEFAULT_CABLES}  # the default build's",
+             f"FACES = {faces}  # the region guard's faces per cable count", "", "",
+             "class MessageError(ValueError):", '    """A payload that does not decode as its message type."""', "", "",
+             "@functools.lru_cache(maxsize=None)", "def _struct(fmt: str) -> struct.Struct:", "    return struct.Struct(fmt)", "", "",
+             "def _cables_of(name: str, per_cable: tuple, per_face: tuple) -> int:",
+             '    """The cable count a message\'s fields are sized for; MessageError when they disagree."""',
+             "    lengths = {len(v) for v in per_cable}",
+             "    n = lengths.pop() if len(lengths) == 1 else None",
+             "    if n is None and not per_cable:",
+             "        n = next((c for c in CABLE_COUNTS if all(len(v) == FACES[c] for v in per_face)), None)",
+             "    if n not in CABLE_COUNTS or lengths or any(len(v) != FACES[n] for v in per_face):",
+             '        raise MessageError(f"{name}: per-cable fields of {sorted({len(v) for v in per_cable})} values and per-face "',
+             '                           f"of {sorted({len(v) for v in per_face})}: a build drives {CABLE_COUNTS[0]} to "',
+             '                           f"{CABLE_COUNTS[-1]} cables, each with its count of region faces")',
+             "    return n", "", "",
+             "def _cables_from_length(name: str, fixed, length: int) -> int:",
+             '    """The cable count a payload of `length` bytes was made for."""',
+             "    for n in CABLE_COUNTS:",
+             "        if fixed(n).size == length:",
+             "            return n",
+             '    raise MessageError(f"bad {name} payload of {length} bytes (for no cable count)")', "", "",
+             "def _split(values: tuple, lengths: tuple) -> list:",
+             '    """Unpacked values as fields: a scalar where the length is None, else a tuple of that many."""',
+             "    out, k = [], 0",
+             "    for n in lengths:",
+             "        if n is None:",
+             "            out.append(values[k])",
+             "            k += 1",
+             "        else:",
+             "            out.append(tuple(values[k:k + n]))",
+             "            k += n",
+             "    return out", ""]
     for enum, values in sc.enums.items():
         base = "IntFlag" if enum == "fault" else "IntEnum"
         lines += ["", f"class {_camel(enum)}({base}):"] + [f"    {k.upper()} = {v}" for k, v in values.items()] + [""]
@@ -170,16 +263,39 @@ def protocol_python() -> str:
                   f'    """{m.sender} -> {"firmware" if m.sender == "host" else "host"}'
                   + (', reliable (acknowledged)' if m.reliable else '') + (f": {m.doc}" if m.doc else "") + '"""', "",
                   f"    ID: ClassVar[int] = {m.id}", f"    RELIABLE: ClassVar[bool] = {m.reliable}",
-                  f"    SENDER: ClassVar[str] = {m.sender!r}", f"    MAX_PAYLOAD: ClassVar[int] = {m.max_payload}",
-                  f"    _FIXED: ClassVar[struct.Struct] = struct.Struct({m.fixed_format!r})"]
+                  f"    SENDER: ClassVar[str] = {m.sender!r}",
+                  f"    MAX_PAYLOAD: ClassVar[int] = {max(m.max_payload(n) for n in counts)}",
+                  f"    SIZED_BY_BUILD: ClassVar[bool] = {m.sized_by_build}"]
+        if m.sized_by_build:
+            def code(f):
+                length = "{n}" if f.count == "cables" else "{FACES[n]}" if f.count == "faces" else (
+                    str(f.count) if f.count > 1 else "")
+                return length + ps.TYPES[f.type][0]
+            lines.append(f"    _fixed: ClassVar = staticmethod(lambda n: _struct(f\"<{''.join(code(f) for f in fixed)}\"))")
+        else:
+            lines.append(f"    _FIXED: ClassVar[struct.Struct] = struct.Struct({m.fixed_format()!r})")
         for f in fixed:
-            default = f"field(default_factory=lambda: ({', '.join(['0'] * f.count)},))" if f.count > 1 else "0"
-            lines.append(f"    {f.name}: {'tuple' if f.count > 1 else 'int'} = {default}{_comment(f, '  #')}")
+            default = f"field(default_factory=lambda: ({', '.join(['0'] * f.length())},))" if f.is_array else "0"
+            lines.append(f"    {f.name}: {'tuple' if f.is_array else 'int'} = {default}{_comment(f, '  #')}")
         for f in tail:
             lines.append(f'    {f.name}: bytes = b""{_comment(f, "  #")}')
-        args = ", ".join((f"*self.{f.name}" if f.count > 1 else f"self.{f.name}") for f in fixed)
+        args = ", ".join((f"*self.{f.name}" if f.is_array else f"self.{f.name}") for f in fixed)
         lines += ["", "    def pack(self) -> bytes:"]
         body = f"self._FIXED.pack({args})"
+        if m.sized_by_build:
+            per_cable = "".join(f"self.{f.name}, " for f in fixed if f.count == "cables")
+            per_face = "".join(f"self.{f.name}, " for f in fixed if f.count == "faces")
+            lines += [f"        n = _cables_of({m.name!r}, ({per_cable}), ({per_face}))",
+                      f"        return self._fixed(n).pack({args})", "",
+                      "    @classmethod", "    def unpack(cls, payload: bytes, cables: int | None = None):",
+                      f"        n = _cables_from_length({m.name!r}, cls._fixed, len(payload)) if cables is None else cables",
+                      "        fixed = cls._fixed(n)",
+                      "        if len(payload) != fixed.size:",
+                      f'            raise MessageError(f"bad {m.name} payload of {{len(payload)}} bytes for {{n}} cables")']
+            lengths = "".join(("n" if f.count == "cables" else "FACES[n]" if f.count == "faces" else
+                               str(f.count) if f.count > 1 else "None") + ", " for f in fixed)
+            lines += [f"        return cls(*_split(fixed.unpack_from(payload), ({lengths})))", ""]
+            continue
         if tail:
             f = tail[0]
             lines += [f"        if len(self.{f.name}) > {f.max}:",
@@ -238,6 +354,11 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def _payload_cell(m) -> str:
+    """A message's largest payload for the docs: three cables, and six when the build's count sizes it."""
+    return f"{m.max_payload()} (6 cables: {m.max_payload(6)})" if m.sized_by_build else str(m.max_payload())
+
+
 def protocol_docs() -> str:
     """docs/protocol.md: the protocol reference page, every message, field and enum of messages.toml."""
     from host.protocol import schema as ps
@@ -249,8 +370,12 @@ def protocol_docs() -> str:
            "also gives `firmware/lib/core/generated/protocol.h` and `host/protocol/messages.py`: edit the TOML and run "
            "`python -m host.firmware.codegen`; a test fails when any of the three is stale.", "",
            f"Protocol version **{sc.version}**, schema hash `0x{sc.hash:08x}` (a CRC-32 of the TOML file, comments "
-           f"included), line rate **{sc.link_baud} baud** 8N1, largest payload {max(m.max_payload for m in sc.messages)} "
-           "bytes.", "",
+           f"included), line rate **{sc.link_baud} baud** 8N1, largest payload {max(m.max_payload() for m in sc.messages)} "
+           f"bytes in a three-cable build, {max(m.max_payload(6) for m in sc.messages)} in a six-cable one.", "",
+           "A field of `cables` values holds one per cable of the firmware build, which fixes the count at compile "
+           "time (`-DTC_CABLES=N`, 1 to 6; `hello_reply` reports it); one of `faces` values one per face of its "
+           "region guard (2 n + 1 for n ≥ 3 cables). A message holding such fields has no `bytes` field, so its "
+           "length alone says the count it was made for.", "",
            "## Frames", "",
            "- Each frame is COBS-encoded and ends with a 0x00 byte. Decoded, it is type (u8), sequence number (u8), "
            "payload, then a CRC-16/CCITT-FALSE (u16) over type to payload.",
@@ -275,7 +400,7 @@ def protocol_docs() -> str:
             for name, limit in sc.limits.items()]
     out += ["", "## Messages", "", "| id | message | from | reliable | max payload (bytes) | purpose |",
             "|---|---|---|---|---|---|"]
-    out += [f"| {m.id} | [`{m.name}`](#{m.name}) | {m.sender} | {'yes' if m.reliable else 'no'} | {m.max_payload} | "
+    out += [f"| {m.id} | [`{m.name}`](#{m.name}) | {m.sender} | {'yes' if m.reliable else 'no'} | {_payload_cell(m)} | "
             f"{_cell(m.doc)} |" for m in sc.messages]
     for m in sc.messages:
         to = "firmware" if m.sender == "host" else "host"
@@ -287,7 +412,7 @@ def protocol_docs() -> str:
             continue
         out += ["| field | type | unit | description |", "|---|---|---|---|"]
         for f in m.fields:
-            kind = f"bytes, at most {f.max}" if f.is_bytes else f.type + (f" × {f.count}" if f.count > 1 else "")
+            kind = f"bytes, at most {f.max}" if f.is_bytes else f.type + (f" × {f.count}" if f.is_array else "")
             desc = _cell(f.doc) + (f" (enum [`{f.enum}`](#{f.enum}-enum))" if f.enum else "")
             out.append(f"| `{f.name}` | {kind} | {_cell(f.unit) or '—'} | {desc} |")
     out += ["", "## Enums"]

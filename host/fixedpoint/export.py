@@ -12,7 +12,7 @@ from pathlib import Path
 
 from host.fixedpoint import quantize as Q
 from host.fixedpoint import blob as wb
-from host.data.region import FACE_NAMES as REGION_FACE_NAMES
+from host.data.region import face_names
 from host._checkout import ROOT
 from host.learn.train import DataError, cable_count, check_robot_identity, check_same_robot, load_dataset, load_model
 
@@ -115,9 +115,9 @@ def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path:
         raise DataError(f"'{model_path}' takes play-operator inputs (host train --play), which the firmware does not "
                         "compute yet; train without --play for the board")
     cables = cable_count(file["norm"])
-    if cables != Q.fx.INPUTS:  # before anything else: every later step sizes arrays by the firmware's count
-        raise DataError(f"the firmware drives {Q.fx.INPUTS} cables; '{model_path}' drives {cables}: such a model "
-                        "runs on the host only (host evaluate)")
+    if cables not in Q.fx.FIRMWARE_CABLES:  # before anything else: every later step sizes arrays by the count
+        raise DataError(f"a firmware build drives {Q.fx.FIRMWARE_CABLES[0]} to {Q.fx.FIRMWARE_CABLES[-1]} cables; "
+                        f"'{model_path}' drives {cables}: such a model runs on the host only (host evaluate)")
     if file["hidden"] not in Q.fx.SUPPORTED_HIDDEN:
         raise DataError(f"the firmware runs LSTM-{'/'.join(map(str, Q.fx.SUPPORTED_HIDDEN))}; "
                         f"'{model_path}' has {file['hidden']} units")
@@ -137,7 +137,7 @@ def export(model_path: str | Path, out_dir: str | Path = DEFAULT_OUT, data_path:
                "activation_ranges": ranges,
                "region": None if region is None else {"lo_nm": [int(v) for v in q.region_lo_nm],
                                                       "hi_nm": [int(v) for v in q.region_hi_nm],
-                                                      "faces": list(REGION_FACE_NAMES), "source": region_source,
+                                                      "faces": list(face_names(cables)), "source": region_source,
                                                       "quantile": region.get("quantile")},
                **Q.memory(q)}
     if evaluate and data is not None:

@@ -137,8 +137,8 @@ def tension_band(band_N) -> dict:
 class Pieces:
     """Validation stretches cut into equal parallel streams, each with WARMUP unscored steps of run-in."""
 
-    commands_mm: np.ndarray  # (B, WARMUP + L, 3)
-    tension_N: np.ndarray  # (B, L, 3), the scored part
+    commands_mm: np.ndarray  # (B, WARMUP + L, n) for n cables
+    tension_N: np.ndarray  # (B, L, n), the scored part
 
     @property
     def points(self) -> int:
@@ -202,7 +202,8 @@ def peer_dynamic_int8(model):
 def quantization_report(file: dict, model, q: fx.QuantizedLSTM, pieces: Pieces) -> dict:
     """Float, fixed-point and peer errors on the same validation streams, with the firmware's memory cost."""
     def scored(pred):
-        return errors(pred[:, WARMUP:].reshape(-1, 3), pieces.tension_N.reshape(-1, 3))
+        n = pieces.tension_N.shape[-1]
+        return errors(pred[:, WARMUP:].reshape(-1, n), pieces.tension_N.reshape(-1, n))
 
     fl = scored(float_predict(model, file["norm"], pieces.commands_mm))
     fixed = scored(fixed_predict(q, pieces.commands_mm))

@@ -1,8 +1,9 @@
 """Replay files: recorded ticks fed to the firmware core offline, for bit-exact comparison with host.fixedpoint.spec.
 
-A replay input holds a header of int32 words (REPLAY_FIELDS, generated into the C++ by host.firmware.codegen), optional tare
-samples, then per tick 3 int32 setpoints (nm), an int32 mode
-(1 compliant, 0 follow the setpoint) and S x 3 uint16 raw ADC samples. The output holds per tick 17 int32 (the
+A replay input holds a header of int32 words (REPLAY_FIELDS, generated into the C++ by host.firmware.codegen), then
+n words each of the gauges' gains and offsets and of the deadbands (PER_CABLE_FIELDS, n the header's cable count, which
+must be the build's), optional tare samples, then per tick n int32 setpoints (nm), an int32 mode
+(1 compliant, 0 follow the setpoint) and S x n uint16 raw ADC samples. The output holds per tick 5 n + 2 int32 (the
 firmware's TickOutput): tension, F_int, F_ext (mN), the next command (nm), the deadband used (mN), the region flag
 (1: the guard held a cable that tick) and the band flag (1: a cable's tension was outside the model's band).
 `raw_from_recording` rebuilds 20 kHz samples from a recording.
@@ -20,39 +21,45 @@ from host.fixedpoint import spec as fx
 from host.sim.sensor import raw_samples
 
 MAGIC = 0x50524354  # "TCRP" little-endian
-VERSION = 2  # 2: model_divider
-REPLAY_FIELDS = ("magic", "version", "ticks", "samples_per_tick", "tare_log2", "model_divider",
-                 "gain_q16_0", "gain_q16_1", "gain_q16_2", "offset_q16_0", "offset_q16_1", "offset_q16_2",
-                 "lambda_mN_0", "lambda_mN_1", "lambda_mN_2", "control_gain_q16", "max_step_nm", "q_min_nm",
-                 "q_max_nm")
+VERSION = 3  # 2: model_divider; 3: the cable count, and per-cable words after the header
+REPLAY_FIELDS = ("magic", "version", "ticks", "samples_per_tick", "tare_log2", "model_divider", "cables",
+                 "control_gain_q16", "max_step_nm", "q_min_nm", "q_max_nm")
+PER_CABLE_FIELDS = ("gain_q16", "offset_q16", "lambda_mN")
 OUTPUT_COLUMNS = ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm", "lambda_mN")
 OUTPUT_FLAGS = ("region_flag", "band_flag")
 
 
 @dataclass
 class Replay:
-    setpoints_nm: np.ndarray  # (T, 3) int
-    raw: np.ndarray  # (T, S, 3) uint16 ADC samples
-    gain_q16: np.ndarray  # (3,)
-    offset_q16: np.ndarray  # (3,)
+    setpoints_nm: np.ndarray  # (T, n) int, n cables
+    raw: np.ndarray  # (T, S, n) uint16 ADC samples
+    gain_q16: np.ndarray  # (n,)
+    offset_q16: np.ndarray  # (n,)
     control: dict  # lambda_mN, gain_q16, max_step_nm, q_min_nm, q_max_nm
     compliant: np.ndarray  # (T,) bool: the deadband controller acts on this tick
-    tare_raw: np.ndarray | None = None  # (2^k, 3) samples, slack cables, replacing offset_q16
+    tare_raw: np.ndarray | None = None  # (2^k, n) samples, slack cables, replacing offset_q16
     model_divider: int = 1  # the LSTM steps every this many ticks
     extra: dict = field(default_factory=dict)
 
     def header(self) -> np.ndarray:
         c = self.control
         tare_log2 = -1 if self.tare_raw is None else len(self.tare_raw).bit_length() - 1
-        words = [MAGIC, VERSION, len(self.setpoints_nm), self.raw.shape[1], tare_log2, self.model_divider,
-                 *self.gain_q16, *self.offset_q16, *c["lambda_mN"], c["gain_q16"], c["max_step_nm"], c["q_min_nm"],
-                 c["q_max_nm"]]
+        n = self.cables
+        words = [MAGIC, VERSION, len(self.setpoints_nm), self.raw.shape[1], tare_log2, self.model_divider, n,
+                 c["gain_q16"], c["max_step_nm"], c["q_min_nm"], c["q_max_nm"]]
         assert len(words) == len(REPLAY_FIELDS)
-        return np.asarray(words, np.int64).astype("<i4")
+        per_cable = [np.broadcast_to(np.asarray(v, np.int64), (n,)) for v in (self.gain_q16, self.offset_q16,
+                                                                              c["lambda_mN"])]
+        return np.concatenate([np.asarray(words, np.int64), *per_cable]).astype("<i4")
+
+    @property
+    def cables(self) -> int:
+        return int(np.shape(self.setpoints_nm)[1])
 
     def write(self, path: str | Path) -> None:
         ticks, spt = self.raw.shape[:2]
-        body = np.zeros(ticks, dtype=[("setpoint", "<i4", 3), ("mode", "<i4"), ("raw", "<u2", (spt, 3))])
+        n = self.cables
+        body = np.zeros(ticks, dtype=[("setpoint", "<i4", n), ("mode", "<i4"), ("raw", "<u2", (spt, n))])
         body["setpoint"] = self.setpoints_nm
         body["mode"] = np.asarray(self.compliant, bool)
         body["raw"] = self.raw
@@ -69,10 +76,11 @@ class Replay:
                                self.model_divider)
 
 
-def read_output(path: str | Path) -> dict:
-    width = 3 * len(OUTPUT_COLUMNS)
+def read_output(path: str | Path, cables: int = fx.INPUTS) -> dict:
+    n = int(cables)
+    width = n * len(OUTPUT_COLUMNS)
     data = np.fromfile(path, "<i4").astype(np.int64).reshape(-1, width + len(OUTPUT_FLAGS))
-    out = {name: data[:, 3 * k:3 * k + 3] for k, name in enumerate(OUTPUT_COLUMNS)}
+    out = {name: data[:, n * k:n * k + n] for k, name in enumerate(OUTPUT_COLUMNS)}
     out.update({name: data[:, width + k] for k, name in enumerate(OUTPUT_FLAGS)})
     return out
 
@@ -86,7 +94,7 @@ def run_native(program: str | Path, blob: str | Path, replay_in: str | Path, rep
 
 
 def raw_from_recording(adc: np.ndarray, samples_per_tick: int, noise_counts: float, seed: int) -> np.ndarray:
-    """20 kHz raw samples (T, S, 3) whose filtered value follows a recording's per-tick ADC readings.
+    """20 kHz raw samples (T, S, n) whose filtered value follows a recording's per-tick ADC readings.
 
     Linear interpolation between ticks plus white noise of the given rms, rounded to counts and clamped to 12 bits.
     """

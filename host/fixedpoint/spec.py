@@ -31,8 +31,11 @@ from numba import njit
 
 from host.data import region as _region
 
-INPUTS = 3
+INPUTS = 3  # the default build's cable count (the paper's single segment); a build takes any of FIRMWARE_CABLES
 OUTPUTS = 3
+# The cable counts a firmware build can be made for (-DTC_CABLES=N, a compile-time size): the Cortex-M4 input pass
+# takes them in groups of three, and the STM32 ports sample six gauges on two ADCs' injected groups
+FIRMWARE_CABLES = range(1, 7)
 HEAD = 32
 SUPPORTED_HIDDEN = (32, 64)
 
@@ -58,6 +61,11 @@ INT16 = (-(1 << 15), (1 << 15) - 1)
 INT32 = (-(1 << 31), (1 << 31) - 1)
 REGION_DIRECTIONS = _region.DIRECTIONS  # (faces, 3) small integers: each face's projection of a pose
 REGION_FACES = _region.FACES
+
+
+def region_faces(cables: int) -> int:
+    """The region's face count for a build of `cables` cables (host.data.region.directions)."""
+    return len(_region.directions(cables))
 
 
 # --------------------------------------------------------------------------- primitives
@@ -206,14 +214,18 @@ class QuantizedLSTM:
         self.model_rate_hz = int(model_rate_hz)  # the rate of the training data: the LSTM steps at this rate
         self.lambda_mN = np.asarray(lambda_mN, np.int64)
         self.model_id = bytes(model_id)
+        # the cable count is the input weights' width (3 when a model is made without them)
+        cables = int(np.shape(arrays["w_ih"])[1]) if "w_ih" in arrays and np.ndim(arrays["w_ih"]) == 2 else INPUTS
+        self.cables = cables
+        faces = region_faces(cables)
         # the training data's region (host.data.region faces, int32 nm): the controller stays inside it; unbounded if absent
-        unbounded = _region.bounds_nm(None)
+        unbounded = _region.bounds_nm(None, cables)
         self.region_lo_nm = np.asarray(unbounded[0] if region_lo_nm is None else region_lo_nm, np.int64)
         self.region_hi_nm = np.asarray(unbounded[1] if region_hi_nm is None else region_hi_nm, np.int64)
-        if (self.region_lo_nm.shape != (REGION_FACES,) or self.region_hi_nm.shape != (REGION_FACES,)
+        if (self.region_lo_nm.shape != (faces,) or self.region_hi_nm.shape != (faces,)
                 or np.any(self.region_lo_nm > self.region_hi_nm) or self.region_lo_nm.min() < INT32[0]
                 or self.region_hi_nm.max() > INT32[1]):
-            raise ValueError(f"the region needs {REGION_FACES} int32 bounds per side with lo <= hi")
+            raise ValueError(f"the region needs {faces} int32 bounds per side with lo <= hi")
         arrays = {**self.fixed_deadband(self.lambda_mN), **arrays}  # a model made without them: fixed, unbounded
         missing = set(self.FIELDS) - set(arrays)
         if missing:
@@ -237,10 +249,11 @@ class QuantizedLSTM:
     @staticmethod
     def fixed_deadband(lambda_mN) -> dict:
         """The deadband head of a fixed deadband (floor = ceiling = lambda) and an unbounded tension band."""
-        lam = np.asarray(lambda_mN, np.int64).reshape(OUTPUTS)
-        return {"lam_w": np.zeros((OUTPUTS, HEAD), np.int64), "lam_shift": np.full(OUTPUTS, Q15, np.int64),
-                "lam_bias": np.zeros(OUTPUTS, np.int64), "lam_floor_mN": lam.copy(), "lam_ceil_mN": lam.copy(),
-                "band_lo_mN": np.full(OUTPUTS, INT32[0], np.int64), "band_hi_mN": np.full(OUTPUTS, INT32[1], np.int64)}
+        lam = np.asarray(lambda_mN, np.int64).reshape(-1)  # one per cable
+        n = len(lam)
+        return {"lam_w": np.zeros((n, HEAD), np.int64), "lam_shift": np.full(n, Q15, np.int64),
+                "lam_bias": np.zeros(n, np.int64), "lam_floor_mN": lam.copy(), "lam_ceil_mN": lam.copy(),
+                "band_lo_mN": np.full(n, INT32[0], np.int64), "band_hi_mN": np.full(n, INT32[1], np.int64)}
 
     @property
     def adaptive(self) -> bool:
@@ -314,7 +327,8 @@ def deadband_step(offset_nm, setpoint_nm, f_ext_mN, lambda_mN, gain, max_step_nm
 
 def region_violation(q_nm, lo_nm, hi_nm):
     """How far a pose (..., 3) nm lies outside the region: the sum over faces of max(0, lo - d.q, d.q - hi), int64."""
-    proj = np.asarray(q_nm, np.int64) @ REGION_DIRECTIONS.T
+    q = np.asarray(q_nm, np.int64)
+    proj = q @ _region.directions(q.shape[-1]).T
     return np.sum(np.maximum(0, np.maximum(np.asarray(lo_nm, np.int64) - proj, proj - np.asarray(hi_nm, np.int64))),
                   axis=-1)
 
@@ -330,7 +344,7 @@ def region_guard(previous_nm, candidate_nm, lo_nm, hi_nm):
     candidate = np.asarray(candidate_nm, np.int64)
     violation = region_violation(command, lo_nm, hi_nm)
     refused = False
-    for k in range(3):
+    for k in range(len(command)):
         trial = command.copy()
         trial[k] = candidate[k]
         v = region_violation(trial, lo_nm, hi_nm)
@@ -383,19 +397,20 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
     raw = np.asarray(raw, np.int64)
     ticks, per_tick = raw.shape[:2]
     state = filter_prime(raw[0, 0])
-    filtered = filter_run(state, raw.reshape(-1, 3))[per_tick - 1::per_tick]
+    cables = raw.shape[2]
+    filtered = filter_run(state, raw.reshape(-1, cables))[per_tick - 1::per_tick]
     tension = tension_mN(filtered, offset_q16, gain)
     lo, hi = control["q_min_nm"], control["q_max_nm"]
     command = np.clip(setpoints[0], lo, hi)
-    offset = np.zeros(3, np.int64)
-    out = {k: np.empty((ticks, 3), np.int64)
+    offset = np.zeros(cables, np.int64)
+    out = {k: np.empty((ticks, cables), np.int64)
            for k in ("tension_mN", "f_int_mN", "f_ext_mN", "command_nm", "lambda_mN")}
     out["region_flag"] = np.zeros(ticks, np.int64)
     out["band_flag"] = np.zeros(ticks, np.int64)
     out["tension_mN"][:] = tension
     lstm_state = model.zero_state(1)
-    f_int = np.zeros((1, 3), np.int64)
-    model_lam = np.zeros((1, 3), np.int64)
+    f_int = np.zeros((1, cables), np.int64)
+    model_lam = np.zeros((1, cables), np.int64)
     for t in range(ticks):
         if t % model_divider == 0:
             lstm_state, f_int, model_lam = model.step_with_deadband(lstm_state, command[None])
@@ -409,7 +424,7 @@ def run_pipeline(model: QuantizedLSTM, setpoints_nm, raw, gain, offset_q16, cont
             command, out["region_flag"][t] = region_guard(command, candidate, model.region_lo_nm, model.region_hi_nm)
             offset = sat32(command - setpoints[t])
         else:
-            offset, command = np.zeros(3, np.int64), np.clip(setpoints[t], lo, hi)
+            offset, command = np.zeros(cables, np.int64), np.clip(setpoints[t], lo, hi)
         out["f_int_mN"][t], out["f_ext_mN"][t], out["command_nm"][t] = f_int[0], f_ext, command
         out["lambda_mN"][t] = lam
     return out

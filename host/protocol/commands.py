@@ -93,9 +93,9 @@ def check_motion(home_mm, q_range_mm, max_speed_mm_s) -> None:
     if home_mm is None:  # not known yet (a board's own, read later)
         return
     home = np.asarray(home_mm, float).reshape(-1)
-    if home.shape != (3,) or not np.all(np.isfinite(home)):
-        raise ValueError("home must be three take-ups in mm, one per cable")
-    outside = [k for k in range(3) if not lo <= home[k] <= hi]
+    if not 1 <= home.size <= max(pm.CABLE_COUNTS) or not np.all(np.isfinite(home)):
+        raise ValueError("home must be a take-up in mm per cable")
+    outside = [k for k in range(home.size) if not lo <= home[k] <= hi]
     if outside:
         raise ValueError(f"the home of cable {', '.join(str(k + 1) for k in outside)} "
                          f"({', '.join(f'{home[k]:g}' for k in outside)} mm) lies outside the travel "
@@ -137,14 +137,14 @@ BETA_MM_S_N = limits.BETA_UM_S_PER_N / 1e3  # the deadband law's gain (paper eq.
 def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
                    max_speed_mm_s: float = DEFAULT_SPEED_MM_S, q_range_mm=DEFAULT_TRAVEL_MM,
                    max_tension_N: float = MAX_TENSION_N, deadline_s: float = DEFAULT_DEADLINE_S,
-                   telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=(0.0, 0.0, 0.0),
+                   telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=None,
                    save: bool = False, overrun_limit: int = limits.OVERRUN_LIMIT,
                    slack_N: float = DEFAULT_SLACK_N) -> pm.SetParams:
     """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband; overrun_limit: control
     overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for SLACK_MS is reported
     slack, 0 for never. home_mm: per cable; q_range_mm: the travel (min, max) every command is kept in;
     max_speed_mm_s: the speed limit of the compliant controller and of idle's move home (check_motion: ValueError
-    on settings that make no sense)."""
+    on settings that make no sense). The message is sized by home_mm's cables; lambda_N None: 0 for each."""
     from host.fixedpoint.spec import control_gain_q16
 
     check_motion(home_mm, q_range_mm, max_speed_mm_s)
@@ -156,6 +156,11 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
     if not deadline_s > 0:
         raise ValueError(f"the command deadline must be above 0 s, not {deadline_s:g}")
 
+    n = np.asarray(home_mm).size
+    lambda_N = np.zeros(n) if lambda_N is None else lambda_N
+    if np.size(lambda_N) != n:
+        raise ValueError(f"a deadband per cable: {n} values, not {np.size(lambda_N)}")
+    unset = (0,) * n  # the gauge group, which this message leaves alone
     return pm.SetParams(
         lambda_mN=tuple(int(round(v * 1000)) for v in lambda_N), beta_gain_q16=control_gain_q16(beta_mm_s_N, rate_hz),
         max_step_nm=int(round(max_speed_mm_s * 1e6 / rate_hz)), q_min_nm=int(round(q_range_mm[0] * 1e6)),
@@ -163,7 +168,8 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
         max_tension_mN=int(round(max_tension_N * 1000)), deadline_ticks=max(1, int(round(deadline_s * rate_hz))),
         telemetry_divider=telemetry_divider, boot_mode=int(MODES[boot_mode]), save=int(save),
         overrun_limit=overrun_limit, slack_mN=int(round(slack_N * 1000)),
-        groups=int(pm.ParamGroup.MOTION))  # the board keeps its gauge calibration (host/board/gauges.py sets that)
+        groups=int(pm.ParamGroup.MOTION),  # the board keeps its gauge calibration (host/board/gauges.py sets that)
+        gauge_gain_q16=unset, gauge_offset_q16=unset, rail_low_counts=unset, rail_high_counts=unset)
 
 
 def gauge_q16(counts_per_N, zero_counts) -> tuple[tuple, tuple]:
@@ -182,7 +188,9 @@ def gauge_q16(counts_per_N, zero_counts) -> tuple[tuple, tuple]:
 
 def gauge_message(gain_q16, offset_q16, rail_low, rail_high, save: bool) -> pm.SetParams:
     """A set_params of the gauge group alone: the board keeps its motion settings, in force and stored."""
-    return pm.SetParams(groups=int(pm.ParamGroup.GAUGES), gauge_gain_q16=tuple(int(v) for v in gain_q16),
+    unset = (0,) * len(gain_q16)  # the motion group, which this message leaves alone
+    return pm.SetParams(groups=int(pm.ParamGroup.GAUGES), lambda_mN=unset, home_nm=unset,
+                        gauge_gain_q16=tuple(int(v) for v in gain_q16),
                         gauge_offset_q16=tuple(int(v) for v in offset_q16),
                         rail_low_counts=tuple(int(v) for v in rail_low),
                         rail_high_counts=tuple(int(v) for v in rail_high), save=int(save))

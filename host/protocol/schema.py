@@ -21,13 +21,24 @@ def _schema_path() -> Path:
 SCHEMA_PATH = _schema_path()
 TYPES = {"u8": ("B", "uint8_t", 1), "u16": ("H", "uint16_t", 2), "u32": ("I", "uint32_t", 4),
          "i16": ("h", "int16_t", 2), "i32": ("i", "int32_t", 4)}
+# A count may name a size of the firmware build instead of a number: one value per cable, or per face of the region
+# guard. The build fixes both at compile time (C++: the constants here); the host learns them from the handshake.
+SYMBOLIC_COUNTS = {"cables": "kInputs", "faces": "kRegionFaces"}
+DEFAULT_CABLES = 3  # the count of the default build, which every symbolic field takes when none is given
+
+
+def faces_of(cables: int) -> int:
+    """The region guard's faces for a build of `cables` cables."""
+    from host.data.region import directions
+
+    return len(directions(cables))
 
 
 @dataclass(frozen=True)
 class Field:
     name: str
     type: str
-    count: int = 1  # fixed array length; 1 for a scalar
+    count: int | str = 1  # fixed array length (1 for a scalar), or a SYMBOLIC_COUNTS name
     max: int = 0  # bytes fields only
     unit: str = ""  # documentation only: docs/protocol.md and the generated comments
     doc: str = ""
@@ -36,6 +47,20 @@ class Field:
     @property
     def is_bytes(self) -> bool:
         return self.type == "bytes"
+
+    @property
+    def symbolic(self) -> bool:
+        return isinstance(self.count, str)
+
+    def length(self, cables: int = DEFAULT_CABLES) -> int:
+        """The array's length in a build of `cables` cables."""
+        if self.count == "cables":
+            return cables
+        return faces_of(cables) if self.count == "faces" else self.count
+
+    @property
+    def is_array(self) -> bool:
+        return self.symbolic or self.count > 1
 
 
 @dataclass(frozen=True)
@@ -47,16 +72,19 @@ class Message:
     fields: tuple[Field, ...]
     doc: str = ""
 
-    @property
-    def fixed_format(self) -> str:
-        """struct format of the fixed part (every field but a trailing bytes field)."""
-        return "<" + "".join((str(f.count) if f.count > 1 else "") + TYPES[f.type][0]
+    def fixed_format(self, cables: int = DEFAULT_CABLES) -> str:
+        """struct format of the fixed part (every field but a trailing bytes field) in a build of `cables`."""
+        return "<" + "".join((str(f.length(cables)) if f.is_array else "") + TYPES[f.type][0]
                              for f in self.fields if not f.is_bytes)
 
-    @property
-    def max_payload(self) -> int:
-        size = struct.calcsize(self.fixed_format)
+    def max_payload(self, cables: int = DEFAULT_CABLES) -> int:
+        size = struct.calcsize(self.fixed_format(cables))
         return size + sum(1 + f.max for f in self.fields if f.is_bytes)
+
+    @property
+    def sized_by_build(self) -> bool:
+        """Whether the payload's length depends on the build's cable count."""
+        return any(f.symbolic for f in self.fields)
 
     @property
     def class_name(self) -> str:
@@ -89,8 +117,18 @@ def load(path: Path = SCHEMA_PATH) -> Schema:
     messages = []
     ids = set()
     for m in doc["message"]:
-        fields = tuple(Field(f["name"], f["type"], int(f.get("count", 1)), int(f.get("max", 0)), f.get("unit", ""),
-                             f.get("doc", ""), f.get("enum", "")) for f in m["fields"])
+        fields = []
+        for f in m["fields"]:
+            count = f.get("count", 1)
+            if isinstance(count, str) and count not in SYMBOLIC_COUNTS:
+                raise ValueError(f"{path}: message {m['name']}: field {f['name']}: count must be a number or one of "
+                                 f"{', '.join(SYMBOLIC_COUNTS)}")
+            fields.append(Field(f["name"], f["type"], count if isinstance(count, str) else int(count),
+                                int(f.get("max", 0)), f.get("unit", ""), f.get("doc", ""), f.get("enum", "")))
+        fields = tuple(fields)
+        if any(f.symbolic for f in fields) and any(f.is_bytes for f in fields):
+            raise ValueError(f"{path}: message {m['name']}: a message sized by the build has no bytes field (its "
+                             "length tells the host the build's cable count)")
         for k, f in enumerate(fields):
             if f.enum and f.enum not in doc["enums"]:
                 raise ValueError(f"{path}: message {m['name']}: field {f.name} names an unknown enum {f.enum}")

@@ -14,6 +14,7 @@
 namespace tc {
 
 constexpr int kDefaultWeightsHidden = 32;
+constexpr int kDefaultWeightsCables = 3;
 constexpr size_t kDefaultWeightsSize = 13172;
 constexpr uint32_t kDefaultWeightsCrc = 0xc9c84b5au;
 alignas(8) inline const uint8_t kDefaultWeights[13172] = {

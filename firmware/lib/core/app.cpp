@@ -335,6 +335,7 @@ void App::send_hello() {
     r.protocol_version = msg::kProtocolVersion;
     r.schema_hash = msg::kSchemaHash;
     r.firmware_version = config_.firmware_version;
+    r.cables = uint8_t(kInputs);
     for (int k = 0; k < 16; ++k) r.model_id[k] = info_.model_id[k];
     r.hidden = uint16_t(hidden_);
     r.control_rate_hz = config_.control_rate_hz;
@@ -521,12 +522,13 @@ void App::handle_frame() {
         }
         case msg::Setpoints::kId: {
             TC_DECODE(Setpoints, m)
-            if (mode_ != msg::Mode::collect || m.q_nm_len % 12 != 0) return;
-            const int n = m.q_nm_len / 12;
+            constexpr int kTickBytes = 4 * kInputs;  // a tick's setpoints: one int32 per cable
+            if (mode_ != msg::Mode::collect || m.q_nm_len % kTickBytes != 0) return;
+            const int n = m.q_nm_len / kTickBytes;
             for (int t = 0; t < n && queued_ < kQueueTicks; ++t) {
                 int32_t* slot = queue_[(queue_head_ + queued_) % kQueueTicks];
                 for (int k = 0; k < kInputs; ++k) {
-                    const uint8_t* b = m.q_nm + 12 * t + 4 * k;
+                    const uint8_t* b = m.q_nm + kTickBytes * t + 4 * k;
                     slot[k] = int32_t(uint32_t(b[0]) | (uint32_t(b[1]) << 8) | (uint32_t(b[2]) << 16) |
                                       (uint32_t(b[3]) << 24));
                 }
@@ -537,11 +539,12 @@ void App::handle_frame() {
         }
         case msg::Inject::kId: {
             TC_DECODE(Inject, m)
-            if (m.adc_q4_len % 6 != 0) return;
-            for (int t = 0; t < m.adc_q4_len / 6 && injected_ < kQueueTicks; ++t) {
+            constexpr int kTickBytes = 2 * kInputs;  // a tick's levels: one u16 per cable
+            if (m.adc_q4_len % kTickBytes != 0) return;
+            for (int t = 0; t < m.adc_q4_len / kTickBytes && injected_ < kQueueTicks; ++t) {
                 uint16_t* slot = inject_[(inject_head_ + injected_) % kQueueTicks];
                 for (int k = 0; k < kInputs; ++k)
-                    slot[k] = uint16_t(m.adc_q4[6 * t + 2 * k] | (m.adc_q4[6 * t + 2 * k + 1] << 8));
+                    slot[k] = uint16_t(m.adc_q4[kTickBytes * t + 2 * k] | (m.adc_q4[kTickBytes * t + 2 * k + 1] << 8));
                 ++injected_;
             }
             return;

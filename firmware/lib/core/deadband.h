@@ -62,19 +62,23 @@ public:
                 candidate[k] = command_nm[k];
         }
         bool refused = false;
-        int64_t violation = -1;  // of the pose so far; computed only once a cable moves (a still cable is kept)
-        for (int k = 0; k < kInputs; ++k) {
-            if (candidate[k] == command_nm[k]) continue;
-            if (violation < 0) violation = region_violation(region, command_nm);
-            const int32_t before = command_nm[k];
-            command_nm[k] = candidate[k];
-            const int64_t v = region_violation(region, command_nm);
-            if (v <= violation) {
-                violation = v;
-            } else {
-                command_nm[k] = before;
-                refused = true;
+        if constexpr (kInputs <= 3) {
+            int64_t violation = -1;  // of the pose so far; computed only once a cable moves (a still cable is kept)
+            for (int k = 0; k < kInputs; ++k) {
+                if (candidate[k] == command_nm[k]) continue;
+                if (violation < 0) violation = region_violation(region, command_nm);
+                const int32_t before = command_nm[k];
+                command_nm[k] = candidate[k];
+                const int64_t v = region_violation(region, command_nm);
+                if (v <= violation) {
+                    violation = v;
+                } else {
+                    command_nm[k] = before;
+                    refused = true;
+                }
             }
+        } else {
+            step_region_incremental(region, candidate, command_nm, &refused);
         }
         for (int k = 0; k < kInputs; ++k) offset_nm_[k] = sat32(int64_t(command_nm[k]) - setpoint_nm[k]);
         return flags | (refused ? kGuardRegion : 0);
@@ -83,7 +87,32 @@ public:
     const int32_t* offset_nm() const { return offset_nm_; }
 
 private:
-    int32_t offset_nm_[kInputs] = {0, 0, 0};
+    // The region guard for more than three cables: the same decisions from the change of the violation over the
+    // faces each move touches (whole re-evaluations grow as n^2; at three cables they are the shorter code).
+    static void step_region_incremental(const Region& region, const int32_t candidate[kInputs],
+                                        int32_t command_nm[kInputs], bool* refused) {
+        bool projected = false;  // the pose's face projections, found once a cable moves (a still cable is kept)
+        int64_t proj[kRegionFaces];
+        // a move is kept when the violation does not grow (host.fixedpoint.region_guard's v <= violation): the
+        // exact change over the faces it touches decides the same
+#pragma GCC unroll 8
+        for (int k = 0; k < kInputs; ++k) {
+            if (candidate[k] == command_nm[k]) continue;
+            if (!projected) {
+                region_project(command_nm, proj);
+                projected = true;
+            }
+            const int64_t delta = int64_t(candidate[k]) - command_nm[k];
+            if (region_move_change(region, proj, k, delta, false) <= 0) {
+                region_move_change(region, proj, k, delta, true);
+                command_nm[k] = candidate[k];
+            } else {
+                *refused = true;
+            }
+        }
+    }
+
+    int32_t offset_nm_[kInputs] = {};
 };
 
 }  // namespace tc

@@ -24,7 +24,7 @@ public:
     int32_t state(int ch) const { return y_[ch]; }  // ADC counts, Q16
 
 private:
-    int32_t y_[kInputs] = {0, 0, 0};
+    int32_t y_[kInputs] = {};
 };
 
 // ADC counts to millinewtons per cable: gain (mN per count, Q16) times (filtered - zero offset).
@@ -59,7 +59,7 @@ public:
     }
 
 private:
-    int64_t sum_[kInputs] = {0, 0, 0};
+    int64_t sum_[kInputs] = {};
     uint32_t count_ = 0;
     int log2_ = 0;
 };

@@ -19,18 +19,27 @@ static_assert(max_step(kSigmoidTable) < (1 << 13) && max_step(kTanhTable) < (1 <
 static_assert(kCellFracMax + kTanhRangeLog2 < 31, "the cell's table range inside 31 bits");
 static_assert(2 * kQ15 - 1 - kCellFracMax >= 0, "the cell's rounding divisible by its scale");
 
+// The Cortex-M4 gate loop takes the commands three at a time: a group of three per pass, zero past the last cable
+#define TC_INPUT_GROUPS ((TC_CABLES + 2) / 3)
+inline constexpr int kInputGroups = TC_INPUT_GROUPS;
+static_assert(kInputGroups >= 1 && kInputGroups <= 2, "the M4 gate loop takes one or two groups of three inputs");
+
 #ifdef TC_DSP
 // The records and argument blocks of the Cortex-M4 loops (lstm_m4.cpp), which read them at fixed offsets
 struct RowPair {        // two consecutive rows of a matrix: 36 bytes, word aligned
-    int16_t u[6];       // the rows' input weights (gates only)
+    int16_t u[6];       // the rows' weights of the first three inputs (gates only): row 0's, then row 1's
     uint32_t bias[4];   // each row's bias + 2^(s-1) (its rounding), as low and high words
     uint8_t shift[4];   // s0, 32 - s0, s1, 32 - s1
     int16_t z[2];       // the rows' outputs
 };
 struct RowPass {
-    int32_t x_q15[kInputs];
+    int32_t x_q15[3];   // the first group of inputs
     RowPair* first;
     RowPair* end;
+#if TC_INPUT_GROUPS > 1
+    int32_t x_more_q15[3];   // the second group
+    const int16_t* more_u;   // its weights: six per row pair (as RowPair::u), pair after pair
+#endif
 };
 struct CellConstants {
     const uint32_t* sigmoid;  // the segment tables' middles
@@ -50,6 +59,9 @@ struct HiddenConstants {
 struct ModelWorkspace {
     const uint8_t* blob;  // the records' blob
     RowPair pairs[2 * kSupportedHidden[1] + kHead / 2];
+#if TC_INPUT_GROUPS > 1
+    int16_t more_u[2 * kSupportedHidden[1] * 6];  // the gate pairs' weights of inputs 4 to 6 (RowPass::more_u)
+#endif
 };
 ModelWorkspace& m4_workspace();
 
@@ -174,9 +186,12 @@ private:
         const uint8_t* frac = at<uint8_t>(Layout::lstm_frac);
         const int64_t* bias = at<int64_t>(Layout::lstm_bias);
         for (int r = 0; r < 4 * H; r += 2) {
-            const int16_t* u = w_ih + kInputs * r;  // rows r and r + 1, 3 weights each
-            int64_t a0 = bias[r] + int64_t(u[0]) * x_q15[0] + int64_t(u[1]) * x_q15[1] + int64_t(u[2]) * x_q15[2];
-            int64_t a1 = bias[r + 1] + int64_t(u[3]) * x_q15[0] + int64_t(u[4]) * x_q15[1] + int64_t(u[5]) * x_q15[2];
+            const int16_t* u = w_ih + kInputs * r;  // rows r and r + 1, kInputs weights each
+            int64_t a0 = bias[r], a1 = bias[r + 1];
+            for (int k = 0; k < kInputs; ++k) {
+                a0 += int64_t(u[k]) * x_q15[k];
+                a1 += int64_t(u[kInputs + k]) * x_q15[k];
+            }
             dot16_rows2<H>(w_hh + H * r, w_hh + H * (r + 1), h_, &a0, &a1);
             if (bounded_gates_) {
                 z[r] = sat16_32(round_shift_to32(a0, frac[r] + kQ15 - kZFrac));
@@ -220,7 +235,13 @@ private:
         if (ws.blob != blob_) fill_workspace();
         RowPair* const gate_pairs = ws.pairs;
         RowPair* const head_pairs = ws.pairs + 2 * H;
-        const RowPass gates = {{x_q15[0], x_q15[1], x_q15[2]}, gate_pairs, gate_pairs + 2 * H};
+        int32_t x[3 * kInputGroups] = {};  // zero past the last cable, as its weights
+        for (int k = 0; k < kInputs; ++k) x[k] = x_q15[k];
+#if TC_INPUT_GROUPS > 1
+        const RowPass gates = {{x[0], x[1], x[2]}, gate_pairs, gate_pairs + 2 * H, {x[3], x[4], x[5]}, ws.more_u};
+#else
+        const RowPass gates = {{x[0], x[1], x[2]}, gate_pairs, gate_pairs + 2 * H};
+#endif
         M4Loops<H>::gates(&gates, at<int16_t>(Layout::w_hh), h_);
         const CellConstants cells = {kSigmoidSegments.middle(), kTanhSegments.middle(), cell_scale(), cell_round()};
         M4Loops<H>::cells(gate_pairs, c_, c_ + H, &cells);
@@ -228,7 +249,11 @@ private:
         const HiddenConstants hidden = {kSigmoidSegments.middle(), kTanhSegments.middle(), seg, (1 << seg) - 1,
                                         1 << (seg - 1), h_ + H};
         M4Loops<H>::hidden(gate_pairs, c_, h_, &hidden);
-        const RowPass head = {{0, 0, 0}, head_pairs, head_pairs + kHead / 2};
+#if TC_INPUT_GROUPS > 1
+        const RowPass head = {{0, 0, 0}, head_pairs, head_pairs + kHead / 2, {0, 0, 0}, nullptr};  // no input part
+#else
+        const RowPass head = {{0, 0, 0}, head_pairs, head_pairs + kHead / 2};  // no input part
+#endif
         M4Loops<H>::head(&head, at<int16_t>(Layout::fc1_w), h_);
         for (int r = 0; r < kHead / 2; ++r) {
             a_[2 * r] = head_pairs[r].z[0];
@@ -256,23 +281,39 @@ private:
             p.bias[2 * q + 1] = uint32_t(b >> 32);
             p.shift[2 * q] = uint8_t(s);
             p.shift[2 * q + 1] = uint8_t(32 - s);
-            for (int k = 0; k < kInputs; ++k) p.u[kInputs * q + k] = u ? u[kInputs * r + k] : 0;
+            // input k of group g: RowPair::u for g = 0, else more_u; zero past the last cable
+            for (int k = 0; k < 3 * kInputGroups; ++k) {
+                const int16_t w = u && k < kInputs ? u[kInputs * r + k] : 0;
+                if (k < 3) {
+                    p.u[3 * q + k] = w;
+                } else {
+#if TC_INPUT_GROUPS > 1
+                    if (u) m4_workspace().more_u[6 * (r / 2) + 3 * q + (k - 3)] = w;
+#endif
+                }
+            }
             p.z[q] = 0;
         }
     }
 #endif
 
     // Whether every sum of a matrix's rows, shifted, fits 32 bits, so step() may skip that check: |sum| <= |bias| +
-    // 3 * 2^15 * 2^18 (the gates' input part) + H * 2^30 (the part from h) < 2^37 once |bias| <= 2^35, and a shift
-    // of 6 or more then leaves < 2^31. Checked once per blob.
+    // kInputs * 2^15 * 2^18 (the gates' input part) + H * 2^30 (the part from h) < 2^kSumBits once |bias| <= 2^35,
+    // and a shift of kSumBits - 31 or more then leaves < 2^31 (2^37 and 6 for three cables). Checked once per blob.
+    static constexpr int sum_bits() {
+        int bits = 36;
+        while (kInputs * (int64_t(1) << 33) + H * (int64_t(1) << 30) + (int64_t(1) << 35) >= (int64_t(1) << bits)) ++bits;
+        return bits;
+    }
+    static constexpr int kSumBits = sum_bits();
     bool rows_fit_32_bits(size_t frac_at, size_t bias_at, int rows, int frac_offset) const {
         const uint8_t* frac = at<uint8_t>(frac_at);
         const int64_t* bias = at<int64_t>(bias_at);
-        static_assert(3 * (int64_t(1) << 33) + H * (int64_t(1) << 30) + (int64_t(1) << 35) < (int64_t(1) << 37),
-                      "sums bounded by 2^37");
+        static_assert(TC_CABLES != 3 || kSumBits == 37, "three cables: sums bounded by 2^37");
         for (int r = 0; r < rows; ++r) {
             const int s = frac[r] + frac_offset;
-            if (s < 6 || s > 31 || bias[r] > (int64_t(1) << 35) || bias[r] < -(int64_t(1) << 35)) return false;
+            if (s < kSumBits - 31 || s > 31 || bias[r] > (int64_t(1) << 35) || bias[r] < -(int64_t(1) << 35))
+                return false;
         }
         return true;
     }

@@ -12,7 +12,8 @@ namespace tc {
 static_assert(sizeof(RowPair) == 36 && offsetof(RowPair, bias) == 12 && offsetof(RowPair, shift) == 28 &&
                   offsetof(RowPair, z) == 32,
               "the assembly's record offsets");
-static_assert(sizeof(RowPass) == 20 && sizeof(CellConstants) == 16 && sizeof(HiddenConstants) == 24,
+static_assert(sizeof(RowPass) == (kInputGroups > 1 ? 36 : 20) && sizeof(CellConstants) == 16 &&
+                  sizeof(HiddenConstants) == 24,
               "the assembly's argument blocks");
 
 ModelWorkspace& m4_workspace() {
@@ -21,8 +22,11 @@ ModelWorkspace& m4_workspace() {
 }
 }  // namespace tc
 
+#define TC_STRING(x) #x
+#define TC_EXPANDED(x) TC_STRING(x)
+
 // clang-format off
-asm(R"(
+asm(".equ INPUT_GROUPS, " TC_EXPANDED(TC_INPUT_GROUPS) "\n" R"(
     .syntax unified
     .thumb
 
@@ -41,13 +45,37 @@ asm(R"(
     .popsection
 .endm
 
+@ INPUTS3 x0, x1, x2: the two rows' sums r8:r9 and r10:r11 += their weights in r4-r6 (row 0's three, then row 1's,
+@ as int16 pairs) times three inputs; r7 is scratch
+.macro INPUTS3 x0, x1, x2
+    sxth r7, r4
+    smlal r8, r9, r7, \x0
+    asr r7, r4, #16
+    smlal r8, r9, r7, \x1
+    sxth r7, r5
+    smlal r8, r9, r7, \x2
+    asr r7, r5, #16
+    smlal r10, r11, r7, \x0
+    sxth r7, r6
+    smlal r10, r11, r7, \x1
+    asr r7, r6, #16
+    smlal r10, r11, r7, \x2
+.endm
+
 @ ROWS2 name, N, input, relu: pairs of matrix rows (N int16 each, consecutive in memory) against an N-vector h.
-@ r0: RowPass {x_q15[3], first pair record, end record}; r1: the first row; r2: h (word aligned).
+@ r0: RowPass {x_q15[3], first pair record, end record[, x_q15[3..5], their weights]}; r1: the first row; r2: h
+@ (word aligned). With two input groups (4 to 6 cables) the second group's inputs and weight pointer sit above the
+@ first five words on the stack.
 @ Per pair: sums start at the records' bias + 2^(s-1); with `input`, + u . x_q15 (SMLAL); + w . h by SMLALD, per
 @ 8 elements one LDM of h, one LDM of the first row, two LDRD of the second (at +2N bytes), eight SMLALD; then
 @ (sum >> s) from the 32-bit halves, saturated to int16 (relu: to [0, 32767]), into the record's z.
 .macro ROWS2 name, N, input, relu
     FUNCTION_BEGIN \name
+  .if \input && INPUT_GROUPS > 1
+    add r3, r0, #20
+    ldm r3, {r4-r7}
+    push {r4-r7}                  @ [sp + 20]: x_q15[3..5], their weights
+  .endif
     ldm r0, {r4-r8}
     push {r4-r8}                  @ [sp]: x_q15[0..2], pair, end
     mov ip, r1                    @ ip: weights, row by row
@@ -56,18 +84,15 @@ asm(R"(
   .if \input
     ldm sp, {r0-r3}               @ r0-r2: x_q15, r3: pair
     ldm r3, {r4-r6, r8-r11}       @ r4-r6: u (int16 pairs), r8:r9 and r10:r11: the biases
-    sxth r7, r4
-    smlal r8, r9, r7, r0
-    asr r7, r4, #16
-    smlal r8, r9, r7, r1
-    sxth r7, r5
-    smlal r8, r9, r7, r2
-    asr r7, r5, #16
-    smlal r10, r11, r7, r0
-    sxth r7, r6
-    smlal r10, r11, r7, r1
-    asr r7, r6, #16
-    smlal r10, r11, r7, r2
+    INPUTS3 r0, r1, r2
+    .if INPUT_GROUPS > 1
+    ldr r3, [sp, #32]             @ the second group's weights of this pair
+    ldrd r0, r1, [sp, #20]
+    ldr r2, [sp, #28]
+    ldm r3!, {r4-r6}
+    str r3, [sp, #32]
+    INPUTS3 r0, r1, r2
+    .endif
   .else
     ldr r3, [sp, #12]
     ldrd r8, r9, [r3, #12]
@@ -114,7 +139,11 @@ asm(R"(
     str r3, [sp, #12]
     cmp r3, r5
     bne 1b
+  .if \input && INPUT_GROUPS > 1
+    add sp, sp, #36
+  .else
     add sp, sp, #20
+  .endif
     FUNCTION_END \name
 .endm
 

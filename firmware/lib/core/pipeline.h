@@ -93,9 +93,9 @@ private:
     TensionBand band_ = {};
     TensionModel<H> model_;
     DeadbandController controller_;
-    int32_t command_nm_[kInputs] = {0, 0, 0};
-    int32_t f_int_mN_[kInputs] = {0, 0, 0};
-    int32_t model_lambda_mN_[kInputs] = {0, 0, 0};  // held with F_int between model steps
+    int32_t command_nm_[kInputs] = {};
+    int32_t f_int_mN_[kInputs] = {};
+    int32_t model_lambda_mN_[kInputs] = {};  // held with F_int between model steps
     bool primed_ = false;
 };
 

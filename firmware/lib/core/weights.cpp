@@ -13,7 +13,7 @@ const char* blob_status_text(BlobStatus status) {
         case BlobStatus::bad_magic: return "not a weight blob (bad magic)";
         case BlobStatus::bad_version: return "weight blob of another format version; re-export it with host export-weights";
         case BlobStatus::bad_header: return "weight blob header size unexpected";
-        case BlobStatus::unsupported_shape: return "unsupported model shape (supported: LSTM-32/64, 3 inputs, FC-32, 3 outputs)";
+        case BlobStatus::unsupported_shape: return "unsupported model shape (supported: LSTM-32/64, FC-32, an output per input)";
         case BlobStatus::format_mismatch: return "weight blob made for other activation tables or number formats";
         case BlobStatus::bad_formats: return "weight blob has invalid cell or head formats";
         case BlobStatus::bad_rate: return "weight blob has an invalid model rate";
@@ -22,6 +22,7 @@ const char* blob_status_text(BlobStatus status) {
         case BlobStatus::bad_crc: return "weight blob CRC mismatch";
         case BlobStatus::bad_deadband: return "weight blob has a malformed deadband or tension band";
         case BlobStatus::misaligned: return "weight blob not 8-byte aligned in memory";
+        case BlobStatus::wrong_cables: return "weight blob for another cable count than this build's";
     }
     return "unknown weight blob error";
 }
@@ -56,10 +57,13 @@ static bool deadband_ok(const uint8_t* blob, BlobInfo* info) {
 }
 
 BlobStatus check_blob(const uint8_t* blob, size_t len, BlobInfo* info) {
-    if (len < kBlobHeaderBytes + 4) return BlobStatus::too_short;
+    // the common prefix (magic to outputs) first: every count's header starts with it
+    if (len < kHeader_outputs + 2 + 4) return BlobStatus::too_short;
     for (int k = 0; k < 4; ++k)
         if (blob[kHeader_magic + k] != uint8_t(kBlobMagic[k])) return BlobStatus::bad_magic;
     if (read_u16(blob + kHeader_format_version) != kBlobFormatVersion) return BlobStatus::bad_version;
+    if (read_u16(blob + kHeader_inputs) != kInputs) return BlobStatus::wrong_cables;  // it sizes the rest
+    if (len < kBlobHeaderBytes + 4) return BlobStatus::too_short;
     if (read_u16(blob + kHeader_header_bytes) != kBlobHeaderBytes) return BlobStatus::bad_header;
     const int hidden = read_u16(blob + kHeader_hidden);
     if (blob_total_bytes(hidden) == 0 || read_u16(blob + kHeader_inputs) != kInputs || read_u16(blob + kHeader_head) != kHead ||

@@ -25,6 +25,7 @@ enum class BlobStatus : uint8_t {
     bad_crc,
     bad_deadband,
     misaligned,
+    wrong_cables,  // a blob for another cable count than the build's
 };
 
 const char* blob_status_text(BlobStatus status);

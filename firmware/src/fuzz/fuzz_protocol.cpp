@@ -72,8 +72,8 @@ tc::App& booted_app() {
     if (!ready) {
         new (&g_flash) tc::SimFlash<16384, 8>();
         new (g_io_mem) FuzzIo();
-        const tc::AppConfig config = {1000, uint32_t(tc::limits::kSampleRateHz), kFirmwareVersion, tc::kDefaultWeights,
-                                      sizeof(tc::kDefaultWeights), 4095, 0};
+        const tc::AppConfig config = {1000, uint32_t(tc::limits::kSampleRateHz), kFirmwareVersion, tc::compiled_weights(),
+                                      tc::kCompiledWeightsSize, 4095, 0};
         new (g_app_mem) tc::App(*reinterpret_cast<FuzzIo*>(g_io_mem), g_flash, kLayout, config);
         reinterpret_cast<tc::App*>(g_app_mem)->boot();
         __builtin_memcpy(g_booted, g_app_mem, sizeof(g_booted));  // the App refers only to these globals

@@ -44,8 +44,14 @@ const uint8_t* load_blob(const char* path, tc::BlobInfo* info) {
     const uint8_t* data;
     size_t len;
     if (strcmp(path, "default") == 0) {
-        data = tc::kDefaultWeights;
-        len = sizeof(tc::kDefaultWeights);
+        if (!tc::kDefaultWeightsFit) {
+            fprintf(stderr, "error: no compiled-in weights: the default weights drive %d cables, this build %d; "
+                    "upload a model of %d, or build with TC_DEFAULT_WEIGHTS_HEADER naming one\n",
+                    tc::kDefaultWeightsCables, int(tc::kInputs), int(tc::kInputs));
+            return nullptr;
+        }
+        data = tc::compiled_weights();
+        len = tc::kCompiledWeightsSize;
     } else {
         FILE* f = fopen(path, "rb");
         if (!f) {
@@ -70,6 +76,10 @@ const uint8_t* load_blob(const char* path, tc::BlobInfo* info) {
             fprintf(stderr, "error: weight blob format version %u, this build reads version %u; re-export it with "
                     "host export-weights\n", unsigned(tc::read_u16(data + tc::kHeader_format_version)),
                     unsigned(tc::kBlobFormatVersion));
+        else if (status == tc::BlobStatus::wrong_cables)
+            fprintf(stderr, "error: the weights drive %u cables, this build %d: build it with -DTC_CABLES=%u, or export "
+                    "a model of %d\n", unsigned(tc::read_u16(data + tc::kHeader_inputs)), int(tc::kInputs),
+                    unsigned(tc::read_u16(data + tc::kHeader_inputs)), int(tc::kInputs));
         else
             fail(tc::blob_status_text(status));
         return nullptr;
@@ -87,13 +97,16 @@ int replay(const uint8_t* blob, const tc::BlobInfo& info, FILE* in, FILE* out) {
     const int32_t ticks = hdr[tc::kReplay_ticks];
     const int32_t per_tick = hdr[tc::kReplay_samples_per_tick];
     if (ticks < 1 || per_tick < 1 || per_tick > 1000) return fail("replay header has bad tick counts");
+    if (hdr[tc::kReplay_cables] != tc::kInputs) return fail("the replay is of another cable count than this build's");
+    int32_t per_cable[tc::kReplayPerCableFields][tc::kInputs];
+    if (fread(per_cable, sizeof(per_cable), 1, in) != 1) return fail("replay input too short for its header");
 
     tc::Calibration cal;
     tc::DeadbandParams control;
     for (int k = 0; k < tc::kInputs; ++k) {
-        cal.gain_q16[k] = hdr[tc::kReplay_gain_q16_0 + k];
-        cal.offset_q16[k] = hdr[tc::kReplay_offset_q16_0 + k];
-        control.lambda_mN[k] = hdr[tc::kReplay_lambda_mN_0 + k];
+        cal.gain_q16[k] = per_cable[tc::kReplayPerCable_gain_q16][k];
+        cal.offset_q16[k] = per_cable[tc::kReplayPerCable_offset_q16][k];
+        control.lambda_mN[k] = per_cable[tc::kReplayPerCable_lambda_mN][k];
     }
     control.gain_q16 = hdr[tc::kReplay_control_gain_q16];
     control.max_step_nm = hdr[tc::kReplay_max_step_nm];
@@ -185,7 +198,9 @@ int cmd_check(const char* path) {
     if (!load_blob(path, &info)) return 2;
     printf("ok: LSTM-%d, %u bytes, crc32 %08x, model ", info.hidden, unsigned(info.size), unsigned(info.crc32));
     print_id(info.model_id);
-    printf(", deadband %d %d %d mN", int(info.lambda_mN[0]), int(info.lambda_mN[1]), int(info.lambda_mN[2]));
+    printf(", cables %d, deadband", int(tc::kInputs));
+    for (int k = 0; k < tc::kInputs; ++k) printf(" %d", int(info.lambda_mN[k]));
+    printf(" mN");
     bool bounded = false;
     for (int f = 0; f < tc::kRegionFaces; ++f)
         bounded = bounded || info.region.lo_nm[f] != INT32_MIN || info.region.hi_nm[f] != INT32_MAX;

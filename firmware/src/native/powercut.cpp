@@ -42,8 +42,8 @@ constexpr size_t kMaxBlob = 1 << 17;
 uint8_t g_a[kMaxBlob], g_b[kMaxBlob];
 
 tc::App& boot() {
-    const tc::AppConfig config = {100, uint32_t(tc::limits::kSampleRateHz), kFirmwareVersion, tc::kDefaultWeights,
-                                  sizeof(tc::kDefaultWeights), 4095, 0};
+    const tc::AppConfig config = {100, uint32_t(tc::limits::kSampleRateHz), kFirmwareVersion, tc::compiled_weights(),
+                                  tc::kCompiledWeightsSize, 4095, 0};
     tc::App& app = *new (g_app_mem) tc::App(g_io, g_flash, kLayout, config);
     app.boot();
     return app;

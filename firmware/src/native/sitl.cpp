@@ -210,8 +210,8 @@ int run_sitl(int argc, char** argv) {
     fcntl(serial_fd, F_SETFL, fcntl(serial_fd, F_GETFL) | O_NONBLOCK);  // writes wait only through poll()
     const int per_tick = kSampleRateHz / rate;
     SitlIo io(serial_fd);
-    const tc::AppConfig config = {uint16_t(rate), uint32_t(kSampleRateHz), kFirmwareVersion, tc::kDefaultWeights,
-                                  sizeof(tc::kDefaultWeights), 4095, 1000000000u};  // cycle_count: nanoseconds
+    const tc::AppConfig config = {uint16_t(rate), uint32_t(kSampleRateHz), kFirmwareVersion, tc::compiled_weights(),
+                                  tc::kCompiledWeightsSize, 4095, 1000000000u};  // cycle_count: nanoseconds
     static tc::App app(io, g_flash, kLayout, config);
     app.boot();
     static uint16_t raw[1000][tc::kInputs];
@@ -227,11 +227,11 @@ int run_sitl(int argc, char** argv) {
         for (int s = 0; s < per_tick; ++s) app.sample(raw[s]);
         pump_serial(serial_fd, app, wait_ms, expected);
         app.tick();
-        uint8_t reply[15];
-        memcpy(reply, io.command_, 12);
-        reply[12] = uint8_t(app.mode());
+        uint8_t reply[4 * tc::kInputs + 3];  // the commands (int32 nm), the mode, the faults (u16)
+        memcpy(reply, io.command_, 4 * tc::kInputs);
+        reply[4 * tc::kInputs] = uint8_t(app.mode());
         const uint16_t faults = app.faults();
-        memcpy(reply + 13, &faults, 2);
+        memcpy(reply + 4 * tc::kInputs + 1, &faults, 2);
         if (!write_all(1, reply, sizeof(reply))) break;
         if (flash_path && g_flash.writes() != saved_writes) {  // persist every flash change
             if (!save_flash(flash_path)) return 3;

@@ -68,16 +68,19 @@ TC_BENCH_ENTRY int tc_bench_init(const uint8_t* blob, uint32_t len, uint32_t con
     g_app->boot();
     tc::Calibration cal = {};
     tc::DeadbandParams control = {};
-    for (int k = 0; k < tc::kInputs; ++k) {
+    // pipeline: gains, offsets and deadbands (kInputs words each), then gain, max step, travel
+    constexpr int n = tc::kInputs;
+    int32_t home[n];
+    for (int k = 0; k < n; ++k) {
         cal.gain_q16[k] = pipeline[k];
-        cal.offset_q16[k] = pipeline[3 + k];
-        control.lambda_mN[k] = pipeline[6 + k];
+        cal.offset_q16[k] = pipeline[n + k];
+        control.lambda_mN[k] = pipeline[2 * n + k];
+        home[k] = params.home_nm[k];
     }
-    control.gain_q16 = pipeline[9];
-    control.max_step_nm = pipeline[10];
-    control.q_min_nm = pipeline[11];
-    control.q_max_nm = pipeline[12];
-    const int32_t home[tc::kInputs] = {params.home_nm[0], params.home_nm[1], params.home_nm[2]};
+    control.gain_q16 = pipeline[3 * n];
+    control.max_step_nm = pipeline[3 * n + 1];
+    control.q_min_nm = pipeline[3 * n + 2];
+    control.q_max_nm = pipeline[3 * n + 3];
     g_hidden = info.hidden;
     if (g_hidden == 32) {
         g_p32.bind(blob, info);

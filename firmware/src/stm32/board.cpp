@@ -43,7 +43,7 @@ void init_clocks() {
     // clocks of what we use: GPIO A-C, TIM2-4, USART2/3 (APB1), USART1, ADC1 (APB2); QEMU ignores these writes
     at(reg::kRccAhb1enr) |= 0x7u;
     at(reg::kRccApb1enr) |= 0x7u | (1u << 17) | (1u << 18);
-    at(reg::kRccApb2enr) |= (1u << 4) | (1u << 8);
+    at(reg::kRccApb2enr) |= (1u << 4) | (1u << 8) | (kAdcs > 1 ? 1u << 9 : 0u);  // ADC2 for six gauges
 }
 
 void init_pins() {
@@ -88,14 +88,21 @@ void servo_off(int servo) {
 
 void start_sampling() {
     at(reg::kAdcCcr) = 1u << 16;  // ADC clock = APB2 / 4 = 21 MHz
-    uint32_t smpr2 = 0;
-    for (uint8_t ch : kConfig.adc_channel) smpr2 |= 4u << (3 * ch);  // 84 cycles: 3 x 4.6 us of the 50 us period
-    at(reg::kAdcSmpr2) = smpr2;
-    // injected group of 3: with JL = 2 the ADC converts JSQ2, JSQ3, JSQ4 into JDR1, JDR2, JDR3
-    at(reg::kAdcJsqr) = (2u << 20) | (uint32_t(kConfig.adc_channel[0]) << 5) |
-                        (uint32_t(kConfig.adc_channel[1]) << 10) | (uint32_t(kConfig.adc_channel[2]) << 15);
-    at(reg::kAdcCr1) = (1u << 8) | (1u << 7);                      // scan, JEOC interrupt
-    at(reg::kAdcCr2) = 1u | (1u << 20) | (3u << 16);               // on, rising edge of TIM2 TRGO
+    // each ADC converts three gauges per trigger; with six, ADC1 and ADC2 start on the same TIM2 edge and finish
+    // together (the same sample times), and only the last, ADC2, interrupts
+    for (int a = 0; a < kAdcs; ++a) {
+        const uint32_t base = a * reg::kAdcStride;
+        const uint8_t* ch = kConfig.adc_channel + 3 * a;
+        uint32_t smpr1 = 0, smpr2 = 0;  // 84 cycles each: 3 x 4.6 us of the 50 us period
+        for (int k = 0; k < 3; ++k) (ch[k] < 10 ? smpr2 : smpr1) |= 4u << (3 * (ch[k] % 10));
+        at(base + reg::kAdcSmpr1) = smpr1;
+        at(base + reg::kAdcSmpr2) = smpr2;
+        // injected group of 3: with JL = 2 the ADC converts JSQ2, JSQ3, JSQ4 into JDR1, JDR2, JDR3
+        at(base + reg::kAdcJsqr) = (2u << 20) | (uint32_t(ch[0]) << 5) | (uint32_t(ch[1]) << 10) |
+                                   (uint32_t(ch[2]) << 15);
+        at(base + reg::kAdcCr1) = (1u << 8) | (a == kAdcs - 1 ? 1u << 7 : 0u);  // scan; JEOC interrupt on the last
+        at(base + reg::kAdcCr2) = 1u | (1u << 20) | (3u << 16);                // on, rising edge of TIM2 TRGO
+    }
     reg::nvic_enable(reg::kIrqAdc, 0);
     at(reg::kTim2 + reg::kTimPsc) = 0;
     at(reg::kTim2 + reg::kTimArr) = kApb1TimerHz / kSampleRateHz - 1;
@@ -103,9 +110,14 @@ void start_sampling() {
     at(reg::kTim2 + reg::kTimCr1) = 1u;
 }
 
-void read_samples(uint16_t out[3]) {
-    at(reg::kAdcSr) = ~reg::kAdcSrJeoc;  // rc_w0
-    for (int k = 0; k < 3; ++k) out[k] = uint16_t(at(reg::kAdcJdr1 + 4 * k));
+void read_samples(uint16_t out[tc::kInputs]) {
+    for (int a = 0; a < kAdcs; ++a) {
+        const uint32_t base = a * reg::kAdcStride;
+        while (!(at(base + reg::kAdcSr) & reg::kAdcSrJeoc)) {
+        }  // ADC1 ends with ADC2, whose interrupt this is: no wait in practice
+        at(base + reg::kAdcSr) = ~reg::kAdcSrJeoc;  // rc_w0
+        for (int k = 0; k < 3; ++k) out[3 * a + k] = uint16_t(at(base + reg::kAdcJdr1 + 4 * k));
+    }
 }
 
 void init_cycle_counter() {

@@ -16,7 +16,7 @@ void init_servos();          // 50 Hz PWM, 1 us resolution, every output low (no
 void set_servo_nm(int servo, int32_t command_nm);
 void servo_off(int servo);   // no pulse from the next 20 ms frame on: the servo stops driving
 void start_sampling();       // TIM2 update (20 kHz) triggers ADC1's injected group of 3; JEOC interrupt
-void read_samples(uint16_t out[3]);  // from inside the ADC interrupt
+void read_samples(uint16_t out[tc::kInputs]);  // from inside the ADC interrupt
 void init_cycle_counter();
 uint32_t cycles();
 

@@ -49,8 +49,8 @@ alignas(tc::App) uint8_t g_app_storage[sizeof(tc::App)];
 tc::App* g_app = nullptr;
 
 tc::App& make_app(uint16_t control_rate_hz) {
-    const tc::AppConfig config = {control_rate_hz, board::kSampleRateHz, kFirmwareVersion, tc::kDefaultWeights,
-                                  sizeof(tc::kDefaultWeights), 4095, board::kSysclkHz};
+    const tc::AppConfig config = {control_rate_hz, board::kSampleRateHz, kFirmwareVersion, tc::compiled_weights(),
+                                  tc::kCompiledWeightsSize, 4095, board::kSysclkHz};
     g_app = new (g_app_storage) tc::App(g_io, g_flash, board::kStorageLayout, config);
     g_app->boot();
     return *g_app;
@@ -150,7 +150,8 @@ void hil_write(const void* buf, uint32_t len) {
     semihost(kSysWrite, args);
 }
 
-uint16_t g_raw[1000][tc::kInputs];
+constexpr int kRawChunk = 100;  // samples read per semihosting call: a 20 Hz tick's 1000 take ten
+uint16_t g_raw[kRawChunk][tc::kInputs];
 uint32_t g_rx_total = 0;
 
 // one received protocol byte into the application, counted for pacing; false when none is waiting
@@ -178,11 +179,16 @@ int main() {
     tc::App& app = make_app(uint16_t(board::kSampleRateHz / per_tick));
     for (;;) {
         uint32_t head[2];  // as the native SITL's: expected protocol bytes, flags (bit 0: this tick overran)
-        if (!hil_read(head, sizeof(head)) || !hil_read(g_raw, uint32_t(sizeof(uint16_t) * tc::kInputs * per_tick)))
-            break;  // the simulator has gone
+        if (!hil_read(head, sizeof(head))) break;  // the simulator has gone
         const uint32_t expected = head[0];
         if (head[1] & 1u) app.overrun();
-        for (int s = 0; s < per_tick; ++s) app.sample(g_raw[s]);
+        bool complete = true;
+        for (int first = 0; first < per_tick && complete; first += kRawChunk) {
+            const int n = per_tick - first < kRawChunk ? per_tick - first : kRawChunk;
+            complete = hil_read(g_raw, uint32_t(sizeof(uint16_t) * tc::kInputs * n));
+            for (int s = 0; s < n && complete; ++s) app.sample(g_raw[s]);
+        }
+        if (!complete) break;
         // paced: exactly the bytes the host had written before this tick; free-running: whatever has arrived,
         // after a bounded wait when the application waits for host setpoints
         if (expected != 0xFFFFFFFFu) {
@@ -194,12 +200,12 @@ int main() {
             }
         }
         app.tick();
-        uint8_t reply[15];
+        uint8_t reply[4 * tc::kInputs + 3];  // the commands, the mode, the faults (as the native SITL's)
         for (int k = 0; k < tc::kInputs; ++k)
             for (int i = 0; i < 4; ++i) reply[4 * k + i] = uint8_t(uint32_t(g_io.command_[k]) >> (8 * i));
-        reply[12] = uint8_t(app.mode());
-        reply[13] = uint8_t(app.faults());
-        reply[14] = uint8_t(app.faults() >> 8);
+        reply[4 * tc::kInputs] = uint8_t(app.mode());
+        reply[4 * tc::kInputs + 1] = uint8_t(app.faults());
+        reply[4 * tc::kInputs + 2] = uint8_t(app.faults() >> 8);
         hil_write(reply, sizeof(reply));
     }
     semihost(kSysExit, reinterpret_cast<const void*>(0x20026));  // ADP_Stopped_ApplicationExit: QEMU exits

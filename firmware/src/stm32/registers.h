@@ -47,6 +47,7 @@ constexpr uint32_t kTimCr1 = 0x00, kTimCr2 = 0x04, kTimEgr = 0x14, kTimCcmr1 = 0
 constexpr uint32_t kAdcSr = kAdc1 + 0x00, kAdcCr1 = kAdc1 + 0x04, kAdcCr2 = kAdc1 + 0x08, kAdcSmpr1 = kAdc1 + 0x0C,
                    kAdcSmpr2 = kAdc1 + 0x10, kAdcJsqr = kAdc1 + 0x38, kAdcJdr1 = kAdc1 + 0x3C, kAdcCcr = kAdcCommon + 0x04;
 constexpr uint32_t kAdcSrJeoc = 1u << 2;
+constexpr uint32_t kAdcStride = 0x100;  // ADC2 = ADC1 + 0x100: the same registers at this offset
 
 // USART (offsets)
 constexpr uint32_t kUsartSr = 0x00, kUsartDr = 0x04, kUsartBrr = 0x08, kUsartCr1 = 0x0C;

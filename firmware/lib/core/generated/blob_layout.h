@@ -4,18 +4,185 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "formats.h"
+
 namespace tc {
 
 inline constexpr char kBlobMagic[5] = "TCLW";
 inline constexpr uint16_t kBlobFormatVersion = 4;
-inline constexpr size_t kBlobHeaderBytes = 128;
 
+// the cable count (inputs) sits at the same offset in every count's header
+inline constexpr size_t kHeader_inputs = 10;
+
+template <int H> struct BlobLayout;
+
+#if TC_CABLES == 1
+inline constexpr size_t kBlobHeaderBytes = 72;
 // byte offsets of the header fields
 inline constexpr size_t kHeader_magic = 0;
 inline constexpr size_t kHeader_format_version = 4;
 inline constexpr size_t kHeader_header_bytes = 6;
 inline constexpr size_t kHeader_hidden = 8;
-inline constexpr size_t kHeader_inputs = 10;
+inline constexpr size_t kHeader_head = 12;
+inline constexpr size_t kHeader_outputs = 14;
+inline constexpr size_t kHeader_cell_frac = 16;
+inline constexpr size_t kHeader_head_frac = 17;
+inline constexpr size_t kHeader_lut_bits = 18;
+inline constexpr size_t kHeader_sigmoid_range_log2 = 19;
+inline constexpr size_t kHeader_tanh_range_log2 = 20;
+inline constexpr size_t kHeader_z_frac = 21;
+inline constexpr size_t kHeader_x_frac = 22;
+inline constexpr size_t kHeader_reserved0 = 23;
+inline constexpr size_t kHeader_payload_bytes = 24;
+inline constexpr size_t kHeader_model_rate_hz = 28;
+inline constexpr size_t kHeader_model_id = 32;
+inline constexpr size_t kHeader_lambda_mN = 48;
+inline constexpr size_t kHeader_reserved2 = 52;
+inline constexpr size_t kHeader_region_lo_nm = 56;
+inline constexpr size_t kHeader_region_hi_nm = 60;
+inline constexpr size_t kHeader_robot_id = 64;
+// payload sections for each supported LSTM size: byte offsets from the blob start
+template <> struct BlobLayout<32> {
+    static constexpr size_t kPayloadBytes = 12176;
+    static constexpr size_t kTotalBytes = 12252;
+    static constexpr size_t in_offset_nm = 72;  // int32_t[1]
+    static constexpr size_t in_mult = 80;  // int32_t[1]
+    static constexpr size_t in_shift = 88;  // uint8_t[1]
+    static constexpr size_t w_ih = 96;  // int16_t[128]
+    static constexpr size_t w_hh = 352;  // int16_t[4096]
+    static constexpr size_t lstm_frac = 8544;  // uint8_t[128]
+    static constexpr size_t lstm_bias = 8672;  // int64_t[128]
+    static constexpr size_t fc1_w = 9696;  // int16_t[1024]
+    static constexpr size_t fc1_frac = 11744;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 11776;  // int64_t[32]
+    static constexpr size_t fc2_w = 12032;  // int16_t[32]
+    static constexpr size_t fc2_frac = 12096;  // uint8_t[1]
+    static constexpr size_t fc2_bias = 12104;  // int64_t[1]
+    static constexpr size_t out_offset_mN = 12112;  // int32_t[1]
+    static constexpr size_t out_mult = 12120;  // int32_t[1]
+    static constexpr size_t out_shift = 12128;  // uint8_t[1]
+    static constexpr size_t lam_w = 12136;  // int16_t[32]
+    static constexpr size_t lam_shift = 12200;  // uint8_t[1]
+    static constexpr size_t lam_bias = 12208;  // int64_t[1]
+    static constexpr size_t lam_floor_mN = 12216;  // int32_t[1]
+    static constexpr size_t lam_ceil_mN = 12224;  // int32_t[1]
+    static constexpr size_t band_lo_mN = 12232;  // int32_t[1]
+    static constexpr size_t band_hi_mN = 12240;  // int32_t[1]
+};
+template <> struct BlobLayout<64> {
+    static constexpr size_t kPayloadBytes = 40208;
+    static constexpr size_t kTotalBytes = 40284;
+    static constexpr size_t in_offset_nm = 72;  // int32_t[1]
+    static constexpr size_t in_mult = 80;  // int32_t[1]
+    static constexpr size_t in_shift = 88;  // uint8_t[1]
+    static constexpr size_t w_ih = 96;  // int16_t[256]
+    static constexpr size_t w_hh = 608;  // int16_t[16384]
+    static constexpr size_t lstm_frac = 33376;  // uint8_t[256]
+    static constexpr size_t lstm_bias = 33632;  // int64_t[256]
+    static constexpr size_t fc1_w = 35680;  // int16_t[2048]
+    static constexpr size_t fc1_frac = 39776;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 39808;  // int64_t[32]
+    static constexpr size_t fc2_w = 40064;  // int16_t[32]
+    static constexpr size_t fc2_frac = 40128;  // uint8_t[1]
+    static constexpr size_t fc2_bias = 40136;  // int64_t[1]
+    static constexpr size_t out_offset_mN = 40144;  // int32_t[1]
+    static constexpr size_t out_mult = 40152;  // int32_t[1]
+    static constexpr size_t out_shift = 40160;  // uint8_t[1]
+    static constexpr size_t lam_w = 40168;  // int16_t[32]
+    static constexpr size_t lam_shift = 40232;  // uint8_t[1]
+    static constexpr size_t lam_bias = 40240;  // int64_t[1]
+    static constexpr size_t lam_floor_mN = 40248;  // int32_t[1]
+    static constexpr size_t lam_ceil_mN = 40256;  // int32_t[1]
+    static constexpr size_t band_lo_mN = 40264;  // int32_t[1]
+    static constexpr size_t band_hi_mN = 40272;  // int32_t[1]
+};
+#elif TC_CABLES == 2
+inline constexpr size_t kBlobHeaderBytes = 104;
+// byte offsets of the header fields
+inline constexpr size_t kHeader_magic = 0;
+inline constexpr size_t kHeader_format_version = 4;
+inline constexpr size_t kHeader_header_bytes = 6;
+inline constexpr size_t kHeader_hidden = 8;
+inline constexpr size_t kHeader_head = 12;
+inline constexpr size_t kHeader_outputs = 14;
+inline constexpr size_t kHeader_cell_frac = 16;
+inline constexpr size_t kHeader_head_frac = 17;
+inline constexpr size_t kHeader_lut_bits = 18;
+inline constexpr size_t kHeader_sigmoid_range_log2 = 19;
+inline constexpr size_t kHeader_tanh_range_log2 = 20;
+inline constexpr size_t kHeader_z_frac = 21;
+inline constexpr size_t kHeader_x_frac = 22;
+inline constexpr size_t kHeader_reserved0 = 23;
+inline constexpr size_t kHeader_payload_bytes = 24;
+inline constexpr size_t kHeader_model_rate_hz = 28;
+inline constexpr size_t kHeader_model_id = 32;
+inline constexpr size_t kHeader_lambda_mN = 48;
+inline constexpr size_t kHeader_reserved2 = 56;
+inline constexpr size_t kHeader_region_lo_nm = 60;
+inline constexpr size_t kHeader_region_hi_nm = 76;
+inline constexpr size_t kHeader_robot_id = 92;
+// payload sections for each supported LSTM size: byte offsets from the blob start
+template <> struct BlobLayout<32> {
+    static constexpr size_t kPayloadBytes = 12576;
+    static constexpr size_t kTotalBytes = 12684;
+    static constexpr size_t in_offset_nm = 104;  // int32_t[2]
+    static constexpr size_t in_mult = 112;  // int32_t[2]
+    static constexpr size_t in_shift = 120;  // uint8_t[2]
+    static constexpr size_t w_ih = 128;  // int16_t[256]
+    static constexpr size_t w_hh = 640;  // int16_t[4096]
+    static constexpr size_t lstm_frac = 8832;  // uint8_t[128]
+    static constexpr size_t lstm_bias = 8960;  // int64_t[128]
+    static constexpr size_t fc1_w = 9984;  // int16_t[1024]
+    static constexpr size_t fc1_frac = 12032;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 12064;  // int64_t[32]
+    static constexpr size_t fc2_w = 12320;  // int16_t[64]
+    static constexpr size_t fc2_frac = 12448;  // uint8_t[2]
+    static constexpr size_t fc2_bias = 12456;  // int64_t[2]
+    static constexpr size_t out_offset_mN = 12472;  // int32_t[2]
+    static constexpr size_t out_mult = 12480;  // int32_t[2]
+    static constexpr size_t out_shift = 12488;  // uint8_t[2]
+    static constexpr size_t lam_w = 12496;  // int16_t[64]
+    static constexpr size_t lam_shift = 12624;  // uint8_t[2]
+    static constexpr size_t lam_bias = 12632;  // int64_t[2]
+    static constexpr size_t lam_floor_mN = 12648;  // int32_t[2]
+    static constexpr size_t lam_ceil_mN = 12656;  // int32_t[2]
+    static constexpr size_t band_lo_mN = 12664;  // int32_t[2]
+    static constexpr size_t band_hi_mN = 12672;  // int32_t[2]
+};
+template <> struct BlobLayout<64> {
+    static constexpr size_t kPayloadBytes = 40864;
+    static constexpr size_t kTotalBytes = 40972;
+    static constexpr size_t in_offset_nm = 104;  // int32_t[2]
+    static constexpr size_t in_mult = 112;  // int32_t[2]
+    static constexpr size_t in_shift = 120;  // uint8_t[2]
+    static constexpr size_t w_ih = 128;  // int16_t[512]
+    static constexpr size_t w_hh = 1152;  // int16_t[16384]
+    static constexpr size_t lstm_frac = 33920;  // uint8_t[256]
+    static constexpr size_t lstm_bias = 34176;  // int64_t[256]
+    static constexpr size_t fc1_w = 36224;  // int16_t[2048]
+    static constexpr size_t fc1_frac = 40320;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 40352;  // int64_t[32]
+    static constexpr size_t fc2_w = 40608;  // int16_t[64]
+    static constexpr size_t fc2_frac = 40736;  // uint8_t[2]
+    static constexpr size_t fc2_bias = 40744;  // int64_t[2]
+    static constexpr size_t out_offset_mN = 40760;  // int32_t[2]
+    static constexpr size_t out_mult = 40768;  // int32_t[2]
+    static constexpr size_t out_shift = 40776;  // uint8_t[2]
+    static constexpr size_t lam_w = 40784;  // int16_t[64]
+    static constexpr size_t lam_shift = 40912;  // uint8_t[2]
+    static constexpr size_t lam_bias = 40920;  // int64_t[2]
+    static constexpr size_t lam_floor_mN = 40936;  // int32_t[2]
+    static constexpr size_t lam_ceil_mN = 40944;  // int32_t[2]
+    static constexpr size_t band_lo_mN = 40952;  // int32_t[2]
+    static constexpr size_t band_hi_mN = 40960;  // int32_t[2]
+};
+#elif TC_CABLES == 3
+inline constexpr size_t kBlobHeaderBytes = 128;
+// byte offsets of the header fields
+inline constexpr size_t kHeader_magic = 0;
+inline constexpr size_t kHeader_format_version = 4;
+inline constexpr size_t kHeader_header_bytes = 6;
+inline constexpr size_t kHeader_hidden = 8;
 inline constexpr size_t kHeader_head = 12;
 inline constexpr size_t kHeader_outputs = 14;
 inline constexpr size_t kHeader_cell_frac = 16;
@@ -34,10 +201,7 @@ inline constexpr size_t kHeader_reserved2 = 60;
 inline constexpr size_t kHeader_region_lo_nm = 64;
 inline constexpr size_t kHeader_region_hi_nm = 92;
 inline constexpr size_t kHeader_robot_id = 120;
-
 // payload sections for each supported LSTM size: byte offsets from the blob start
-template <int H> struct BlobLayout;
-
 template <> struct BlobLayout<32> {
     static constexpr size_t kPayloadBytes = 13040;
     static constexpr size_t kTotalBytes = 13172;
@@ -65,7 +229,6 @@ template <> struct BlobLayout<32> {
     static constexpr size_t band_lo_mN = 13136;  // int32_t[3]
     static constexpr size_t band_hi_mN = 13152;  // int32_t[3]
 };
-
 template <> struct BlobLayout<64> {
     static constexpr size_t kPayloadBytes = 41584;
     static constexpr size_t kTotalBytes = 41716;
@@ -93,6 +256,249 @@ template <> struct BlobLayout<64> {
     static constexpr size_t band_lo_mN = 41680;  // int32_t[3]
     static constexpr size_t band_hi_mN = 41696;  // int32_t[3]
 };
+#elif TC_CABLES == 4
+inline constexpr size_t kBlobHeaderBytes = 152;
+// byte offsets of the header fields
+inline constexpr size_t kHeader_magic = 0;
+inline constexpr size_t kHeader_format_version = 4;
+inline constexpr size_t kHeader_header_bytes = 6;
+inline constexpr size_t kHeader_hidden = 8;
+inline constexpr size_t kHeader_head = 12;
+inline constexpr size_t kHeader_outputs = 14;
+inline constexpr size_t kHeader_cell_frac = 16;
+inline constexpr size_t kHeader_head_frac = 17;
+inline constexpr size_t kHeader_lut_bits = 18;
+inline constexpr size_t kHeader_sigmoid_range_log2 = 19;
+inline constexpr size_t kHeader_tanh_range_log2 = 20;
+inline constexpr size_t kHeader_z_frac = 21;
+inline constexpr size_t kHeader_x_frac = 22;
+inline constexpr size_t kHeader_reserved0 = 23;
+inline constexpr size_t kHeader_payload_bytes = 24;
+inline constexpr size_t kHeader_model_rate_hz = 28;
+inline constexpr size_t kHeader_model_id = 32;
+inline constexpr size_t kHeader_lambda_mN = 48;
+inline constexpr size_t kHeader_reserved2 = 64;
+inline constexpr size_t kHeader_region_lo_nm = 68;
+inline constexpr size_t kHeader_region_hi_nm = 104;
+inline constexpr size_t kHeader_robot_id = 140;
+// payload sections for each supported LSTM size: byte offsets from the blob start
+template <> struct BlobLayout<32> {
+    static constexpr size_t kPayloadBytes = 13440;
+    static constexpr size_t kTotalBytes = 13596;
+    static constexpr size_t in_offset_nm = 152;  // int32_t[4]
+    static constexpr size_t in_mult = 168;  // int32_t[4]
+    static constexpr size_t in_shift = 184;  // uint8_t[4]
+    static constexpr size_t w_ih = 192;  // int16_t[512]
+    static constexpr size_t w_hh = 1216;  // int16_t[4096]
+    static constexpr size_t lstm_frac = 9408;  // uint8_t[128]
+    static constexpr size_t lstm_bias = 9536;  // int64_t[128]
+    static constexpr size_t fc1_w = 10560;  // int16_t[1024]
+    static constexpr size_t fc1_frac = 12608;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 12640;  // int64_t[32]
+    static constexpr size_t fc2_w = 12896;  // int16_t[128]
+    static constexpr size_t fc2_frac = 13152;  // uint8_t[4]
+    static constexpr size_t fc2_bias = 13160;  // int64_t[4]
+    static constexpr size_t out_offset_mN = 13192;  // int32_t[4]
+    static constexpr size_t out_mult = 13208;  // int32_t[4]
+    static constexpr size_t out_shift = 13224;  // uint8_t[4]
+    static constexpr size_t lam_w = 13232;  // int16_t[128]
+    static constexpr size_t lam_shift = 13488;  // uint8_t[4]
+    static constexpr size_t lam_bias = 13496;  // int64_t[4]
+    static constexpr size_t lam_floor_mN = 13528;  // int32_t[4]
+    static constexpr size_t lam_ceil_mN = 13544;  // int32_t[4]
+    static constexpr size_t band_lo_mN = 13560;  // int32_t[4]
+    static constexpr size_t band_hi_mN = 13576;  // int32_t[4]
+};
+template <> struct BlobLayout<64> {
+    static constexpr size_t kPayloadBytes = 42240;
+    static constexpr size_t kTotalBytes = 42396;
+    static constexpr size_t in_offset_nm = 152;  // int32_t[4]
+    static constexpr size_t in_mult = 168;  // int32_t[4]
+    static constexpr size_t in_shift = 184;  // uint8_t[4]
+    static constexpr size_t w_ih = 192;  // int16_t[1024]
+    static constexpr size_t w_hh = 2240;  // int16_t[16384]
+    static constexpr size_t lstm_frac = 35008;  // uint8_t[256]
+    static constexpr size_t lstm_bias = 35264;  // int64_t[256]
+    static constexpr size_t fc1_w = 37312;  // int16_t[2048]
+    static constexpr size_t fc1_frac = 41408;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 41440;  // int64_t[32]
+    static constexpr size_t fc2_w = 41696;  // int16_t[128]
+    static constexpr size_t fc2_frac = 41952;  // uint8_t[4]
+    static constexpr size_t fc2_bias = 41960;  // int64_t[4]
+    static constexpr size_t out_offset_mN = 41992;  // int32_t[4]
+    static constexpr size_t out_mult = 42008;  // int32_t[4]
+    static constexpr size_t out_shift = 42024;  // uint8_t[4]
+    static constexpr size_t lam_w = 42032;  // int16_t[128]
+    static constexpr size_t lam_shift = 42288;  // uint8_t[4]
+    static constexpr size_t lam_bias = 42296;  // int64_t[4]
+    static constexpr size_t lam_floor_mN = 42328;  // int32_t[4]
+    static constexpr size_t lam_ceil_mN = 42344;  // int32_t[4]
+    static constexpr size_t band_lo_mN = 42360;  // int32_t[4]
+    static constexpr size_t band_hi_mN = 42376;  // int32_t[4]
+};
+#elif TC_CABLES == 5
+inline constexpr size_t kBlobHeaderBytes = 168;
+// byte offsets of the header fields
+inline constexpr size_t kHeader_magic = 0;
+inline constexpr size_t kHeader_format_version = 4;
+inline constexpr size_t kHeader_header_bytes = 6;
+inline constexpr size_t kHeader_hidden = 8;
+inline constexpr size_t kHeader_head = 12;
+inline constexpr size_t kHeader_outputs = 14;
+inline constexpr size_t kHeader_cell_frac = 16;
+inline constexpr size_t kHeader_head_frac = 17;
+inline constexpr size_t kHeader_lut_bits = 18;
+inline constexpr size_t kHeader_sigmoid_range_log2 = 19;
+inline constexpr size_t kHeader_tanh_range_log2 = 20;
+inline constexpr size_t kHeader_z_frac = 21;
+inline constexpr size_t kHeader_x_frac = 22;
+inline constexpr size_t kHeader_reserved0 = 23;
+inline constexpr size_t kHeader_payload_bytes = 24;
+inline constexpr size_t kHeader_model_rate_hz = 28;
+inline constexpr size_t kHeader_model_id = 32;
+inline constexpr size_t kHeader_lambda_mN = 48;
+inline constexpr size_t kHeader_reserved2 = 68;
+inline constexpr size_t kHeader_region_lo_nm = 72;
+inline constexpr size_t kHeader_region_hi_nm = 116;
+inline constexpr size_t kHeader_robot_id = 160;
+// payload sections for each supported LSTM size: byte offsets from the blob start
+template <> struct BlobLayout<32> {
+    static constexpr size_t kPayloadBytes = 13904;
+    static constexpr size_t kTotalBytes = 14076;
+    static constexpr size_t in_offset_nm = 168;  // int32_t[5]
+    static constexpr size_t in_mult = 192;  // int32_t[5]
+    static constexpr size_t in_shift = 216;  // uint8_t[5]
+    static constexpr size_t w_ih = 224;  // int16_t[640]
+    static constexpr size_t w_hh = 1504;  // int16_t[4096]
+    static constexpr size_t lstm_frac = 9696;  // uint8_t[128]
+    static constexpr size_t lstm_bias = 9824;  // int64_t[128]
+    static constexpr size_t fc1_w = 10848;  // int16_t[1024]
+    static constexpr size_t fc1_frac = 12896;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 12928;  // int64_t[32]
+    static constexpr size_t fc2_w = 13184;  // int16_t[160]
+    static constexpr size_t fc2_frac = 13504;  // uint8_t[5]
+    static constexpr size_t fc2_bias = 13512;  // int64_t[5]
+    static constexpr size_t out_offset_mN = 13552;  // int32_t[5]
+    static constexpr size_t out_mult = 13576;  // int32_t[5]
+    static constexpr size_t out_shift = 13600;  // uint8_t[5]
+    static constexpr size_t lam_w = 13608;  // int16_t[160]
+    static constexpr size_t lam_shift = 13928;  // uint8_t[5]
+    static constexpr size_t lam_bias = 13936;  // int64_t[5]
+    static constexpr size_t lam_floor_mN = 13976;  // int32_t[5]
+    static constexpr size_t lam_ceil_mN = 14000;  // int32_t[5]
+    static constexpr size_t band_lo_mN = 14024;  // int32_t[5]
+    static constexpr size_t band_hi_mN = 14048;  // int32_t[5]
+};
+template <> struct BlobLayout<64> {
+    static constexpr size_t kPayloadBytes = 42960;
+    static constexpr size_t kTotalBytes = 43132;
+    static constexpr size_t in_offset_nm = 168;  // int32_t[5]
+    static constexpr size_t in_mult = 192;  // int32_t[5]
+    static constexpr size_t in_shift = 216;  // uint8_t[5]
+    static constexpr size_t w_ih = 224;  // int16_t[1280]
+    static constexpr size_t w_hh = 2784;  // int16_t[16384]
+    static constexpr size_t lstm_frac = 35552;  // uint8_t[256]
+    static constexpr size_t lstm_bias = 35808;  // int64_t[256]
+    static constexpr size_t fc1_w = 37856;  // int16_t[2048]
+    static constexpr size_t fc1_frac = 41952;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 41984;  // int64_t[32]
+    static constexpr size_t fc2_w = 42240;  // int16_t[160]
+    static constexpr size_t fc2_frac = 42560;  // uint8_t[5]
+    static constexpr size_t fc2_bias = 42568;  // int64_t[5]
+    static constexpr size_t out_offset_mN = 42608;  // int32_t[5]
+    static constexpr size_t out_mult = 42632;  // int32_t[5]
+    static constexpr size_t out_shift = 42656;  // uint8_t[5]
+    static constexpr size_t lam_w = 42664;  // int16_t[160]
+    static constexpr size_t lam_shift = 42984;  // uint8_t[5]
+    static constexpr size_t lam_bias = 42992;  // int64_t[5]
+    static constexpr size_t lam_floor_mN = 43032;  // int32_t[5]
+    static constexpr size_t lam_ceil_mN = 43056;  // int32_t[5]
+    static constexpr size_t band_lo_mN = 43080;  // int32_t[5]
+    static constexpr size_t band_hi_mN = 43104;  // int32_t[5]
+};
+#elif TC_CABLES == 6
+inline constexpr size_t kBlobHeaderBytes = 192;
+// byte offsets of the header fields
+inline constexpr size_t kHeader_magic = 0;
+inline constexpr size_t kHeader_format_version = 4;
+inline constexpr size_t kHeader_header_bytes = 6;
+inline constexpr size_t kHeader_hidden = 8;
+inline constexpr size_t kHeader_head = 12;
+inline constexpr size_t kHeader_outputs = 14;
+inline constexpr size_t kHeader_cell_frac = 16;
+inline constexpr size_t kHeader_head_frac = 17;
+inline constexpr size_t kHeader_lut_bits = 18;
+inline constexpr size_t kHeader_sigmoid_range_log2 = 19;
+inline constexpr size_t kHeader_tanh_range_log2 = 20;
+inline constexpr size_t kHeader_z_frac = 21;
+inline constexpr size_t kHeader_x_frac = 22;
+inline constexpr size_t kHeader_reserved0 = 23;
+inline constexpr size_t kHeader_payload_bytes = 24;
+inline constexpr size_t kHeader_model_rate_hz = 28;
+inline constexpr size_t kHeader_model_id = 32;
+inline constexpr size_t kHeader_lambda_mN = 48;
+inline constexpr size_t kHeader_reserved2 = 72;
+inline constexpr size_t kHeader_region_lo_nm = 76;
+inline constexpr size_t kHeader_region_hi_nm = 128;
+inline constexpr size_t kHeader_robot_id = 180;
+// payload sections for each supported LSTM size: byte offsets from the blob start
+template <> struct BlobLayout<32> {
+    static constexpr size_t kPayloadBytes = 14304;
+    static constexpr size_t kTotalBytes = 14500;
+    static constexpr size_t in_offset_nm = 192;  // int32_t[6]
+    static constexpr size_t in_mult = 216;  // int32_t[6]
+    static constexpr size_t in_shift = 240;  // uint8_t[6]
+    static constexpr size_t w_ih = 248;  // int16_t[768]
+    static constexpr size_t w_hh = 1784;  // int16_t[4096]
+    static constexpr size_t lstm_frac = 9976;  // uint8_t[128]
+    static constexpr size_t lstm_bias = 10104;  // int64_t[128]
+    static constexpr size_t fc1_w = 11128;  // int16_t[1024]
+    static constexpr size_t fc1_frac = 13176;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 13208;  // int64_t[32]
+    static constexpr size_t fc2_w = 13464;  // int16_t[192]
+    static constexpr size_t fc2_frac = 13848;  // uint8_t[6]
+    static constexpr size_t fc2_bias = 13856;  // int64_t[6]
+    static constexpr size_t out_offset_mN = 13904;  // int32_t[6]
+    static constexpr size_t out_mult = 13928;  // int32_t[6]
+    static constexpr size_t out_shift = 13952;  // uint8_t[6]
+    static constexpr size_t lam_w = 13960;  // int16_t[192]
+    static constexpr size_t lam_shift = 14344;  // uint8_t[6]
+    static constexpr size_t lam_bias = 14352;  // int64_t[6]
+    static constexpr size_t lam_floor_mN = 14400;  // int32_t[6]
+    static constexpr size_t lam_ceil_mN = 14424;  // int32_t[6]
+    static constexpr size_t band_lo_mN = 14448;  // int32_t[6]
+    static constexpr size_t band_hi_mN = 14472;  // int32_t[6]
+};
+template <> struct BlobLayout<64> {
+    static constexpr size_t kPayloadBytes = 43616;
+    static constexpr size_t kTotalBytes = 43812;
+    static constexpr size_t in_offset_nm = 192;  // int32_t[6]
+    static constexpr size_t in_mult = 216;  // int32_t[6]
+    static constexpr size_t in_shift = 240;  // uint8_t[6]
+    static constexpr size_t w_ih = 248;  // int16_t[1536]
+    static constexpr size_t w_hh = 3320;  // int16_t[16384]
+    static constexpr size_t lstm_frac = 36088;  // uint8_t[256]
+    static constexpr size_t lstm_bias = 36344;  // int64_t[256]
+    static constexpr size_t fc1_w = 38392;  // int16_t[2048]
+    static constexpr size_t fc1_frac = 42488;  // uint8_t[32]
+    static constexpr size_t fc1_bias = 42520;  // int64_t[32]
+    static constexpr size_t fc2_w = 42776;  // int16_t[192]
+    static constexpr size_t fc2_frac = 43160;  // uint8_t[6]
+    static constexpr size_t fc2_bias = 43168;  // int64_t[6]
+    static constexpr size_t out_offset_mN = 43216;  // int32_t[6]
+    static constexpr size_t out_mult = 43240;  // int32_t[6]
+    static constexpr size_t out_shift = 43264;  // uint8_t[6]
+    static constexpr size_t lam_w = 43272;  // int16_t[192]
+    static constexpr size_t lam_shift = 43656;  // uint8_t[6]
+    static constexpr size_t lam_bias = 43664;  // int64_t[6]
+    static constexpr size_t lam_floor_mN = 43712;  // int32_t[6]
+    static constexpr size_t lam_ceil_mN = 43736;  // int32_t[6]
+    static constexpr size_t band_lo_mN = 43760;  // int32_t[6]
+    static constexpr size_t band_hi_mN = 43784;  // int32_t[6]
+};
+#else
+#error "TC_CABLES: a build drives 1 to 6 cables"
+#endif
 
 // total blob bytes for a hidden size, 0 when unsupported
 inline constexpr size_t blob_total_bytes(int hidden) {

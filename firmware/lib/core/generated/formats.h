@@ -3,10 +3,15 @@
 
 #include <stdint.h>
 
+// the cables a build drives, a compile-time size: -DTC_CABLES=N (platformio.ini's envs, `host` builds)
+#ifndef TC_CABLES
+#define TC_CABLES 3
+#endif
+
 namespace tc {
 
-inline constexpr int32_t kInputs = 3;
-inline constexpr int32_t kOutputs = 3;
+inline constexpr int32_t kInputs = TC_CABLES;
+inline constexpr int32_t kOutputs = TC_CABLES;
 inline constexpr int32_t kHead = 32;
 inline constexpr int32_t kXFrac = 12;
 inline constexpr int32_t kZFrac = 11;
@@ -26,8 +31,27 @@ inline constexpr int32_t kExcessLimit_mN = 16777216;
 
 inline constexpr int kSupportedHidden[2] = {32, 64};
 
+#if TC_CABLES == 1
+inline constexpr int kRegionFaces = 1;
+inline constexpr int8_t kRegionDirections[1][1] = {{1}};
+#elif TC_CABLES == 2
+inline constexpr int kRegionFaces = 4;
+inline constexpr int8_t kRegionDirections[4][2] = {{1, 0}, {0, 1}, {1, -1}, {1, 1}};
+#elif TC_CABLES == 3
 inline constexpr int kRegionFaces = 7;
 inline constexpr int8_t kRegionDirections[7][3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {1, -1, 0}, {0, 1, -1}, {-1, 0, 1}, {1, 1, 1}};
+#elif TC_CABLES == 4
+inline constexpr int kRegionFaces = 9;
+inline constexpr int8_t kRegionDirections[9][4] = {{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}, {0, 0, 0, 1}, {1, -1, 0, 0}, {0, 1, -1, 0}, {0, 0, 1, -1}, {-1, 0, 0, 1}, {1, 1, 1, 1}};
+#elif TC_CABLES == 5
+inline constexpr int kRegionFaces = 11;
+inline constexpr int8_t kRegionDirections[11][5] = {{1, 0, 0, 0, 0}, {0, 1, 0, 0, 0}, {0, 0, 1, 0, 0}, {0, 0, 0, 1, 0}, {0, 0, 0, 0, 1}, {1, -1, 0, 0, 0}, {0, 1, -1, 0, 0}, {0, 0, 1, -1, 0}, {0, 0, 0, 1, -1}, {-1, 0, 0, 0, 1}, {1, 1, 1, 1, 1}};
+#elif TC_CABLES == 6
+inline constexpr int kRegionFaces = 13;
+inline constexpr int8_t kRegionDirections[13][6] = {{1, 0, 0, 0, 0, 0}, {0, 1, 0, 0, 0, 0}, {0, 0, 1, 0, 0, 0}, {0, 0, 0, 1, 0, 0}, {0, 0, 0, 0, 1, 0}, {0, 0, 0, 0, 0, 1}, {1, -1, 0, 0, 0, 0}, {0, 1, -1, 0, 0, 0}, {0, 0, 1, -1, 0, 0}, {0, 0, 0, 1, -1, 0}, {0, 0, 0, 0, 1, -1}, {-1, 0, 0, 0, 0, 1}, {1, 1, 1, 1, 1, 1}};
+#else
+#error "TC_CABLES: a build drives 1 to 6 cables"
+#endif
 
 // sigmoid over [0, 2^kSigmoidRangeLog2] and tanh over [0, 2^kTanhRangeLog2], Q0.15
 inline constexpr int16_t kSigmoidTable[1025] = {

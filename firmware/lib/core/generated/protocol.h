@@ -5,14 +5,14 @@
 #include <stdint.h>
 
 #include "../wire.h"
+#include "formats.h"
 
 namespace tc {
 namespace msg {
 
-inline constexpr uint16_t kProtocolVersion = 7;
-inline constexpr uint32_t kSchemaHash = 0xc7eb43c3u;
+inline constexpr uint16_t kProtocolVersion = 8;
+inline constexpr uint32_t kSchemaHash = 0x6dad77ffu;
 inline constexpr uint32_t kLinkBaud = 921600;  // the protocol UART's line rate, 8N1
-inline constexpr size_t kMaxPayload = 245;
 
 enum class Mode : uint8_t {
     idle = 0,
@@ -77,24 +77,25 @@ struct Hello {
 struct HelloReply {
     static constexpr uint8_t kId = 2;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 137;
+    static constexpr size_t kMaxPayload = 46 + 12 * kInputs + 8 * kRegionFaces;
     uint16_t protocol_version = {};  // protocol_version of the firmware's schema
     uint32_t schema_hash = {};  // CRC-32 of the firmware's messages.toml; a mismatch is refused
     uint32_t firmware_version = {};  // major << 16 | minor << 8 | patch
+    uint8_t cables = {};  // the cables this build drives: the length of every per-cable field, and the count a weight blob must have
     uint8_t model_id[16] = {};  // the running model's id
     uint16_t hidden = {};  // LSTM units of the active model, 0 when none
     uint16_t control_rate_hz = {};  // Hz; control loop rate
     uint32_t sample_rate_hz = {};  // Hz; gauge sampling rate
     uint8_t mode = {};  // enum mode; the current mode
     uint8_t weight_slots[2] = {};  // enum slot; each of the two weight slots
-    int32_t region_lo_nm[7] = {};  // nm; the running model's training region, lower bound per face (host/data/region.py); INT32_MIN: unbounded
-    int32_t region_hi_nm[7] = {};  // nm; its upper bound per face; INT32_MAX: unbounded
+    int32_t region_lo_nm[kRegionFaces] = {};  // nm; the running model's training region, lower bound per face (host/data/region.py); INT32_MIN: unbounded
+    int32_t region_hi_nm[kRegionFaces] = {};  // nm; its upper bound per face; INT32_MAX: unbounded
     uint8_t servo = {};  // enum servo; the servo outputs
     uint16_t adc_max = {};  // counts; the converter's full scale
-    int32_t gauge_gain_q16[3] = {};  // mN/count, Q16; the gauges as the board reads them (set_params' gauge group, in force)
-    int32_t gauge_offset_q16[3] = {};  // counts, Q16; each gauge's zero, in force
-    uint16_t rail_low_counts[3] = {};  // counts; railed-low threshold per cable, in force
-    uint16_t rail_high_counts[3] = {};  // counts; railed-high threshold per cable, in force
+    int32_t gauge_gain_q16[kInputs] = {};  // mN/count, Q16; the gauges as the board reads them (set_params' gauge group, in force)
+    int32_t gauge_offset_q16[kInputs] = {};  // counts, Q16; each gauge's zero, in force
+    uint16_t rail_low_counts[kInputs] = {};  // counts; railed-low threshold per cable, in force
+    uint16_t rail_high_counts[kInputs] = {};  // counts; railed-high threshold per cable, in force
     uint32_t cycle_hz = {};  // Hz; the rate of the counter telemetry's loop_cycles counts in (the STM32 ports: the core clock; native SITL: 1e9, nanoseconds); 0: no counter
     uint8_t gauges_set = {};  // 1 once the gauges were calibrated (set_params' gauge group) or tared, stored or since power-on; compliant mode needs it
     size_t encode(uint8_t* out) const {
@@ -102,20 +103,21 @@ struct HelloReply {
         w.put(protocol_version);
         w.put(schema_hash);
         w.put(firmware_version);
+        w.put(cables);
         w.put(model_id, 16);
         w.put(hidden);
         w.put(control_rate_hz);
         w.put(sample_rate_hz);
         w.put(mode);
         w.put(weight_slots, 2);
-        w.put(region_lo_nm, 7);
-        w.put(region_hi_nm, 7);
+        w.put(region_lo_nm, kRegionFaces);
+        w.put(region_hi_nm, kRegionFaces);
         w.put(servo);
         w.put(adc_max);
-        w.put(gauge_gain_q16, 3);
-        w.put(gauge_offset_q16, 3);
-        w.put(rail_low_counts, 3);
-        w.put(rail_high_counts, 3);
+        w.put(gauge_gain_q16, kInputs);
+        w.put(gauge_offset_q16, kInputs);
+        w.put(rail_low_counts, kInputs);
+        w.put(rail_high_counts, kInputs);
         w.put(cycle_hz);
         w.put(gauges_set);
         return w.size();
@@ -125,20 +127,21 @@ struct HelloReply {
         r.get(&protocol_version);
         r.get(&schema_hash);
         r.get(&firmware_version);
+        r.get(&cables);
         r.get(model_id, 16);
         r.get(&hidden);
         r.get(&control_rate_hz);
         r.get(&sample_rate_hz);
         r.get(&mode);
         r.get(weight_slots, 2);
-        r.get(region_lo_nm, 7);
-        r.get(region_hi_nm, 7);
+        r.get(region_lo_nm, kRegionFaces);
+        r.get(region_hi_nm, kRegionFaces);
         r.get(&servo);
         r.get(&adc_max);
-        r.get(gauge_gain_q16, 3);
-        r.get(gauge_offset_q16, 3);
-        r.get(rail_low_counts, 3);
-        r.get(rail_high_counts, 3);
+        r.get(gauge_gain_q16, kInputs);
+        r.get(gauge_offset_q16, kInputs);
+        r.get(rail_low_counts, kInputs);
+        r.get(rail_high_counts, kInputs);
         r.get(&cycle_hz);
         r.get(&gauges_set);
         return r.ok() && r.at_end();
@@ -200,13 +203,13 @@ struct ClearFault {
 struct SetParams {
     static constexpr uint8_t kId = 6;
     static constexpr bool kReliable = true;
-    static constexpr size_t kMaxPayload = 93;
-    int32_t lambda_mN[3] = {};  // mN; deadband per cable; 0: the model's, which follows its uncertainty tick by tick when it has a deadband head
+    static constexpr size_t kMaxPayload = 33 + 20 * kInputs;
+    int32_t lambda_mN[kInputs] = {};  // mN; deadband per cable; 0: the model's, which follows its uncertainty tick by tick when it has a deadband head
     int32_t beta_gain_q16 = {};  // nm per tick per mN, Q16; the deadband law's gain
     int32_t max_step_nm = {};  // nm; rate limit per tick
     int32_t q_min_nm = {};  // nm; lower end of the travel
     int32_t q_max_nm = {};  // nm; upper end of the travel
-    int32_t home_nm[3] = {};  // nm; pose of idle, fault and the compliant setpoint
+    int32_t home_nm[kInputs] = {};  // nm; pose of idle, fault and the compliant setpoint
     int32_t max_tension_mN = {};  // mN; safe limit: above it, release and latch a fault; 1 up to the ceiling max_tension_mN (limits)
     uint16_t deadline_ticks = {};  // ticks; host-driven modes hold after this many ticks without a command; at least 1
     uint16_t telemetry_divider = {};  // ticks; one telemetry frame every N ticks, 0 for none
@@ -215,18 +218,18 @@ struct SetParams {
     uint16_t overrun_limit = {};  // fault after this many control overruns; 0 never
     int32_t slack_mN = {};  // mN; below it for slack_ms (limits) a cable is slack; 0 never, else below max_tension_mN
     uint8_t groups = {};  // enum param_group; which groups this message sets; the others keep their values in force and, with save, their stored ones (save stores the groups set here into the stored record, or into the defaults)
-    int32_t gauge_gain_q16[3] = {};  // mN/count, Q16; tension (mN) = gain x (filtered reading - offset) per cable; gain > 0 (50 counts per N is 20 mN per count: 20 << 16)
-    int32_t gauge_offset_q16[3] = {};  // counts, Q16; the filtered reading at zero tension
-    uint16_t rail_low_counts[3] = {};  // counts; a raw sample below it (0: never) is railed; 10 ms of it latches the sensor fault, only in collect and compliant (the modes whose motion follows the gauges: a gauge at 0 V and a dead one look the same, and idle lets an amplifier whose zero is 0 V be calibrated); default 1 (a reading of 0)
-    uint16_t rail_high_counts[3] = {};  // counts; a raw sample at or above it is railed, in any mode; default adc_max - (adc_max + 1) / 64 (4031 of 4095, ~50 mV below a 3.3 V rail)
+    int32_t gauge_gain_q16[kInputs] = {};  // mN/count, Q16; tension (mN) = gain x (filtered reading - offset) per cable; gain > 0 (50 counts per N is 20 mN per count: 20 << 16)
+    int32_t gauge_offset_q16[kInputs] = {};  // counts, Q16; the filtered reading at zero tension
+    uint16_t rail_low_counts[kInputs] = {};  // counts; a raw sample below it (0: never) is railed; 10 ms of it latches the sensor fault, only in collect and compliant (the modes whose motion follows the gauges: a gauge at 0 V and a dead one look the same, and idle lets an amplifier whose zero is 0 V be calibrated); default 1 (a reading of 0)
+    uint16_t rail_high_counts[kInputs] = {};  // counts; a raw sample at or above it is railed, in any mode; default adc_max - (adc_max + 1) / 64 (4031 of 4095, ~50 mV below a 3.3 V rail)
     size_t encode(uint8_t* out) const {
         Writer w(out);
-        w.put(lambda_mN, 3);
+        w.put(lambda_mN, kInputs);
         w.put(beta_gain_q16);
         w.put(max_step_nm);
         w.put(q_min_nm);
         w.put(q_max_nm);
-        w.put(home_nm, 3);
+        w.put(home_nm, kInputs);
         w.put(max_tension_mN);
         w.put(deadline_ticks);
         w.put(telemetry_divider);
@@ -235,20 +238,20 @@ struct SetParams {
         w.put(overrun_limit);
         w.put(slack_mN);
         w.put(groups);
-        w.put(gauge_gain_q16, 3);
-        w.put(gauge_offset_q16, 3);
-        w.put(rail_low_counts, 3);
-        w.put(rail_high_counts, 3);
+        w.put(gauge_gain_q16, kInputs);
+        w.put(gauge_offset_q16, kInputs);
+        w.put(rail_low_counts, kInputs);
+        w.put(rail_high_counts, kInputs);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
         Reader r(in, len);
-        r.get(lambda_mN, 3);
+        r.get(lambda_mN, kInputs);
         r.get(&beta_gain_q16);
         r.get(&max_step_nm);
         r.get(&q_min_nm);
         r.get(&q_max_nm);
-        r.get(home_nm, 3);
+        r.get(home_nm, kInputs);
         r.get(&max_tension_mN);
         r.get(&deadline_ticks);
         r.get(&telemetry_divider);
@@ -257,10 +260,10 @@ struct SetParams {
         r.get(&overrun_limit);
         r.get(&slack_mN);
         r.get(&groups);
-        r.get(gauge_gain_q16, 3);
-        r.get(gauge_offset_q16, 3);
-        r.get(rail_low_counts, 3);
-        r.get(rail_high_counts, 3);
+        r.get(gauge_gain_q16, kInputs);
+        r.get(gauge_offset_q16, kInputs);
+        r.get(rail_low_counts, kInputs);
+        r.get(rail_high_counts, kInputs);
         return r.ok() && r.at_end();
     }
 };
@@ -272,7 +275,7 @@ struct Setpoints {
     static constexpr size_t kMaxPayload = 245;
     uint32_t first_tick = {};  // ticks; tick the first setpoint is for (for the host's bookkeeping)
     uint8_t q_nm_len = 0;
-    uint8_t q_nm[240] = {};  // nm; up to 20 ticks x 3 cables x i32
+    uint8_t q_nm[240] = {};  // nm; whole ticks of the build's cables x i32 (20 ticks of 3, 10 of 6)
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(first_tick);
@@ -291,37 +294,37 @@ struct Setpoints {
 struct Telemetry {
     static constexpr uint8_t kId = 8;
     static constexpr bool kReliable = false;
-    static constexpr size_t kMaxPayload = 84;
+    static constexpr size_t kMaxPayload = 18 + 22 * kInputs;
     uint32_t tick = {};  // ticks; control tick since boot
     uint8_t mode = {};  // enum mode; the current mode
     uint16_t faults = {};  // enum fault; fault bits, reported until clear_fault
-    int32_t command_nm[3] = {};  // nm; commanded cable position
-    int32_t position_nm[3] = {};  // nm; measured when the board has position sensing, else commanded
-    int32_t tension_mN[3] = {};  // mN; measured tension
-    int32_t f_int_mN[3] = {};  // mN; predicted internal tension
-    int32_t f_ext_mN[3] = {};  // mN; external tension, measured - predicted
+    int32_t command_nm[kInputs] = {};  // nm; commanded cable position
+    int32_t position_nm[kInputs] = {};  // nm; measured when the board has position sensing, else commanded
+    int32_t tension_mN[kInputs] = {};  // mN; measured tension
+    int32_t f_int_mN[kInputs] = {};  // mN; predicted internal tension
+    int32_t f_ext_mN[kInputs] = {};  // mN; external tension, measured - predicted
     uint32_t loop_cycles = {};  // counts of hello_reply cycle_hz; work of the last tick
     uint16_t overruns = {};  // control overruns counted
     uint16_t bad_frames = {};  // malformed frames received
     uint16_t queued = {};  // setpoints waiting
     uint8_t servo = {};  // enum servo; the servo outputs
-    uint16_t gauge_q2[3] = {};  // counts x 4 (Q2); each cable's filtered gauge reading before calibration: what the host calibrates from, and a recording's raw column
+    uint16_t gauge_q2[kInputs] = {};  // counts x 4 (Q2); each cable's filtered gauge reading before calibration: what the host calibrates from, and a recording's raw column
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(tick);
         w.put(mode);
         w.put(faults);
-        w.put(command_nm, 3);
-        w.put(position_nm, 3);
-        w.put(tension_mN, 3);
-        w.put(f_int_mN, 3);
-        w.put(f_ext_mN, 3);
+        w.put(command_nm, kInputs);
+        w.put(position_nm, kInputs);
+        w.put(tension_mN, kInputs);
+        w.put(f_int_mN, kInputs);
+        w.put(f_ext_mN, kInputs);
         w.put(loop_cycles);
         w.put(overruns);
         w.put(bad_frames);
         w.put(queued);
         w.put(servo);
-        w.put(gauge_q2, 3);
+        w.put(gauge_q2, kInputs);
         return w.size();
     }
     bool decode(const uint8_t* in, size_t len) {
@@ -329,17 +332,17 @@ struct Telemetry {
         r.get(&tick);
         r.get(&mode);
         r.get(&faults);
-        r.get(command_nm, 3);
-        r.get(position_nm, 3);
-        r.get(tension_mN, 3);
-        r.get(f_int_mN, 3);
-        r.get(f_ext_mN, 3);
+        r.get(command_nm, kInputs);
+        r.get(position_nm, kInputs);
+        r.get(tension_mN, kInputs);
+        r.get(f_int_mN, kInputs);
+        r.get(f_ext_mN, kInputs);
         r.get(&loop_cycles);
         r.get(&overruns);
         r.get(&bad_frames);
         r.get(&queued);
         r.get(&servo);
-        r.get(gauge_q2, 3);
+        r.get(gauge_q2, kInputs);
         return r.ok() && r.at_end();
     }
 };
@@ -412,7 +415,7 @@ struct Inject {
     static constexpr size_t kMaxPayload = 245;
     uint32_t first_tick = {};  // ticks; tick the first level is for
     uint8_t adc_q4_len = 0;
-    uint8_t adc_q4[240] = {};  // counts x 16; up to 40 ticks x 3 cables x u16
+    uint8_t adc_q4[240] = {};  // counts x 16; whole ticks of the build's cables x u16 (40 ticks of 3, 20 of 6)
     size_t encode(uint8_t* out) const {
         Writer w(out);
         w.put(first_tick);
@@ -444,6 +447,12 @@ struct Tare {
         return r.ok() && r.at_end();
     }
 };
+
+// the largest payload of any message in this build
+inline constexpr size_t max_of(size_t a) { return a; }
+template <typename... T>
+inline constexpr size_t max_of(size_t a, size_t b, T... rest) { return max_of(a > b ? a : b, rest...); }
+inline constexpr size_t kMaxPayload = max_of(Hello::kMaxPayload, HelloReply::kMaxPayload, Ack::kMaxPayload, SetMode::kMaxPayload, ClearFault::kMaxPayload, SetParams::kMaxPayload, Setpoints::kMaxPayload, Telemetry::kMaxPayload, UploadBegin::kMaxPayload, UploadChunk::kMaxPayload, UploadCommit::kMaxPayload, UploadActivate::kMaxPayload, Inject::kMaxPayload, Tare::kMaxPayload);
 
 }  // namespace msg
 }  // namespace tc

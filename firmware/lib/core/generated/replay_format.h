@@ -6,7 +6,7 @@
 namespace tc {
 
 inline constexpr int32_t kReplayMagic = 0x50524354;
-inline constexpr int32_t kReplayVersion = 2;
+inline constexpr int32_t kReplayVersion = 3;
 
 // indices of the int32 words of a replay file's header
 enum ReplayField : int {
@@ -16,20 +16,20 @@ enum ReplayField : int {
     kReplay_samples_per_tick = 3,
     kReplay_tare_log2 = 4,
     kReplay_model_divider = 5,
-    kReplay_gain_q16_0 = 6,
-    kReplay_gain_q16_1 = 7,
-    kReplay_gain_q16_2 = 8,
-    kReplay_offset_q16_0 = 9,
-    kReplay_offset_q16_1 = 10,
-    kReplay_offset_q16_2 = 11,
-    kReplay_lambda_mN_0 = 12,
-    kReplay_lambda_mN_1 = 13,
-    kReplay_lambda_mN_2 = 14,
-    kReplay_control_gain_q16 = 15,
-    kReplay_max_step_nm = 16,
-    kReplay_q_min_nm = 17,
-    kReplay_q_max_nm = 18,
-    kReplayHeaderWords = 19,
+    kReplay_cables = 6,
+    kReplay_control_gain_q16 = 7,
+    kReplay_max_step_nm = 8,
+    kReplay_q_min_nm = 9,
+    kReplay_q_max_nm = 10,
+    kReplayHeaderWords = 11,
+};
+
+// after the header: kInputs words of each, in this order
+enum ReplayPerCable : int {
+    kReplayPerCable_gain_q16 = 0,
+    kReplayPerCable_offset_q16 = 1,
+    kReplayPerCable_lambda_mN = 2,
+    kReplayPerCableFields = 3,
 };
 
 }  // namespace tc

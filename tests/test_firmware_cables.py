@@ -1,0 +1,80 @@
+"""A six-cable firmware build (two segments, -DTC_CABLES=6) against the Python specification, and the cable count
+checked where blobs, replays and frames meet a build of another count."""
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from host.firmware.pio import build
+from host.fixedpoint import blob as wb
+from host.fixedpoint.export import export
+from host.protocol import messages as pm
+from tests.conftest import collected
+from tests.test_firmware import TICKS, _compare, _replay
+
+
+@pytest.fixture(scope="module")
+def program6(tmp_path_factory):
+    return build("native", build_dir=tmp_path_factory.mktemp("b6"), defines={"TC_CABLES": 6})
+
+
+@pytest.fixture(scope="module")
+def recording6(tmp_path_factory):
+    return collected(tmp_path_factory, "fw6", TICKS / 100.0, seed=4, robot_config="two-segment")
+
+
+@pytest.fixture(scope="module")
+def lstm64_6(recording6, tmp_path_factory):
+    """The committed two-segment LSTM-64, calibrated on this recording."""
+    out = tmp_path_factory.mktemp("w64x6")
+    export("models/two-segment/lstm64.pt", out, str(recording6))
+    return out / "weights.bin"
+
+
+def test_six_cable_pipeline_is_bit_exact_over_100k_ticks(recording6, program6, lstm64_6, tmp_path):
+    replay, q = _replay(recording6, lstm64_6, TICKS, lambda_mN=[500] * 6)
+    assert replay.cables == 6 and q.cables == 6
+    ref = _compare(program6, lstm64_6, replay, q, tmp_path)
+    # every part acted on every cable: the controller moved each one, hit its rate limit, and the model tracked
+    offset = ref["command_nm"] - replay.setpoints_nm
+    assert np.all(np.abs(offset).max(axis=0) > 200_000)
+    assert (np.abs(np.diff(offset, axis=0)) == replay.control["max_step_nm"]).sum() > 100
+    follow = ~replay.compliant
+    follow[:1000] = False
+    assert np.all(np.abs(ref["f_int_mN"] - ref["tension_mN"])[follow].mean(axis=0) < 1500)  # mN: the model predicts
+
+
+def test_the_models_own_deadband_is_bit_exact_on_six_cables(recording6, program6, lstm64_6, tmp_path):
+    replay, q = _replay(recording6, lstm64_6, 20_000, lambda_mN=[0] * 6, tare=True, model_divider=10,
+                        samples_per_tick=20)
+    assert q.adaptive
+    ref = _compare(program6, lstm64_6, replay, q, tmp_path)
+    assert len(np.unique(ref["lambda_mN"][:, 3])) > 10  # the deadband followed the model tick by tick
+
+
+def test_a_build_refuses_a_blob_of_another_cable_count_in_one_line(program, program6, lstm64_6):
+    for prog, blob, words in ((program6, "firmware/weights/weights.bin", "the weights drive 3 cables, this build 6"),
+                              (program, str(lstm64_6), "the weights drive 6 cables, this build 3")):
+        result = subprocess.run([str(prog), "check", blob], capture_output=True, text=True)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode != 0 and len(lines) == 1 and words in lines[0], result.stderr
+    with pytest.raises(wb.BlobError, match="the weights drive 6 cables, the firmware 3"):
+        wb.check(lstm64_6.read_bytes(), cables=3)
+    assert wb.check(lstm64_6.read_bytes(), cables=6).cables == 6
+
+
+def test_the_six_cable_build_says_its_count_and_sizes_its_frames(program6, program, lstm64_6):
+    """The handshake of each build reports its count; frames are sized by it and decode without being told."""
+    info = subprocess.run([str(program), "info"], capture_output=True, text=True, check=True).stdout
+    assert "cables 3, deadband" in info, info
+    checked = subprocess.run([str(program6), "check", str(lstm64_6)], capture_output=True, text=True, check=True)
+    assert "cables 6, deadband" in checked.stdout and len(checked.stdout.split("mN")[0].split("deadband")[1].split()) == 6
+    # its compiled-in weights are the three-cable default: refused in one line, so the board boots without a model
+    default = subprocess.run([str(program6), "info"], capture_output=True, text=True)
+    assert default.returncode != 0 and "the default weights drive 3 cables, this build 6" in default.stderr
+    t = pm.Telemetry(command_nm=tuple(range(6)), position_nm=(0,) * 6, tension_mN=(1,) * 6, f_int_mN=(2,) * 6,
+                     f_ext_mN=(3,) * 6, gauge_q2=(4,) * 6)
+    assert len(t.pack()) == 18 + 22 * 6 and pm.Telemetry.unpack(t.pack()) == t
+    with pytest.raises(pm.MessageError):
+        pm.Telemetry(command_nm=(0,) * 6).pack()  # the other per-cable fields still hold three
