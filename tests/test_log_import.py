@@ -81,10 +81,11 @@ def test_a_one_actuator_log_is_one_cable_in_its_own_units_and_trains_and_evaluat
     scored = json.loads((tmp_path / "e.json").read_text())["recordings"][0]
     assert np.isfinite(scored["mae_N"]) and len(scored["mae_N_per_cable"]) == 1
     capsys.readouterr()
-    # the firmware drives three cables: said in one line, nothing written
+    # a firmware build takes one cable too (-DTC_CABLES=1): export accepts the count and refuses only this short
+    # log, whose training block is too short to calibrate the integer model on, in one line, nothing written
     assert main(["export-weights", str(tmp_path / "m.pt"), "--out", str(tmp_path / "w"), "--no-eval"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "drives 1" in err[0] and not (tmp_path / "w").exists()
+    assert len(err) == 1 and "training block" in err[0] and "cables" not in err[0] and not (tmp_path / "w").exists()
     # and a model of the imported robot is kept off the simulator's recordings (the one rule); the cable count
     # is checked whatever --other-robot says
     assert main(["evaluate", "models/lstm64.pt", str(out)]) == 2

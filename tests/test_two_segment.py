@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
 
 import numpy as np
 import pytest
 
 from host.cli import main
+from host.firmware.pio import build, env_for
+from host.fixedpoint import blob as wb
 from host.data.recording import open_recording
 from host.data.surface import TensionBand
 from host.sim.config import ConfigError, load_config
@@ -238,8 +241,14 @@ def test_the_readme_path_trains_and_evaluates_a_six_cable_model(recording, tmp_p
     assert len(suite["rest_error"]["per_cable"]) == 6 and suite["robot"]["matches_model"]
     for row in scenarios.values():  # a model that learned something: far below the tension's own spread
         assert 0.0 < row["mae_N"]["median"] < 6.0
-    # the firmware drives three cables: export says so in one line instead of writing a blob it cannot run
+    # the six-cable firmware build runs it: export writes a six-cable blob (four minutes hold too short a validation
+    # block to score the integer model on, hence --no-eval), which that build takes and the three-cable one refuses
     capsys.readouterr()
-    assert main(["export-weights", f"{model}.pt", "--out", str(tmp_path / "w"), "--data", str(recording)]) != 0
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "the firmware drives 3 cables" in err[0], err
+    assert main(["export-weights", f"{model}.pt", "--out", str(tmp_path / "w"), "--data", str(recording),
+                 "--no-eval"]) == 0
+    blob = tmp_path / "w" / "weights.bin"
+    assert wb.check(blob.read_bytes()).cables == 6
+    six = subprocess.run([str(build(env_for("native", 6))), "check", str(blob)], capture_output=True, text=True)
+    assert six.returncode == 0 and "cables 6" in six.stdout
+    three = subprocess.run([str(build("native")), "check", str(blob)], capture_output=True, text=True)
+    assert three.returncode != 0 and "this build 3" in three.stderr

@@ -28,7 +28,8 @@ import numpy as np
 
 from host.protocol import messages as pm
 from host import limits
-from host.protocol.commands import DEFAULT_SLACK_N, board_region, fault_names, outside_region, set_mode
+from host.protocol.commands import (DEFAULT_SLACK_N, board_region, fault_names, outside_region, set_mode,
+                                    setpoint_ticks_per_frame)
 from host.protocol.link import Link, LinkError, slot_report, slot_states, version_text
 
 # the firmware's default calibration (app.cpp default_params: the simulator's nominal amplifier): a board that
@@ -36,7 +37,6 @@ from host.protocol.link import Link, LinkError, slot_report, slot_states, versio
 DEFAULT_GAIN_Q16 = 20 << 16
 DEFAULT_OFFSET_Q16 = 200 << 16
 NOISE_SPACING_S = 0.02  # rest readings this far apart are nearly independent after the gauge filter
-BATCH = 20  # setpoints per frame (the schema's maximum)
 AHEAD = 20  # ticks queued ahead of the firmware: an abort takes back at most this much
 
 
@@ -96,6 +96,7 @@ class Doctor:
         self.s = settings or DoctorSettings()
         self.clear_fault = clear_fault
         self.hello = link.hello or link.handshake()
+        self.cables = int(self.hello.cables)  # every per-channel check and servo test covers the board's count
         self.rate = float(self.hello.control_rate_hz)
         self.report = Report()
         self._frames = link.subscribe()
@@ -241,13 +242,13 @@ class Doctor:
     def _check_rest(self, frames: list) -> tuple[list[bool], list[int]]:
         """Per channel at rest: (which channels carry a live signal, usable in the servo test; railed channels)."""
         r, s, h = self.report, self.s, self.hello
-        tension = np.array([f.tension_mN for f in frames], float)  # (n, 3) mN
+        tension = np.array([f.tension_mN for f in frames], float)  # (frames, cables) mN
         gauge = np.array([f.gauge_q2 for f in frames], float) / 4.0  # filtered ADC counts
         live, railed = [], []
         r.data["rest"] = []
         ticks_apart = np.median(np.diff([f.tick for f in frames])) if len(frames) > 1 else 1.0
         spacing = max(1, int(round(NOISE_SPACING_S * self.rate / max(1.0, ticks_apart))))
-        for ch in range(3):
+        for ch in range(self.cables):
             y, g = tension[:, ch], gauge[:, ch]
             counts = float(g.mean())
             # from second differences of readings 20 ms apart (past the gauge filter's 12.8 ms memory, whatever the
@@ -358,7 +359,7 @@ class Doctor:
         n = len(rows)
         while True:
             while sent < n and (sent - len(frames)) < AHEAD:
-                batch = rows[sent:sent + BATCH].astype("<i4")
+                batch = rows[sent:sent + setpoint_ticks_per_frame(rows.shape[1])].astype("<i4")
                 self.link.send(pm.Setpoints(first_tick=0, q_nm=batch.tobytes()))
                 sent += len(batch)
             t = self._next()
@@ -371,7 +372,7 @@ class Doctor:
                 continue  # frames from before the switch to collect
             frames.append(t)
             rise = (np.asarray(t.tension_mN, float) - rest_mN) / 1e3
-            for ch in range(3):
+            for ch in range(self.cables):
                 if live[ch] and rise[ch] > self.s.max_rise_N:
                     raise _Abort(f"channel {ch + 1} rose {rise[ch]:.1f} N while servo {k + 1} moved "
                                  f"{self.s.excursion_mm:g} mm: stopped (a tight or jammed cable, or the wrong servo)")
@@ -385,7 +386,7 @@ class Doctor:
         r.data["servos"] = []
         set_mode(self.link, "collect")
         try:
-            for k in range(3):
+            for k in range(self.cables):
                 rows, up, down = self._profile(k, home_nm)
                 try:
                     frames = self._stream(rows, rest_mN, live, k)
@@ -407,11 +408,11 @@ class Doctor:
 
         def settled(target):  # the second half of the hold at one end
             idx = np.flatnonzero(cmd == target)
-            return tension[idx[len(idx) // 2:]].mean(0) if len(idx) >= 2 else np.full(3, np.nan)
+            return tension[idx[len(idx) // 2:]].mean(0) if len(idx) >= 2 else np.full(self.cables, np.nan)
 
         delta = settled(up_nm) - settled(down_nm)  # take-up minus let-out, per channel
         check = f"servo {k + 1} (+-{s.excursion_mm:g} mm)"
-        result = ", ".join(f"ch{ch + 1} {delta[ch]:+.2f} N" for ch in range(3))
+        result = ", ".join(f"ch{ch + 1} {delta[ch]:+.2f} N" for ch in range(self.cables))
         r.data["servos"].append({"servo": k + 1, "delta_N": [float(v) for v in delta], "frames": len(frames)})
         if not np.all(np.isfinite(delta)):
             r.problem(check, "no data", f"servo {k + 1}'s test saw no settled telemetry at home +-{s.excursion_mm:g} mm "
@@ -419,7 +420,7 @@ class Doctor:
             return
         mag = np.abs(delta)
         j = int(np.argmax(mag))
-        answering = [ch for ch in range(3) if mag[ch] >= s.min_response_N and mag[ch] >= 0.5 * mag[j]]
+        answering = [ch for ch in range(self.cables) if mag[ch] >= s.min_response_N and mag[ch] >= 0.5 * mag[j]]
         lines = []
         if not answering:
             lines.append(f"servo {k + 1} moves no gauge (at most {mag[j]:.2f} N, on channel {j + 1}): servo {k + 1} "

@@ -267,12 +267,13 @@ class SimulatedRig:
         self.prompt = prompt or PromptRig()
 
     @classmethod
-    def remote(cls, port: str, prompt: PromptRig | None = None) -> "SimulatedRig":
-        """The bench of the `host sitl` board on `port`, in another process (host.firmware.sitl_bench)."""
+    def remote(cls, port: str, prompt: PromptRig | None = None, cables: int = 3) -> "SimulatedRig":
+        """The bench of the `host sitl` board on `port` (of `cables`, as its handshake says), in another process
+        (host.firmware.sitl_bench)."""
         from host.firmware.sitl_bench import BenchClient, BenchError
 
         try:
-            return cls(None, prompt, _RemoteLoads(BenchClient(port)))
+            return cls(None, prompt, _RemoteLoads(BenchClient(port), cables))
         except BenchError as exc:
             raise CalibrationError(str(exc)) from None
 
@@ -302,9 +303,9 @@ class _RemoteLoads:
     """The loads on a `host sitl` board's gauges, as SimulatedRig sets them (loads[k] = x, loads[:] = x): each
     change is sent to the board's bench at once."""
 
-    def __init__(self, client):
+    def __init__(self, client, cables: int):
         self._client = client
-        self._loads = np.full(3, np.nan)
+        self._loads = np.full(cables, np.nan)
 
     def __setitem__(self, index, value) -> None:
         from host.firmware.sitl_bench import BenchError
@@ -361,7 +362,7 @@ def fit_cable(cable: int, points: list[Point], adc_max: int, max_residual_N: flo
     """Gain and zero of one cable from its points, with what is wrong with them (problems refuse the fit)."""
     name = f"cable {cable + 1}"
     x = np.array([p.load.newtons for p in points], float)
-    counts = np.array([p.reading.counts for p in points], float).reshape(-1, 3)
+    counts = np.array([p.reading.counts for p in points], float).reshape(len(points), -1)
     y, sd = counts[:, cable], np.array([p.reading.sd_counts[cable] for p in points], float)
     fit = CableFit(cable, x, y, sd, None, None, np.zeros(len(x)))
     distinct = len(np.unique(np.round(x, 9)))

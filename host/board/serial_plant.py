@@ -19,12 +19,11 @@ import serial
 
 from host.protocol import messages as pm
 from host.protocol.commands import (DEFAULT_SPEED_MM_S, DEFAULT_TRAVEL_MM, MAX_TENSION_N, board_home, params_message,
-                                    request, set_mode, wait_at_home)
+                                    request, set_mode, setpoint_ticks_per_frame, wait_at_home)
 from host.board.gauges import board_calibration
 from host.protocol.link import Link, LinkError, slot_states
 from host.plant import Plant, PlantLimits, PlantSamples
 
-BATCH = 20  # setpoints per frame (the schema's maximum)
 AHEAD = 60  # ticks queued ahead of the firmware (its queue holds 128)
 
 
@@ -38,7 +37,8 @@ class SerialPlant(Plant):
                  max_safe_tension_N: float = MAX_TENSION_N):
         """sitl: the software-in-the-loop firmware behind `port`, if this plant started it (closed with it);
         baudrate: the line rate set on a serial device. home_mm (per cable), q_range_mm (travel) and max_speed_mm_s
-        go to the board's parameters (not stored); without home_mm the board's own: the pose it holds in idle.
+        go to the board's parameters (not stored); without home_mm the board's own: the pose it holds in idle; one
+        value: that take-up for every cable.
         max_safe_tension_N: the robot's, for the collector's band check (the board does not know it)."""
         self.sitl = sitl
         self.port_name = port
@@ -49,6 +49,13 @@ class SerialPlant(Plant):
         self._limits = PlantLimits(self.q_range_mm, float(max_safe_tension_N))
         self.link = self._connect()
         self.rate_hz = float(self.hello.control_rate_hz)
+        if self._home is not None and self._home.size == 1:  # one take-up for every cable
+            self._home = np.full(self.hello.cables, float(self._home.reshape(-1)[0]))
+        if self._home is not None and self._home.size != self.hello.cables:
+            home, self._home = self._home, None
+            self.link.close()
+            raise LinkError(f"the home gives {home.size} take-ups; the board on {port} drives {self.hello.cables} "
+                            "cables: give one per cable, or one for all")
         self._ticks = 0
         self._events: list[dict] = []
         self._last_rx = time.monotonic()
@@ -155,7 +162,7 @@ class SerialPlant(Plant):
         deadline = time.monotonic() + 10.0 + 2.0 * (n - start) / self.rate_hz
         while len(rows) < n:
             while sent < n and sent - len(rows) < AHEAD:
-                k = min(BATCH, n - sent)
+                k = min(setpoint_ticks_per_frame(q_nm.shape[1]), n - sent)
                 self.link.send(pm.Setpoints(first_tick=first_tick + sent - start, q_nm=q_nm[sent:sent + k].tobytes()))
                 sent += k
             try:

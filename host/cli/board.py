@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from host.cli.common import (UserError, _at_least, _baud, _check_port, _connected, _deadband, _motion, _motion_given,
+from host.cli.common import (UserError, for_cables, _at_least, _baud, _check_port, _connected, _deadband, _motion, _motion_given,
                              _new_file, _positive, _read_blob, _robot_config, _tcp_port, _warn, _writable_file, baud_arg,
                              gauge_port_args, motion_args, open_view)
 
@@ -35,6 +35,7 @@ def cmd_run(args) -> int:
     with _connected(args.port, _baud(args)) as (link, sitl):
         rate = link.hello.control_rate_hz
         off = link.hello.servo == pm.Servo.OFF
+        home = for_cables(home, link.cables, "--home")
         if home is None and sitl:
             home = sitl.robot.home_cables()
         send = args.beta is not None or args.save or args.boot or _motion_given(args) or (off and sitl is not None)
@@ -245,9 +246,9 @@ def _gauge_bench(args):
     return _robot_config(args), GaugeRig()
 
 
-def _gauge_rig(sitl, gravity: float, port: str):
+def _gauge_rig(sitl, gravity: float, port: str, cables: int = 3):
     """Who hangs the loads: SITL's simulated bench (this command's own, or that of the `host sitl` board on the
-    port), else the person at the terminal."""
+    port, of `cables`), else the person at the terminal."""
     from host.board.gauges import PromptRig, SimulatedRig
     from host.firmware.sitl_bench import BenchClient
 
@@ -255,7 +256,7 @@ def _gauge_rig(sitl, gravity: float, port: str):
     if sitl:
         return SimulatedRig(sitl, prompt)
     if BenchClient.available(port):
-        return SimulatedRig.remote(port, prompt)
+        return SimulatedRig.remote(port, prompt, cables)
     return prompt
 
 
@@ -269,7 +270,7 @@ def cmd_tare(args) -> int:
         _writable_file(Path(args.json))
     with _connected(args.port, _baud(args), *_gauge_bench(args), calibrate=False) as (link, sitl):
         try:
-            result = tare(link, _gauge_rig(sitl, 9.80665, args.port), log2_samples=args.samples_log2, rail_low=args.rail_low,
+            result = tare(link, _gauge_rig(sitl, 9.80665, args.port, link.cables), log2_samples=args.samples_log2, rail_low=args.rail_low,
                           save=args.save)
         except CalibrationError as exc:
             raise UserError(str(exc)) from None
@@ -301,7 +302,7 @@ def cmd_calibrate_gauges(args) -> int:
         _writable_file(Path(args.json))
     with _connected(args.port, _baud(args), *_gauge_bench(args), calibrate=False) as (link, sitl):
         try:
-            cal = calibrate_gauges(link, _gauge_rig(sitl, gravity, args.port), loads, settle_s=args.settle,
+            cal = calibrate_gauges(link, _gauge_rig(sitl, gravity, args.port, link.cables), loads, settle_s=args.settle,
                                    average_s=args.average, max_residual_N=args.max_residual)
             print("\n".join(calibration_table(cal)))
             for line in cal.warnings + (rail_warnings(cal, args.rail_low) if args.save else []):

@@ -210,23 +210,50 @@ def _numbers(text: str, what: str) -> tuple[float, ...]:
     return values
 
 
-def _per_cable(text: str, not_numbers: str, wrong_shape: str, positive: bool = False) -> tuple[float, float, float]:
-    """A,B,C, one value per cable, or one value for all three; `positive` refuses zero and below."""
+class AllCables(tuple):
+    """One value given for every cable: three copies (the single segment's), and for_cables repeats it for any count."""
+
+    def __new__(cls, value: float):
+        return super().__new__(cls, (value,) * 3)
+
+
+def for_cables(values, cables: int, option: str):
+    """A per-cable option's values for a robot or board of `cables`: one value repeated, or exactly one per cable
+    (UserError otherwise); None stays None."""
+    if values is None:
+        return None
+    if isinstance(values, AllCables):
+        return (values[0],) * int(cables)
+    if len(values) != int(cables):
+        raise UserError(f"{option} gives {len(values)} values; this robot has {cables} cables: give one per cable, "
+                        "or one for all")
+    return tuple(values)
+
+
+def _each(values):
+    """A per-cable option for library code: one value given for all as a single value (the library repeats it for
+    the robot's cables), else the values as given; None stays None."""
+    return values[:1] if isinstance(values, AllCables) else values
+
+
+def _per_cable(text: str, not_numbers: str, wrong_shape: str, positive: bool = False) -> tuple:
+    """A,B,C,..., one value per cable (up to twelve), or one value for all (AllCables); `positive` refuses zero and
+    below."""
     values = _numbers(text, not_numbers)
-    if len(values) not in (1, 3) or (positive and not all(v > 0 for v in values)):
+    if not 1 <= len(values) <= 12 or (positive and not all(v > 0 for v in values)):
         raise argparse.ArgumentTypeError(f"{wrong_shape}, not '{text}'")
-    return values * 3 if len(values) == 1 else values
+    return AllCables(values[0]) if len(values) == 1 else values
 
 
-def _home(text: str) -> tuple[float, float, float]:
-    """--home A,B,C: the take-up in mm of each cable (one value: the same for all three)."""
-    return _per_cable(text, "home must be A,B,C (mm per cable) or one take-up in mm for all three",
-                      "home must be A,B,C (mm per cable) or one take-up for all three")
+def _home(text: str) -> tuple:
+    """--home A,B,C: the take-up in mm of each cable (one value: the same for all)."""
+    return _per_cable(text, "home must be A,B,C (mm per cable) or one take-up in mm for all",
+                      "home must be A,B,C (mm per cable) or one take-up for all")
 
 
-def _deadband(text: str) -> tuple[float, float, float]:
-    """--lambda A,B,C: a deadband in N per cable (one value: all three), each positive."""
-    return _per_cable(text, "lambda must be A,B,C (N per cable) or one value for all three",
+def _deadband(text: str) -> tuple:
+    """--lambda A,B,C: a deadband in N per cable (one value: all), each positive."""
+    return _per_cable(text, "lambda must be A,B,C (N per cable) or one value for all",
                       "lambda must be A,B,C or one value, positive newtons", positive=True)
 
 
@@ -345,6 +372,7 @@ def plant_factory_for(args):
 
         _check_port(args.port)
         home, travel, speed = _motion(args)
+        home = _each(home)  # one take-up: for each of the board's cables
         return serial_plant_factory(args.port, _robot_config(args), baudrate=_baud(args), home_mm=home,
                                     q_range_mm=travel, max_speed_mm_s=speed)
     if _motion_given(args):
@@ -524,24 +552,32 @@ def _weights_meet_robot(blob: bytes | None, robot_config: str | None, named=None
     from host.learn.train import DataError, check_blob_robot
     from host.plant import plant_identity
 
-    if blob is None:  # the compiled-in model: the checkout's firmware/weights/weights.bin is its source
-        from host.fixedpoint.export import BLOB_NAME, DEFAULT_OUT
-
-        path = DEFAULT_OUT / BLOB_NAME
-        if not path.is_file():
-            return  # an installed package: which robot the compiled-in model learned is not known here
-        blob = path.read_bytes()
     if named is not None:
         robot = _make_plant(named, 0, rate_hz)
         try:
-            identity = plant_identity(robot.describe())
+            identity, cables = plant_identity(robot.describe()), len(robot.home_cables())
         finally:
             robot.close()
     else:
         from host.sim import SimulatedRobot
         from host.sim.config import load_config
 
-        identity = plant_identity(SimulatedRobot(load_config(robot_config)).describe())
+        simulated = SimulatedRobot(load_config(robot_config))
+        identity, cables = plant_identity(simulated.describe()), simulated.cables
+    if blob is None:  # the compiled-in model of the robot's build (platformio.ini): its weights.bin is the source
+        from host.fixedpoint.export import BLOB_NAME
+        from host.firmware.pio import compiled_weights_dir, env_for
+
+        try:
+            env_for("native", cables)
+        except ValueError as exc:
+            raise UserError(f"{what}{exc}") from None
+        path = compiled_weights_dir(cables) / BLOB_NAME
+        if not path.is_file():
+            return  # an installed package: which robot the compiled-in model learned is not known here
+        blob = path.read_bytes()
+    if check(blob).cables != cables:
+        raise UserError(f"{what}the weights drive {check(blob).cables} cables, the robot has {cables}")
     try:
         difference = check_blob_robot(check(blob).robot_id, identity, other_robot)
     except DataError as exc:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from host.cli.common import (REST_MINUTES, SEED, UserError, _deadband, _make_plant, _named_plant, _output_dir,
+from host.cli.common import (REST_MINUTES, SEED, UserError, for_cables, _deadband, _each, _make_plant, _named_plant, _output_dir,
                              _positive, _read_blob, _robot_config, _weights_meet_robot, other_robot_arg, plant_arg,
                              robot_config_arg)
 
@@ -16,10 +16,23 @@ def cmd_experiment(args) -> int:
         args.rest_minutes = 2.0 if args.name == "all" else 0.0
     out = Path(args.out)
     named = _named_plant(args, "--robot-config")
-    _robot_config(args)  # a bad robot config is one line before anything runs
+    robot = _robot_config(args)  # a bad robot config is one line before anything runs
+    if named is None:  # a deadband per cable of this robot, checked before anything is built
+        for_cables(args.deadband, robot.tendon_count, "--lambda")
     blob = _read_blob(args.weights) if args.weights else None
     _weights_meet_robot(blob, args.robot_config, named, args.rate[0], args.other_robot)
     names = list(E.EXPERIMENTS) if args.name == "all" else [args.name]
+    tube = None
+    if args.tube:
+        from host.plant import Tube
+        from host.sim.config import ConfigError, load_tube_config
+
+        if "insertion" not in names:
+            raise UserError("--tube is for the insertion experiment")
+        try:
+            tube = Tube.from_config(load_tube_config(args.tube))
+        except ConfigError as exc:
+            raise UserError(str(exc)) from None
     seeds = range(args.seed, args.seed + args.seeds)
     results = []
     if named is not None:
@@ -31,7 +44,10 @@ def cmd_experiment(args) -> int:
                 path = out / f"{name}-{rate}hz"
                 controller = {}  # the deadband law's settings, for the experiments that run it
                 if name in E.COMPLIANT_EXPERIMENTS:
-                    controller = {k: v for k, v in (("beta", args.beta), ("lambda_N", args.deadband)) if v is not None}
+                    controller = {k: v for k, v in (("beta", args.beta), ("lambda_N", _each(args.deadband)))
+                                  if v is not None}
+                if name == "insertion" and tube is not None:
+                    controller["tube"] = tube
                 if named is not None:  # a foreign robot at this rate; E.run checks it can do what `name` scripts
                     controller["plant"] = lambda seed, rate=rate: _make_plant(named, seed, rate)
                     controller["plant_name"] = args.plant
@@ -61,7 +77,7 @@ def _rest_check(args, blob, named) -> str:
 
     seeds = range(args.seed, args.seed + min(args.seeds, 2))
     case = RestCase("rest", args.robot_config, blob, args.weights, plant=args.plant if named is not None else None)
-    lam = args.deadband if args.deadband is not None else (0.0, 0.0, 0.0)
+    lam = _each(args.deadband)
     try:
         c = run_case(case, seeds, args.rest_minutes, args.rate[0], lambda_N=lam,
                      beta=BETA_MM_S_N if args.beta is None else args.beta)
@@ -93,6 +109,9 @@ def register(sub) -> None:
                      "impulse and insertion (default 5)")
     exp.add_argument("--lambda", dest="deadband", type=_deadband, metavar="A,B,C", help="deadband in N per cable "
                      "instead of the model's, for impulse and insertion")
+    exp.add_argument("--tube", metavar="FILE", help="insertion: a TOML of [tube] entries (or a bundled tube: "
+                     "two-segment-s-tube) instead of the robot's own tube; one of two bends is pushed all the way "
+                     "through")
     exp.add_argument("--rest-minutes", type=REST_MINUTES, default=None, metavar="M",
                      help="then leave the robot compliant from power-on for M minutes (2 seeds), nothing touching, "
                           "and report how far it walked; 0: skip (default: 2 with all, else 0)")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import numpy as np
 from host.fixedpoint import blob as wb
 from host.protocol.commands import BETA_MM_S_N, params_message, set_mode, upload_weights
 from host.protocol.link import Link
-from host.plant import Plane, Tube
+from host.plant import Bar, Plane, Tube
 from host.sim import load_config
 from host.firmware.sitl import Sitl, Trace
 
@@ -30,6 +30,7 @@ PAPER = {
     "insertion": {"contact_force_N": [5.0, 7.0], "seconds_above_N": {"6": 0.54, "7": 0.23, "8": 0.07},
                   "insertions": 10, "seconds": 90, "stage_speed_mm_s": 29.0},
 }
+PAPER_INSERTION_DEPTH_MM = 80.0  # how far the paper's stage pushes into its tube of one bend
 RUNS = (("compliant", "compliant"), ("controller off", "hold"))  # (label, firmware mode) of each experiment's runs
 TOUCH_N = 0.05  # contact force above which the tip counts as touching the block
 
@@ -49,10 +50,11 @@ class Scripted(Trace):
 class BlockPushes(Scripted):
     """A block (a tilted wall) pushed to a line past first contact with the tip, held, withdrawn; 20 times."""
 
-    def __init__(self, depths_mm, tip, rate_hz, push_s=0.1, hold_s=2.5, rest_s=1.5):
+    def __init__(self, depths_mm, tip, rate_hz, push_s=0.1, hold_s=2.5, rest_s=1.5, disk_radius_mm=10.0):
         super().__init__(rate_hz=rate_hz)
         self.depths = list(depths_mm)
         self.tip = np.asarray(tip, float)
+        self.disk_radius = float(disk_radius_mm)
         self.push_s, self.hold_s, self.rest_s = push_s, hold_s, rest_s
         self.period = push_s + hold_s + push_s + rest_s
         self.duration = self.period * len(self.depths)
@@ -62,7 +64,7 @@ class BlockPushes(Scripted):
         side = 1.0 if k % 2 == 0 else -1.0  # backwards and forwards: alternate sides of the tip
         c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
         normal = np.array([-side * c, 0.0, -s])
-        point = self.tip - normal * (10.0 - depth)  # the tip disk's rim meets the wall at depth 0
+        point = self.tip - normal * (self.disk_radius - depth)  # the tip disk's rim meets the wall at depth 0
         return Plane(tuple(point), tuple(normal))
 
     def depth(self, t: float) -> tuple[int, float]:
@@ -93,10 +95,25 @@ class BlockPushes(Scripted):
         return None, None
 
 
+class BarPushes(BlockPushes):
+    """The same schedule with a bar (host.plant.Bar) across the robot instead of a wall: pressed on one disk (a
+    segment's end, `disk` its centre) from alternate sides, it pushes that segment's end alone."""
+
+    def __init__(self, depths_mm, disk, rate_hz, disk_radius_mm, bar_radius_mm=3.0, **timing):
+        super().__init__(depths_mm, disk, rate_hz, disk_radius_mm=disk_radius_mm, **timing)
+        self.bar_radius = float(bar_radius_mm)
+
+    def wall(self, k: int, depth: float) -> Bar:
+        side = 1.0 if k % 2 == 0 else -1.0
+        gap = self.disk_radius + self.bar_radius - depth  # the disk's rim meets the bar at depth 0
+        return Bar(tuple(self.tip + np.array([side * gap, 0.0, 0.0])), (0.0, 1.0, 0.0), self.bar_radius)
+
+
 class Insertions(Scripted):
     """The robot on its insertion stage, pushed into the curved tube and pulled out again, 10 times."""
 
-    def __init__(self, rate_hz, depth_mm=80.0, speed_mm_s=29.0, cycles=10, cycle_s=9.0, hold_s=0.5):
+    def __init__(self, rate_hz, depth_mm=None, speed_mm_s=29.0, cycles=10, cycle_s=9.0, hold_s=0.5):
+        depth_mm = PAPER_INSERTION_DEPTH_MM if depth_mm is None else depth_mm
         super().__init__(rate_hz=rate_hz)
         self.depth_mm, self.speed, self.cycles, self.cycle_s, self.hold_s = depth_mm, speed_mm_s, cycles, cycle_s, hold_s
         self.move_s = depth_mm / speed_mm_s
@@ -121,7 +138,7 @@ class Insertions(Scripted):
 
 
 def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 0, beta: float = BETA_MM_S_N,
-         obstacles=(), blob: bytes | None = None, home_offset_mm=(0.0, 0.0, 0.0), config=None,
+         obstacles=(), blob: bytes | None = None, home_offset_mm=0.0, config=None,
          lambda_N=None, plant=None) -> dict:
     """Run one scripted disturbance through paced SITL from power-on; returns per-tick arrays of ground truth and
     telemetry.
@@ -144,8 +161,7 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
             if blob is not None:
                 upload_weights(link, blob)
             home = sitl.robot.home_cables() + np.asarray(home_offset_mm)
-            link.request(params_message(rate_hz, home, beta_mm_s_N=beta,
-                                        lambda_N=(0.0, 0.0, 0.0) if lambda_N is None else lambda_N))
+            link.request(params_message(rate_hz, home, beta_mm_s_N=beta, lambda_N=lambda_N))
             set_mode(link, mode)
             scenario.start = sitl.tick
             sitl.advance(int(scenario.duration * rate_hz) + 1)
@@ -153,25 +169,32 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
     rows = scenario.rows
     ticks = np.array([r[0] for r in rows])
     keep = ticks >= scenario.start
-    f_ext = np.full((len(rows), 3), np.nan)
+    cables = len(rows[0][5]) if rows else len(home)
+    f_ext = np.full((len(rows), cables), np.nan)
+    command = np.full((len(rows), cables), np.nan)
     by_tick = {t.tick - 1: t for t in telemetry}  # telemetry is sent after the tick counter advanced
     for i, tk in enumerate(ticks):
         t = by_tick.get(tk)
         if t is not None:
             f_ext[i] = np.array(t.f_ext_mN) / 1e3
+        command[i] = rows[i][5]
     return {"t": (ticks[keep] - scenario.start) / rate_hz, "contact_N": np.array([r[3] for r in rows])[keep],
-            "f_ext_N": f_ext[keep], "lambda_N": _model_lambda(blob) if lambda_N is None else np.asarray(lambda_N)}
+            "f_ext_N": f_ext[keep], "command_mm": command[keep], "tip_mm": np.array([r[4] for r in rows])[keep],
+            "lambda_N": _model_lambda(blob, cables) if lambda_N is None else np.asarray(lambda_N, float)}
 
 
-def _model_lambda(blob: bytes | None) -> np.ndarray:
+def _model_lambda(blob: bytes | None, cables: int = 3) -> np.ndarray:
     """The deadband of the model the firmware runs: the uploaded blob's, else the compiled-in one's."""
-    return np.asarray(wb.check(blob if blob is not None else _default_blob()).lambda_mN) / 1e3
+    return np.asarray(wb.check(blob if blob is not None else _default_blob(cables)).lambda_mN) / 1e3
 
 
-def _default_blob() -> bytes:
+def _default_blob(cables: int = 3) -> bytes:
+    """The weights the native build of `cables` compiles in (platformio.ini), from the checkout."""
     from host._checkout import checkout  # the compiled-in model lives with the firmware's sources
+    from host.firmware.pio import compiled_weights_dir
 
-    return (checkout("runs the firmware's compiled-in model") / "firmware" / "weights" / "weights.bin").read_bytes()
+    checkout("runs the firmware's compiled-in model")
+    return (compiled_weights_dir(cables) / "weights.bin").read_bytes()
 
 
 def _touched_pushes(run: dict, scenario: BlockPushes) -> list[int]:
@@ -191,8 +214,21 @@ def _touched_pushes(run: dict, scenario: BlockPushes) -> list[int]:
     return onsets
 
 
-def _impulse_figures(run: dict, scenario: BlockPushes, window_s: float = 2.0) -> dict:
-    """Mean contact force after the onsets of the pushes that touched, and its figures (None without contact)."""
+def answers_by_segment(run: dict, segments: list[list[int]]) -> dict:
+    """Which segment's cables answered the contact of a run: per segment (its cables), the mean over the ticks in
+    contact of its largest |F_ext| (N), and the largest move of any of its cables from the first command (mm)."""
+    touching = run["contact_N"] > TOUCH_N
+    f_ext = np.nan_to_num(np.abs(run["f_ext_N"]))
+    moved = np.abs(run["command_mm"] - run["command_mm"][:1])
+    return {"f_ext_in_contact_N": [float(f_ext[touching][:, g].max(axis=1).mean()) if touching.any() else 0.0
+                                   for g in segments],
+            "largest_move_mm": [float(moved[:, g].max()) for g in segments]}
+
+
+def _impulse_figures(run: dict, scenario: BlockPushes, window_s: float = 2.0,
+                     segments: list[list[int]] | None = None) -> dict:
+    """Mean contact force after the onsets of the pushes that touched, and its figures (None without contact);
+    with `segments` (the cables of each, for a robot of more than one), which segment's cables answered."""
     rate = scenario.rate_hz
     n = int(window_s * rate)
     t = np.arange(n) / rate
@@ -201,6 +237,8 @@ def _impulse_figures(run: dict, scenario: BlockPushes, window_s: float = 2.0) ->
         c = run["contact_N"][onset:onset + n]
         curves.append(np.pad(c, (0, n - len(c))))
     figures = {"pushes": len(scenario.depths), "pushes_touched": len(curves), "touched": bool(curves)}
+    if segments is not None:
+        figures["answers_by_segment"] = answers_by_segment(run, segments)
     names = ("peak_N", "peak_at_s", "force_at_0.2s_N", "force_at_1s_N", "force_at_2s_N", "fraction_left_at_0.2s",
              "seconds_to_half")
     if not curves:
@@ -230,12 +268,27 @@ def impulse(rate_hz: int = 100, program=None, seed: int = 0, impulses: int = 20,
 
     probe = plant(seed) if plant is not None else SimulatedRobot(cfg, seed=seed, control_rate_hz=rate_hz)
     tip = probe.step(np.tile(probe.home_cables(), (int(rate_hz), 1))).tip[-1]
+    # a robot of several segments is also pushed at each inner segment's end (its last disk), with a bar
+    segments = probe.segments if plant is None and len(probe.segments) > 1 else None
+    inner = []
+    if segments is not None:
+        origins, _ = probe.backbone()
+        ends = [int(np.flatnonzero(probe.layout.sub_seg == s).max()) + 1 for s in range(len(segments) - 1)]
+        inner = [(s, origins[e] * 1000.0) for s, e in zip(range(len(segments) - 1), ends)]
+    disk_radius = cfg.si("geometry.disk_radius") * 1000.0 if plant is None else 10.0
+    probe.close()
     depths = np.random.default_rng(seed).permutation(np.linspace(*depth_range_mm, impulses))  # varying intensity
     runs = {}
     for name, mode in RUNS:
-        sc = BlockPushes(depths, tip, rate_hz)
+        sc = BlockPushes(depths, tip, rate_hz, disk_radius_mm=disk_radius)
         runs[name] = _impulse_figures(_run(sc, rate_hz, mode, program, seed, blob=blob, config=cfg, beta=beta,
-                                           lambda_N=lambda_N, plant=plant), sc)
+                                           lambda_N=lambda_N, plant=plant), sc, segments=segments)
+    for s, disk in inner:
+        for name, mode in RUNS:
+            sc = BarPushes(depths, disk, rate_hz, disk_radius)
+            runs[f"{name}, segment {s + 1}'s end"] = _impulse_figures(
+                _run(sc, rate_hz, mode, program, seed, blob=blob, config=cfg, beta=beta, lambda_N=lambda_N), sc,
+                segments=segments)
     return {"experiment": "impulse", "seed": seed, "rate_hz": rate_hz, "impulses": impulses,
             "depths_mm": [float(d) for d in depths], "runs": runs}
 
@@ -244,15 +297,39 @@ INSERTION_THRESHOLDS_N = (4, 5, 6, 7, 8, 10, 15)
 TOUCHING_TUBE_N = 0.5  # contact force above which the robot counts as touching the tube
 
 
+def through_tube_depth_mm(tube: Tube, tip_mm) -> float:
+    """The stage travel that carries a tip at `tip_mm` (stage 0) through every bend of `tube` and one disk radius of
+    its straight exit past: the lead-in from the tip to the mouth, then the centreline's length."""
+    first = tube.bend_radius * math.radians(tube.bend_angle)
+    second = (tube.second_bend_radius or tube.bend_radius) * math.radians(tube.second_bend_angle)
+    return float(tube.entry_z - tip_mm[2] + tube.straight_length + first + second + tube.inner_radius)
+
+
 def insertion(rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10, blob: bytes | None = None,
-              config=None, beta: float = BETA_MM_S_N, lambda_N=None, plant=None) -> dict:
+              config=None, beta: float = BETA_MM_S_N, lambda_N=None, plant=None, depth_mm: float | None = None,
+              tube: Tube | None = None) -> dict:
     """One seed: `cycles` insertions into the curved tube, with the controller and with it off. beta, lambda_N: the
-    controller's gain and deadband (None: the model's)."""
+    controller's gain and deadband (None: the model's). depth_mm: how far the stage pushes (None: the paper's 80 mm
+    into a tube of one bend; through the whole tube, through_tube_depth_mm, into one of two, an S). Each run says
+    whether the tip went through the tube's end (Tube.end) in each insertion. tube: instead of the robot's own."""
     cfg = config or load_config()
-    tube = Tube.from_config(cfg)
+    tube = Tube.from_config(cfg) if tube is None else tube
+    end_point, end_tangent = tube.end()
+    if depth_mm is None and tube.second_bend_angle > 0:
+        from host.sim import SimulatedRobot
+
+        probe = plant(seed) if plant is not None else SimulatedRobot(cfg, seed=seed, control_rate_hz=rate_hz)
+        try:
+            tip = probe.step(np.tile(probe.home_cables(), (int(rate_hz), 1))).tip[-1]
+        finally:
+            probe.close()
+        depth_mm = through_tube_depth_mm(tube, tip)
+    depth_mm = PAPER_INSERTION_DEPTH_MM if depth_mm is None else float(depth_mm)
     runs = {}
     for name, mode in RUNS:
-        sc = Insertions(rate_hz, cycles=cycles)
+        sc = Insertions(rate_hz, depth_mm=depth_mm, cycles=cycles)
+        sc.cycle_s = max(sc.cycle_s, 2 * sc.move_s + sc.hold_s + 1.0)  # a deeper insertion takes longer
+        sc.duration = sc.cycles * sc.cycle_s
         run = _run(sc, rate_hz, mode, program, seed, obstacles=[tube], blob=blob, config=cfg, beta=beta,
                    lambda_N=lambda_N, plant=plant)
         f = run["contact_N"]
@@ -263,7 +340,10 @@ def insertion(rate_hz: int = 100, program=None, seed: int = 0, cycles: int = 10,
             window = (t >= k * sc.cycle_s) & (t < k * sc.cycle_s + 2 * sc.move_s + sc.hold_s)
             per.append({str(th): float((f[window] > th).sum() * dt) for th in INSERTION_THRESHOLDS_N})
         touching = f > TOUCHING_TUBE_N
+        past_end = (run["tip_mm"] - end_point) @ end_tangent > 0
+        through = [bool(past_end[(t >= k * sc.cycle_s) & (t < (k + 1) * sc.cycle_s)].any()) for k in range(sc.cycles)]
         runs[name] = {"touched": bool(touching.any()), "seconds_touching": float(touching.sum() * dt),
+                      "insertions_through_tube": int(sum(through)), "depth_mm": depth_mm,
                       "seconds_above_N": {th: float(np.mean([p[th] for p in per])) for th in per[0]},
                       "max_contact_N": float(f.max()),
                       "mean_contact_while_touching_N": float(f[touching].mean()) if touching.any() else None,
@@ -353,6 +433,14 @@ NEEDS = {"impulse": "places obstacles and reports its tip", "insertion": "places
 
 class PlantUnsuitable(RuntimeError):
     """A plant cannot do what an experiment scripts (place a wall, move the stage, push the tip); one line."""
+
+
+def _plant_cables(plant) -> int:
+    probe = plant(0)
+    try:
+        return len(probe.home_cables())
+    finally:
+        probe.close()
 
 
 def check_plant(name: str, plant, rate_hz: int) -> None:
@@ -453,10 +541,15 @@ def run(name: str, out: Path | None, seeds=range(5), rate_hz: int = 100, program
     cfg = load_config(robot_config)
     if plant is None:  # a rate the simulator cannot tick is refused before the firmware is built
         cfg.with_overrides({"sensor.control_rate": (float(rate_hz), "Hz")})
-    if program is None:
-        from host.firmware.pio import build
+    if program is None:  # the native build of the robot's cable count
+        from host.firmware.pio import build, env_for
 
-        program = build("native")
+        cables = cfg.tendon_count if plant is None else _plant_cables(plant)
+        try:
+            env = env_for("native", cables)
+        except ValueError as exc:
+            raise PlantUnsuitable(str(exc)) from None
+        program = build(env)
     per_seed = []
     for seed in seeds:
         per_seed.append(EXPERIMENTS[name](rate_hz=rate_hz, program=program, seed=seed, blob=blob, config=cfg,
@@ -468,7 +561,8 @@ def run(name: str, out: Path | None, seeds=range(5), rate_hz: int = 100, program
               # a plant is the robot: no robot configuration of the built-in simulator stands beside it
               "robot_config": None if plant is not None else robot_config or "default", "weights": weights or "compiled-in",
               "plant": plant_name or ("another plant" if plant is not None else "built-in simulator"),
-              "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items() if k != "plant"},
+              "options": {k: (list(v) if isinstance(v, tuple) else asdict(v) if k == "tube" else v)
+                          for k, v in options.items() if k != "plant"},
               "paper": PAPER.get(name, {"alpha": 1 / 3.04}),
               "figures": {label: _figures_over_seeds([m["runs"][label] for m in per_seed]) for label in labels},
               "never_touched": {label: [m["seed"] for m in per_seed if m["runs"][label].get("touched") is False]

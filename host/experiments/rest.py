@@ -51,8 +51,8 @@ class RestCase:
 class ServoRecorder(Scenario):
     """Keeps the firmware's command, mode and faults of every tick, preallocated: nothing else happens at rest."""
 
-    def __init__(self, ticks: int):
-        self.command_nm = np.zeros((ticks, 3), np.int64)
+    def __init__(self, ticks: int, cables: int = 3):
+        self.command_nm = np.zeros((ticks, cables), np.int64)
         self.mode = np.zeros(ticks, np.uint8)
         self.faults = np.zeros(ticks, np.uint16)
         self.ticks = 0
@@ -66,11 +66,11 @@ class ServoRecorder(Scenario):
 
 
 def provision_flash(flash: Path, program, rate_hz: int, config, blob: bytes | None, beta: float = BETA_MM_S_N,
-                    lambda_N=(0.0, 0.0, 0.0), plant: str | None = None) -> tuple[np.ndarray, str]:
+                    lambda_N=None, plant: str | None = None) -> tuple[np.ndarray, str]:
     """Store the weights (if any) and the parameters with boot mode compliant in `flash`; returns the home pose (mm)
     and the id of the model the firmware runs.
 
-    lambda_N: 0 keeps the model's own deadband (tests set a tiny one to show the criterion can fail)."""
+    lambda_N: None or 0 keeps the model's own deadband (tests set a tiny one to show the criterion can fail)."""
     robot = plant_at(plant, 0, rate_hz) if plant else None
     with Sitl(program, rate_hz=rate_hz, config=None if robot else config, flash=flash, paced=True,
               plant=robot) as sitl, Link(sitl.port) as link:
@@ -95,7 +95,7 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
     robot = plant_at(plant, seed, rate_hz) if plant else None
     config = None if robot else load_config(robot_config)
     ticks = int(round(minutes * 60 * rate_hz))
-    recorder = ServoRecorder(ticks)
+    recorder = ServoRecorder(ticks, len(home_mm))
     with tempfile.TemporaryDirectory() as tmp:
         own_flash = Path(tmp) / "flash.bin"
         shutil.copyfile(flash, own_flash)  # each boot starts from the same stored state, whatever a run writes
@@ -126,7 +126,7 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
         "max_excursion_mm": float(worst.max()),
         "max_excursion_cable": int(np.argmax(excursion_mm.max(axis=0))) + 1,
         "max_excursion_per_cable_mm": [float(v) for v in excursion_mm.max(axis=0)],
-        "final_excursion_mm": [float((recorder.command_nm[-1, k] - start_nm[k]) / 1e6) for k in range(3)],
+        "final_excursion_mm": [float((recorder.command_nm[-1, k] - start_nm[k]) / 1e6) for k in range(len(start_nm))],
         "first_over_threshold_s": float((over[0] + 1) / rate_hz) if len(over) else None,
         "travel_limits_mm": [float(v) for v in travel],
         "travel_limit_reached": bool(len(at_limit)),
@@ -143,25 +143,24 @@ def rest_seed(flash: Path, program, rate_hz: int, robot_config: str | None, seed
 
 
 def run_cases(cases: list[RestCase], seeds, minutes: float, rate_hz: int = 100, program=None,
-              lambda_N=(0.0, 0.0, 0.0), threshold_mm: float = THRESHOLD_MM, progress=None, jobs: int = 1,
+              lambda_N=None, threshold_mm: float = THRESHOLD_MM, progress=None, jobs: int = 1,
               beta: float = BETA_MM_S_N) -> list:
     """Every seed of every case, `jobs` SITL runs at a time (one process each: a run is one core's work);
-    per case the summary (median, worst) beside the per-seed rows."""
-    if program is None:
-        from host.firmware.pio import build
-
-        program = build("native")
+    per case the summary (median, worst) beside the per-seed rows. program: the native build for every case (None:
+    each case's robot gets the build of its cable count)."""
     tasks, flashes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i, case in enumerate(cases):
             flash = Path(tmp) / f"case{i}.bin"
             try:
-                home, model_id = provision_flash(flash, program, rate_hz, load_config(case.robot_config), case.blob,
+                config = load_config(case.robot_config)
+                own = program if program is not None else _program_for(case, config, rate_hz)
+                home, model_id = provision_flash(flash, own, rate_hz, config, case.blob,
                                                  beta=beta, lambda_N=lambda_N, plant=case.plant)
-            except (RuntimeError, PlantSpecError) as exc:  # LinkError, SitlError: refused weights, a stop; a bad plant
-                raise RestError(f"case '{case.name}': {exc}") from None
+            except (RuntimeError, PlantSpecError, ValueError) as exc:  # LinkError, SitlError: refused weights, a
+                raise RestError(f"case '{case.name}': {exc}") from None  # stop; a bad plant; no build of its count
             flashes.append(model_id)
-            tasks += [(i, (flash, program, rate_hz, case.robot_config, seed, minutes, home, threshold_mm, case.plant))
+            tasks += [(i, (flash, own, rate_hz, case.robot_config, seed, minutes, home, threshold_mm, case.plant))
                       for seed in seeds]
         rows: dict[tuple[int, int], dict] = {}
 
@@ -195,7 +194,22 @@ def run_cases(cases: list[RestCase], seeds, minutes: float, rate_hz: int = 100, 
             for i, case in enumerate(cases)]
 
 
-def run_case(case: RestCase, seeds, minutes: float, rate_hz: int = 100, program=None, lambda_N=(0.0, 0.0, 0.0),
+def _program_for(case: RestCase, config, rate_hz: int):
+    """The native build for a case's robot: of its cable count."""
+    from host.firmware.pio import build, env_for
+
+    if case.plant:
+        probe = plant_at(case.plant, 0, rate_hz)
+        try:
+            cables = len(probe.home_cables())
+        finally:
+            probe.close()
+    else:
+        cables = config.tendon_count
+    return build(env_for("native", cables))
+
+
+def run_case(case: RestCase, seeds, minutes: float, rate_hz: int = 100, program=None, lambda_N=None,
              threshold_mm: float = THRESHOLD_MM, progress=None, beta: float = BETA_MM_S_N) -> dict:
     """Every seed of one case, one after the other."""
     return run_cases([case], seeds, minutes, rate_hz, program, lambda_N, threshold_mm, progress, beta=beta)[0]
@@ -213,7 +227,7 @@ def summarize_case(case: RestCase, rows: list[dict], threshold_mm: float = THRES
 
 
 def bench_rest(cases: list[RestCase], seeds, minutes: float = 10.0, rate_hz: int = 100, program=None,
-               lambda_N=(0.0, 0.0, 0.0), progress=None, jobs: int = 1, beta: float = BETA_MM_S_N) -> dict:
+               lambda_N=None, progress=None, jobs: int = 1, beta: float = BETA_MM_S_N) -> dict:
     from host.bench import machine_info
 
     started = time.perf_counter()
@@ -224,7 +238,7 @@ def bench_rest(cases: list[RestCase], seeds, minutes: float = 10.0, rate_hz: int
     return {"benchmark": "rest", "criterion": f"no cable moves more than {THRESHOLD_MM} mm and none reaches a travel "
             f"limit, compliant from power-on with nothing touching", "threshold_mm": THRESHOLD_MM,
             "minutes": minutes, "rate_hz": rate_hz, "seeds": list(seeds),
-            "beta_mm_s_N": beta, "lambda_N": list(lambda_N),
+            "beta_mm_s_N": beta, "lambda_N": None if lambda_N is None else [float(v) for v in np.ravel(lambda_N)],
             "telemetry_every_ticks": TELEMETRY_EVERY, "cases": results, "passed": all(c["passed"] for c in results),
             "jobs": jobs, "robot_seconds": robot_seconds, "wall_seconds": wall,
             "sitl_realtime_factor": statistics.median(r["realtime_factor"] for r in runs),

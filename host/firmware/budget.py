@@ -18,7 +18,7 @@ from host.fixedpoint import spec as fx
 from host.fixedpoint import blob as wb
 from host.protocol.commands import params_message
 from host.firmware.cortex_m import CortexM4
-from host.firmware.pio import ROOT
+from host.firmware.pio import ROOT, compiled_weights_dir, env_for
 
 CLOCK_HZ = 168_000_000
 # tick: LSTM-64 step, its deadband head and the controller with both guards (25 000 before the head); the
@@ -27,13 +27,8 @@ GOALS = {"tick": 26_000, "sample": 150, "flash": 96 * 1024, "ram": 32 * 1024, "t
          "sample_6_over_3": 2.0, "cpu_1khz": 0.25}
 DEFAULT_BLOBS = {64: ROOT / "firmware" / "weights" / "weights.bin",
                  32: ROOT / "models" / "lstm32-weights" / "weights.bin"}
-# the six-cable build's model (the two-segment robot's), counted on the six-cable image and compiled into its boards'
-SIX_CABLE_WEIGHTS = ROOT / "models" / "two-segment"
-
-
-def six_cable_defines() -> dict:
-    """The -D flags of a six-cable build with the two-segment model compiled in."""
-    return {"TC_CABLES": 6, "TC_DEFAULT_WEIGHTS_HEADER": f'"{SIX_CABLE_WEIGHTS / "default_weights.h"}"'}
+# the six-cable images' model (the two-segment robot's, compiled into them by platformio.ini's [six_cables])
+SIX_CABLE_WEIGHTS = compiled_weights_dir(6)
 
 
 def _median(values) -> int:
@@ -94,8 +89,7 @@ def bench_firmware(elf: str | Path | None = None, blobs: dict | None = None) -> 
         rows.append(count_model(cm, Path(blobs[hidden]).read_bytes()))
     six = SIX_CABLE_WEIGHTS / "weights.bin"
     if six.exists():
-        elf6 = build("qemu_netduinoplus2", out_dir=ROOT / ".pio" / "xbuild-6" / "qemu_netduinoplus2",
-                      defines=six_cable_defines()).elf
+        elf6 = build(env_for("qemu_netduinoplus2", 6)).elf
         rows.append(count_model(CortexM4(elf6), six.read_bytes()))
     for r in rows:
         per_ms = 20 * r["sample"] + r["app_tick"]
@@ -111,8 +105,8 @@ def bench_firmware(elf: str | Path | None = None, blobs: dict | None = None) -> 
         im = build(env)
         images[env] = {"flash": im.flash, "ram": im.ram}
         if six.exists():
-            im = build(env, out_dir=ROOT / ".pio" / "xbuild-6" / env, defines=six_cable_defines())
-            images[f"{env} (6 cables)"] = {"flash": im.flash, "ram": im.ram}
+            im = build(env_for(env, 6))
+            images[env_for(env, 6)] = {"flash": im.flash, "ram": im.ram}
     return {"benchmark": "firmware", "clock_hz": CLOCK_HZ, "goals": GOALS, "models": rows, "images": images,
             "counting": "executed Cortex-M4 instructions in unicorn; one cycle each for the CPU share (lower bound)"}
 

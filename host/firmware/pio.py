@@ -38,6 +38,37 @@ def pio_env(extra: dict | None = None) -> dict:
     return env
 
 
+# the cable counts platformio.ini has envs for: ENV for three, ENV_6 for six (its [six_cables] flags)
+ENV_CABLES = (3, 6)
+
+
+def env_for(base: str, cables: int = 3) -> str:
+    """The platformio.ini env of `base` (native, qemu_netduinoplus2, a board) built for `cables` cables; ValueError
+    in one line for a count without one."""
+    if cables not in ENV_CABLES:
+        raise ValueError(f"platformio.ini has firmware envs for {' and '.join(map(str, ENV_CABLES))} cables, not "
+                         f"{cables} (the core takes 1 to 6: add an env with -DTC_CABLES={cables})")
+    return base if cables == 3 else f"{base}_{cables}"
+
+
+def compiled_weights_dir(cables: int = 3) -> Path:
+    """The folder of the weights a build of `cables` compiles in (weights.bin beside its default_weights.h), as
+    platformio.ini says: TC_DEFAULT_WEIGHTS_HEADER under one of its -I folders, else firmware/weights."""
+    from platformio.project.config import ProjectConfig
+
+    from platformio import fs
+
+    with fs.cd(str(ROOT)):
+        flags = " ".join(ProjectConfig(str(ROOT / "platformio.ini"), parse_extra=False)
+                         .get(f"env:{env_for('native', cables)}", "build_flags"))
+    header = next((f.split("=", 1)[1].strip('\\"') for f in flags.split() if f.startswith("-DTC_DEFAULT_WEIGHTS_HEADER=")),
+                  None)
+    if header is None:
+        return ROOT / "firmware" / "weights"
+    folders = [ROOT / f[2:] for f in flags.split() if f.startswith("-I")]
+    return next((d / header for d in folders if (d / header).exists()), folders[-1] / header).parent
+
+
 def build(env_name: str = "native", build_dir: str | Path | None = None, defines: dict | None = None) -> Path:
     """`pio run -e ENV`; returns the built program. `defines` become -D flags, `build_dir` keeps such builds apart."""
     root = checkout()

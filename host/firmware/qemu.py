@@ -32,11 +32,12 @@ def qemu_missing() -> str | None:
     return None
 
 
-def default_image() -> Path:
-    """The QEMU env's image, cross-built (or brought up to date) now."""
+def default_image(cables: int = 3) -> Path:
+    """The QEMU env's image for `cables` cables, cross-built (or brought up to date) now."""
+    from host.firmware.pio import env_for
     from host.firmware.xbuild import build
 
-    return build("qemu_netduinoplus2").elf
+    return build(env_for("qemu_netduinoplus2", cables)).elf
 
 
 def free_tcp_port() -> int:

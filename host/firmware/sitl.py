@@ -27,7 +27,9 @@ from host.sim.sensor import raw_samples
 
 from host.limits import SAMPLE_RATE_HZ
 
-REPLY_BYTES = 15  # 3 x int32 command (nm), u8 mode, u16 faults
+def reply_bytes(cables: int) -> int:
+    """A tick's reply from the firmware: an int32 command (nm) per cable, u8 mode, u16 faults."""
+    return 4 * cables + 3
 NO_PULSE = -2 ** 31  # a reply's command when the servos get no pulses
 
 
@@ -46,6 +48,12 @@ class Wiring:
     pivot_mm: tuple = (0.0, 0.0, 0.0)
 
     @classmethod
+    def straight(cls, cables: int) -> "Wiring":
+        """`cables` gauges and servos wired as labelled."""
+        n = int(cables)
+        return cls(tuple(range(n)), (-1,) * n, (1,) * n, (0.0,) * n)
+
+    @classmethod
     def from_config(cls, cfg) -> "Wiring":
         from host.sim.robot import home_cables
 
@@ -55,10 +63,11 @@ class Wiring:
 
     @property
     def default(self) -> bool:
-        return self.channel == (0, 1, 2) and self.stuck == (-1, -1, -1) and self.direction == (1, 1, 1)
+        n = len(self.channel)
+        return self.channel == tuple(range(n)) and self.stuck == (-1,) * n and self.direction == (1,) * n
 
     def channels(self, raw: np.ndarray) -> np.ndarray:
-        """Per-cable raw samples (n, 3) as the ADC channels read them."""
+        """Per-cable raw samples (samples, cables) as the ADC channels read them."""
         if self.default:
             return raw
         out = np.empty_like(raw)
@@ -70,7 +79,7 @@ class Wiring:
 
     def cables(self, command_mm: np.ndarray) -> np.ndarray:
         """Where the servos put the cables (mm) for the firmware's commands."""
-        if self.direction == (1, 1, 1):
+        if self.direction == (1,) * len(self.direction):
             return command_mm
         pivot = np.asarray(self.pivot_mm)
         return pivot + np.asarray(self.direction) * (command_mm - pivot)
@@ -101,9 +110,11 @@ class GaugeRig(Scenario):
     spring scale held steady), which then reads that load alone. loads_N per cable, NaN for a cable still on the
     robot; host/board/gauges.py's SimulatedRig sets them as `host calibrate gauges` and `host tare` go."""
 
-    loads_N: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    loads_N: np.ndarray | None = None  # None: every cable still on the robot
 
     def gauge_tension(self, tick, tension_N):
+        if self.loads_N is None:
+            return tension_N
         return np.where(np.isnan(self.loads_N), tension_N, self.loads_N)
 
 
@@ -158,14 +169,23 @@ class Sitl:
         self.rng = np.random.default_rng([seed, 7])
         self.noise_counts = float(plant.gauge_noise_counts)
         self.adc_max = 2 ** int(plant.adc_bits) - 1
-        self.wiring = Wiring.from_config(plant.config) if isinstance(plant, SimulatedRobot) else Wiring()
+        self.cables = len(plant.home_cables())  # the firmware build must drive as many (its compile-time count)
+        self.wiring = (Wiring.from_config(plant.config) if isinstance(plant, SimulatedRobot)
+                       else Wiring.straight(self.cables))
+        self._reply_bytes = reply_bytes(self.cables)
+        if isinstance(self.scenario, GaugeRig) and self.scenario.loads_N is None:
+            self.scenario.loads_N = np.full(self.cables, np.nan)  # the bench: every cable on the robot
         if qemu:
             if flash is not None:
                 raise SitlError("the QEMU image keeps its flash in RAM: --flash is for the native build")
-            from host.firmware.qemu import QemuHil
+            from host.firmware.qemu import QemuHil, default_image
 
-            self.firmware = QemuHil(program, rate_hz)
+            self.firmware = QemuHil(program if program is not None else _built(default_image, self.cables), rate_hz)
         else:
+            if program is None:
+                from host.firmware.pio import build, env_for
+
+                program = _built(lambda n: build(env_for("native", n)), self.cables)
             self.firmware = NativeFirmware(program, rate_hz, 0 if paced else wait_ms, flash)
         self.port = self.firmware.port
         self.tick = 0
@@ -273,16 +293,17 @@ class Sitl:
                 flags = 1 if self.scenario.overrun(self.tick) else 0
                 firmware.send(np.array([expected, flags], "<u4").tobytes() + self._raw(analog).tobytes())
                 self._analog = analog
-                reply = firmware.recv(REPLY_BYTES)
-                if len(reply) != REPLY_BYTES:
+                reply = firmware.recv(self._reply_bytes)
+                if len(reply) != self._reply_bytes:
                     raise SitlError("the firmware process ended")
-                command = np.frombuffer(reply[:12], "<i4").astype(np.int64)
+                n = self.cables
+                command = np.frombuffer(reply[:4 * n], "<i4").astype(np.int64)
                 # INT32_MIN: no pulse (the firmware knows no home yet); a geared servo without pulses stays put
                 self.pulses = not np.all(command == NO_PULSE)
                 if not self.pulses:
                     command = np.round(self.command_mm * 1e6).astype(np.int64)
-                self.mode = reply[12]
-                self.faults = int.from_bytes(reply[13:15], "little")
+                self.mode = reply[4 * n]
+                self.faults = int.from_bytes(reply[4 * n + 1:4 * n + 3], "little")
                 self.scenario.record(self.tick, samples, command, self.mode, self.faults)
                 self.command_mm = command / 1e6
                 with self._tick_cond:
@@ -304,6 +325,14 @@ class Sitl:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _built(make, cables: int):
+    """make(cables): the firmware build for a plant of `cables` cables; SitlError in one line when there is none."""
+    try:
+        return make(cables)
+    except ValueError as exc:
+        raise SitlError(f"a plant of {cables} cables: {exc}") from None
 
 
 class NativeFirmware:

@@ -34,6 +34,7 @@ from __future__ import annotations
 import abc
 import importlib
 import inspect
+import math
 from dataclasses import dataclass, field, fields
 from typing import Protocol, runtime_checkable
 
@@ -122,6 +123,23 @@ class Tube:
                    second_bend_angle=float(np.degrees(p["second_bend_angle"].si)),
                    second_bend_radius=mm("second_bend_radius") if p["second_bend_radius"].si > 0 else None)
 
+    def end(self) -> tuple[np.ndarray, np.ndarray]:
+        """(point mm, unit tangent) where the centreline's bends end and its straight exit begins: a tip past the
+        plane through it has gone through the whole tube."""
+        e = np.array([math.cos(math.radians(self.bend_direction)), math.sin(math.radians(self.bend_direction)), 0.0])
+        z = np.array([0.0, 0.0, 1.0])
+        a1 = math.radians(self.bend_angle)
+        r1 = self.bend_radius
+        # in the bend plane (u along e, w up): the first bend turns from +w toward +u, the second back by its angle
+        u, w = r1 * (1.0 - math.cos(a1)), self.entry_z + self.straight_length + r1 * math.sin(a1)
+        a2 = math.radians(self.second_bend_angle)
+        if a2 > 0:
+            r2 = self.bend_radius if self.second_bend_radius is None else self.second_bend_radius
+            cu, cw = u - r2 * math.cos(a1), w + r2 * math.sin(a1)  # its centre, on the other side of the path
+            u, w = cu + r2 * math.cos(a1 - a2), cw - r2 * math.sin(a1 - a2)
+        heading = a1 - a2
+        return u * e + w * z, math.sin(heading) * e + math.cos(heading) * z
+
 
 @dataclass(frozen=True)
 class Plane:
@@ -131,7 +149,17 @@ class Plane:
     normal: tuple[float, float, float] = field(default=(0.0, 0.0, 1.0))  # points into free space
 
 
-Obstacle = Tube | Plane
+@dataclass(frozen=True)
+class Bar:
+    """A rigid straight rod, a probe pressed against the robot's side: points within `radius` of its axis are inside
+    it. Disks touch it with their radius; unlike a wall it can push on one disk of a straight robot alone."""
+
+    point: tuple[float, float, float]  # mm, on its axis
+    axis: tuple[float, float, float] = field(default=(0.0, 1.0, 0.0))
+    radius: float = 3.0  # mm
+
+
+Obstacle = Tube | Plane | Bar
 
 
 @dataclass(frozen=True)

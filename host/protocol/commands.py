@@ -134,6 +134,11 @@ def wait_at_home(link: Link, home_mm, speed_mm_s: float) -> None:
 BETA_MM_S_N = limits.BETA_UM_S_PER_N / 1e3  # the deadband law's gain (paper eq. 8): cable speed per newton past lambda
 
 
+def setpoint_ticks_per_frame(cables: int) -> int:
+    """Whole ticks of setpoints one frame carries for a board of `cables` (20 for three, 10 for six)."""
+    return (pm.Setpoints.MAX_PAYLOAD - 5) // (4 * cables)  # less first_tick (u32) and the bytes' length (u8)
+
+
 def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
                    max_speed_mm_s: float = DEFAULT_SPEED_MM_S, q_range_mm=DEFAULT_TRAVEL_MM,
                    max_tension_N: float = MAX_TENSION_N, deadline_s: float = DEFAULT_DEADLINE_S,
@@ -144,7 +149,8 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
     overruns (ticks that started late) before a fault, 0 for never; slack_N: a cable below it for SLACK_MS is reported
     slack, 0 for never. home_mm: per cable; q_range_mm: the travel (min, max) every command is kept in;
     max_speed_mm_s: the speed limit of the compliant controller and of idle's move home (check_motion: ValueError
-    on settings that make no sense). The message is sized by home_mm's cables; lambda_N None: 0 for each."""
+    on settings that make no sense). The message is sized by home_mm's cables; lambda_N None: 0 for each, one
+    value: it for each."""
     from host.fixedpoint.spec import control_gain_q16
 
     check_motion(home_mm, q_range_mm, max_speed_mm_s)
@@ -157,8 +163,10 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
         raise ValueError(f"the command deadline must be above 0 s, not {deadline_s:g}")
 
     n = np.asarray(home_mm).size
-    lambda_N = np.zeros(n) if lambda_N is None else lambda_N
-    if np.size(lambda_N) != n:
+    lambda_N = np.zeros(n) if lambda_N is None else np.asarray(lambda_N, float).reshape(-1)
+    if lambda_N.size == 1:  # one deadband for every cable
+        lambda_N = np.full(n, lambda_N[0])
+    if lambda_N.size != n:
         raise ValueError(f"a deadband per cable: {n} values, not {np.size(lambda_N)}")
     unset = (0,) * n  # the gauge group, which this message leaves alone
     return pm.SetParams(

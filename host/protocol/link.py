@@ -9,6 +9,7 @@ from __future__ import annotations
 import collections
 import queue
 import threading
+import struct
 import time
 from dataclasses import dataclass
 
@@ -112,6 +113,15 @@ class Link:
         try:
             message = cls.unpack(frame.payload)
         except pm.MessageError:
+            if cls is pm.HelloReply and len(frame.payload) >= 6:
+                # another protocol's handshake: its version and schema hash lead every version's, so the
+                # mismatch can still be named (handshake) although the rest is laid out otherwise
+                version, schema = struct.unpack_from("<HI", frame.payload)
+                if version != pm.PROTOCOL_VERSION:
+                    with self._cond:
+                        self.hello = pm.HelloReply(protocol_version=version, schema_hash=schema)
+                        self._cond.notify_all()
+                    return
             self.deframer.bad_frames += 1
             return
         if isinstance(message, pm.Telemetry):
@@ -180,6 +190,11 @@ class Link:
                     raise LinkError(f"firmware refused {type(message).__name__}: {ack.status.name.lower()}")
                 return ack.status
         raise LinkError(f"no acknowledgement for {type(message).__name__} from {self.name} after {self.retries} tries")
+
+    @property
+    def cables(self) -> int:
+        """The cables the board drives, as its handshake said (a handshake first when none was made)."""
+        return int((self.hello or self.handshake()).cables)
 
     def handshake(self, expect_hash: bool = True) -> pm.HelloReply:
         """hello / hello_reply; a protocol or schema mismatch is a LinkError naming both sides."""

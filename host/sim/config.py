@@ -235,6 +235,39 @@ def _preset_text(name: str) -> str | None:
     return resources.files("host.sim").joinpath(PRESET_DIR, key.replace("-", "_") + ".toml").read_text(encoding="utf-8")
 
 
+TUBE_DIR = "presets/tubes"
+
+
+def tube_names() -> list[str]:
+    """Names of the bundled tubes, as given to `--tube` (`two-segment-s-tube`)."""
+    folder = resources.files("host.sim").joinpath(TUBE_DIR)
+    return sorted(f.name[:-5].replace("_", "-") for f in folder.iterdir() if f.name.endswith(".toml"))
+
+
+def load_tube_config(spec: str | Path) -> "RobotConfig":
+    """The default robot with the [tube] of a TOML file, or of a bundled tube (tube_names); ConfigError when it holds
+    anything but [tube] entries (a tube changes the experiment, not the robot, whose identity stays its own)."""
+    key = str(spec).replace("_", "-")
+    if not Path(spec).exists() and key in tube_names():
+        text, what = (resources.files("host.sim").joinpath(TUBE_DIR, key.replace("-", "_") + ".toml")
+                      .read_text(encoding="utf-8"), f"tube '{spec}'")
+    else:
+        try:
+            text, what = Path(spec).read_text(encoding="utf-8"), f"tube file '{spec}'"
+        except FileNotFoundError:
+            raise ConfigError(f"tube file '{spec}' does not exist (or name a bundled tube: "
+                              f"{', '.join(tube_names())})") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"tube file '{spec}' cannot be read: {exc}") from None
+    try:
+        override = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} is not valid TOML: {exc}") from None
+    if set(override) - {"tube"}:
+        raise ConfigError(f"{what} may hold only a [tube] section, not [{', '.join(sorted(set(override) - {'tube'}))}]")
+    return _build(_default_document(), override, what)
+
+
 def load_config(path: str | Path | None = None) -> RobotConfig:
     """The default robot, with the entries of the TOML file at `path` (if given) overriding it. A `path` that is
     no file but the name of a bundled preset (`paper-like`) loads that preset."""

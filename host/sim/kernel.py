@@ -86,6 +86,7 @@ GRAVITY_EVERY = 4  # steps between refreshes of the gravity load
 # Obstacle rows: [kind, 11 parameters]
 OBS_TUBE = 1.0  # entry_z, straight_len, bend_radius, bend_angle, bend_dir, inner_radius, second_radius, second_angle
 OBS_PLANE = 2.0  # point xyz, normal xyz (normal points into the free side)
+OBS_BAR = 3.0  # point xyz on the axis, unit axis xyz, radius
 OBS_WIDTH = 12
 
 
@@ -277,6 +278,20 @@ def _contact_forces(P, origins, prev_origins, anchors, ns, obstacles, n_obs, for
                 normal[2] = ob[6]
                 d = (x - ob[1]) * normal[0] + (y - ob[2]) * normal[1] + (z - ob[3]) * normal[2]
                 pen = rdisk - d
+            elif ob[0] == OBS_BAR:
+                # the disk's centre from the nearest point of the axis: the force pushes it straight away
+                dx, dy, dz = x - ob[1], y - ob[2], z - ob[3]
+                s = dx * ob[4] + dy * ob[5] + dz * ob[6]
+                dx -= s * ob[4]
+                dy -= s * ob[5]
+                dz -= s * ob[6]
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if d == 0.0:
+                    continue
+                normal[0] = dx / d
+                normal[1] = dy / d
+                normal[2] = dz / d
+                pen = rdisk + ob[7] - d
             if pen <= 0.0:
                 continue
             vn = ((x - prev_origins[k, 0]) * normal[0] + (y - prev_origins[k, 1]) * normal[1]

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from host.plant import Obstacle, Plane, Plant, PlantLimits, PlantSamples, Tube
+from host.plant import Bar, Obstacle, Plane, Plant, PlantLimits, PlantSamples, Tube
 from host.sim import kernel as K
 from host.sim.config import RobotConfig, load_config
 from host.sim.sensor import filter_weight, filtered_noise_sd, stationary_noise_sd
@@ -155,6 +155,12 @@ def _pack_obstacles(obstacles: list[Obstacle]) -> np.ndarray:
             if norm == 0:
                 raise ValueError("plane normal must not be zero")
             rows[n, :7] = [K.OBS_PLANE, *(np.asarray(ob.point, float) / 1000), *(normal / norm)]
+        elif isinstance(ob, Bar):
+            axis = np.asarray(ob.axis, float)
+            norm = np.linalg.norm(axis)
+            if norm == 0 or not ob.radius >= 0:
+                raise ValueError("a bar needs a non-zero axis and a radius of 0 or more")
+            rows[n, :8] = [K.OBS_BAR, *(np.asarray(ob.point, float) / 1000), *(axis / norm), ob.radius / 1000]
         else:
             raise TypeError(f"unknown obstacle {ob!r}")
     return rows
@@ -187,6 +193,8 @@ class SimulatedRobot(Plant):
         self.offset_true = self.offset_nominal + np.asarray(si("sensor.offset_error"))
         self._obstacles: list[Obstacle] = []
         self._packed_obstacles = _pack_obstacles([])
+        self._free_P = self.P  # the parameters without obstacles; with them, P may take shorter steps
+        self.contact_substeps = 1
         self.reset(seed)
 
     # ----------------------------------------------------------------- state
@@ -296,6 +304,31 @@ class SimulatedRobot(Plant):
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         self._packed_obstacles = _pack_obstacles(list(obstacles))
         self._obstacles = list(obstacles)
+        self._set_substeps(self._stable_substeps() if obstacles else 1)
+
+    def _stable_substeps(self) -> int:
+        """Steps per configured step that keep the explicit contact penalty stable on the lightest disk: the
+        contact's frequency and damping times the step both at most 0.5 (the undamped limit is 2). A divisor of the
+        step's gauge samples, so every sample keeps its place; 1 for a robot whose disks are heavy enough (every
+        single-segment preset: 0.33 and 0.14), more for light lumped disks at long steps (two-segment: 4)."""
+        P = self._free_P
+        mass = float(self.masses[1:].min())
+        dt, spp = float(P[K.P_DT]), int(P[K.P_SAMPLES_PER_STEP])
+        omega = math.sqrt(max(float(P[K.P_KC]), 0.0) / mass)
+        need = max(omega * dt, float(P[K.P_CC]) * dt / mass) / 0.5
+        divisors = [k for k in range(1, spp + 1) if spp % k == 0]
+        return next((k for k in divisors if k >= need), divisors[-1])
+
+    def _set_substeps(self, k: int) -> None:
+        if k == self.contact_substeps:
+            return
+        P = self._free_P.copy() if k > 1 else self._free_P
+        if k > 1:
+            P[K.P_DT] = self._free_P[K.P_DT] / k
+            P[K.P_STEPS_PER_TICK] = self._free_P[K.P_STEPS_PER_TICK] * k
+            P[K.P_SAMPLES_PER_STEP] = self._free_P[K.P_SAMPLES_PER_STEP] / k
+        self.clock[1] = round(self.clock[1] * k / self.contact_substeps)  # the step count keeps the time (step * dt)
+        self.P, self.contact_substeps = P, k
 
     def describe(self) -> dict:
         return {
