@@ -80,3 +80,21 @@ def test_the_suite_table_quotes_one_statistic_the_committed_numbers_give(figure,
         assert re.match(re.escape(want), cell), (name, cell, want)
         ratio = row.split(" | ")[4]
         assert ratio.startswith(f"**{s['ratio_to_validation']['median']:.2f}**"), (name, ratio)
+
+
+def test_the_two_segment_experiments_table_quotes_the_committed_runs():
+    """docs/experiments.md's two-segment insertion row: the S-tube's times above 6/7/8 N, both runs, as the committed
+    JSON's means over seeds give them, and every insertion through the tube."""
+    import json
+
+    result = json.loads((ROOT / "docs" / "figures" / "experiments-two-segment" / "insertion-100hz.json").read_text())
+    figures = result["figures"]
+    text = (ROOT / "docs" / "experiments.md").read_text().split("## Two segments", 1)[1]
+    row = next(line for line in text.splitlines() if line.startswith("| insertion into an S-shaped tube"))
+    cells = row.split(" | ")
+    for cell, run in ((cells[1], "compliant"), (cells[2], "controller off")):
+        want = "/".join(f"{figures[run]['seconds_above_N'][th]['mean']:.2f}" for th in ("6", "7", "8"))
+        assert cell.startswith(want), (run, cell, want)
+    assert result["options"]["tube"]["second_bend_angle"] > 0  # an S
+    through = [seed["runs"][run]["insertions_through_tube"] for seed in result["per_seed"] for run in seed["runs"]]
+    assert through == [10] * len(through)

@@ -78,3 +78,37 @@ def test_the_six_cable_build_says_its_count_and_sizes_its_frames(program6, progr
     assert len(t.pack()) == 18 + 22 * 6 and pm.Telemetry.unpack(t.pack()) == t
     with pytest.raises(pm.MessageError):
         pm.Telemetry(command_nm=(0,) * 6).pack()  # the other per-cable fields still hold three
+
+
+def test_six_cable_telemetry_is_decimated_to_fit_the_link():
+    from host.protocol import framing
+    from host.protocol.commands import params_message, telemetry_divider_for, telemetry_frame_bytes
+
+    worst = pm.Telemetry(tick=2 ** 32 - 1, command_nm=(-1,) * 6, position_nm=(-1,) * 6, tension_mN=(-1,) * 6,
+                         f_int_mN=(-1,) * 6, f_ext_mN=(-1,) * 6, gauge_q2=(65535,) * 6)
+    assert len(framing.encode(pm.Telemetry.ID, 0, worst.pack())) <= telemetry_frame_bytes(6) == 156
+    assert telemetry_frame_bytes(3) == 90
+    assert [telemetry_divider_for(r, 3) for r in (100, 1000)] == [1, 1]  # three cables: every frame, as before
+    assert [telemetry_divider_for(r, 6) for r in (100, 500, 1000)] == [1, 1, 2]
+    assert params_message(1000, [14.5] * 6).telemetry_divider == 2
+    assert params_message(1000, [14.5] * 3).telemetry_divider == 1
+
+
+def test_a_handshake_of_another_protocol_is_still_named():
+    import struct
+
+    from host.protocol.framing import Frame
+    from host.protocol.link import Link
+
+    with Link("loop://") as link:
+        link._dispatch(Frame(pm.HelloReply.ID, 0, struct.pack("<HI", 7, 0xC7EB43C3) + bytes(131)))
+        assert link.hello.protocol_version == 7 and link.hello.schema_hash == 0xC7EB43C3
+
+
+def test_one_value_for_every_cable_or_one_per_cable():
+    from host.cli.common import UserError, _home, for_cables
+
+    assert for_cables(_home("14.5"), 6, "--home") == (14.5,) * 6
+    assert for_cables(_home("1,2,3,4,5,6"), 6, "--home") == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    with pytest.raises(UserError, match="--home gives 3 values; this robot has 6 cables"):
+        for_cables(_home("1,2,3"), 6, "--home")

@@ -15,7 +15,7 @@ from host.board.serial_plant import SerialPlant
 from host.firmware.sitl import Sitl
 
 BAD = [
-    (["run", "idle", "--port", "sitl", "--home", "1,2"], "home must be A,B,C"),
+    (["run", "idle", "--port", "sitl", "--home", "1,2"], "--home gives 2 values; this robot has 3 cables"),
     (["run", "idle", "--port", "sitl", "--home", "nan"], "home must be A,B,C"),
     (["run", "idle", "--port", "sitl", "--travel", "10,5"], "travel must be MIN,MAX in mm with 0 <= MIN < MAX"),
     (["run", "idle", "--port", "sitl", "--travel=-1,50"], "travel must be MIN,MAX in mm with 0 <= MIN < MAX"),

@@ -131,3 +131,25 @@ def test_the_two_segment_robot_rests_still_from_power_on(program6):
     c = run_case(RestCase("two-segment", ROBOT), [0], 1.0, 100, program6)
     assert c["passed"] and c["worst_max_excursion_mm"] < 0.5
     assert len(c["seeds"][0]["max_excursion_per_cable_mm"]) == 6
+
+
+def test_the_board_tools_cover_all_six_cables(program6, config):
+    """doctor, tare and calibrate gauges on a six-cable board: every channel checked, every cable's servo tested,
+    zeroed and fitted (the simulated gauges' gains are each off by their own error)."""
+    from host.board.doctor import timed_run
+    from host.board.gauges import SimulatedRig, calibrate_gauges, parse_loads, tare
+    from host.firmware.sitl import GaugeRig
+
+    with Sitl(program6, config=config, scenario=GaugeRig()) as sitl, Link(sitl.port) as link:
+        link.handshake()
+        link.request(params_message(100, sitl.robot.home_cables()))
+        report = timed_run(link)
+        assert not report.problems, report.problems
+        assert [s["servo"] for s in report.data["servos"]] == [1, 2, 3, 4, 5, 6]
+        assert all(np.argmax(np.abs(s["delta_N"])) == s["servo"] - 1 for s in report.data["servos"])
+        zeroed = tare(link, SimulatedRig(sitl))
+        assert len(zeroed.after.zero_counts) == 6 and np.abs(zeroed.check.tension_N).max() < 0.05
+        cal = calibrate_gauges(link, SimulatedRig(sitl), parse_loads("0,5N,10N"), say=lambda line: None)
+    truth = 50.0 * (1.0 + np.asarray(config.si("sensor.gain_error")))
+    assert len(cal.fits) == 6 and not any(f.problems for f in cal.fits)
+    assert np.abs(np.array([f.counts_per_N for f in cal.fits]) - truth).max() < 0.2

@@ -44,7 +44,6 @@ UNSTEADY_COUNTS = 3.0  # a filtered reading wandering more than this (sd) while 
 # a tare that moves a zero by more than this: the cable was probably still loaded (a working pretension is 10-20 N,
 # an amplifier's zero drifts by a fraction of a newton), and every tension after it reads that much low
 TARE_SHIFT_N = 3.0
-CABLES = (0, 1, 2)
 CALIBRATE_MODES = (pm.Mode.IDLE, pm.Mode.HOLD, pm.Mode.FAULT)  # the modes whose motion does not follow the gauges
 
 
@@ -382,7 +381,7 @@ def fit_cable(cable: int, points: list[Point], adc_max: int, max_residual_N: flo
     span = float(x.max() - x.min())
     response = slope * span
     if abs(response) < MIN_RESPONSE_COUNTS:
-        moved = [(j, _line(x, counts[:, j])[1] * span) for j in CABLES if j != cable]
+        moved = [(j, _line(x, counts[:, j])[1] * span) for j in range(counts.shape[1]) if j != cable]
         other = max(moved, key=lambda m: abs(m[1]))
         if abs(other[1]) >= MIN_RESPONSE_COUNTS:
             fit.problems.append(f"{name}: its gauge did not answer its loads ({response:+.1f} counts over {span:g} N); "
@@ -440,10 +439,11 @@ def calibrate_gauges(link: Link, rig, loads: list[Load] | None = None, settle_s:
     hello = link.handshake()
     _check_mode(hello, link, "calibrating")
     before = board_calibration(hello)
+    cables = range(int(hello.cables))  # every cable of the board, one after the other
     points: list[Point] = []
     rig.begin()
     try:
-        for cable in CABLES:
+        for cable in cables:
             while True:
                 if loads is not None:
                     done = sum(p.cable == cable for p in points)
@@ -461,7 +461,7 @@ def calibrate_gauges(link: Link, rig, loads: list[Load] | None = None, settle_s:
             rig.done(cable)
     finally:
         rig.end()
-    fits = [fit_cable(c, [p for p in points if p.cable == c], before.adc_max, max_residual_N) for c in CABLES]
+    fits = [fit_cable(c, [p for p in points if p.cable == c], before.adc_max, max_residual_N) for c in cables]
     return GaugeCalibration(before, points, fits)
 
 
@@ -537,7 +537,7 @@ class TareResult:
     def table(self) -> list[str]:
         lines = [f"{'cable':>5} {'zero before [counts]':>21} {'zero now [counts]':>18} {'change [N]':>11} "
                  f"{'tension now [N]':>16} {'low rail [counts]':>18}"]
-        for k in CABLES:
+        for k in range(len(self.after.zero_counts)):
             change = (self.after.zero_counts[k] - self.before.zero_counts[k]) / self.after.counts_per_N[k]
             lines.append(f"{k + 1:>5} {self.before.zero_counts[k]:>21.2f} {self.after.zero_counts[k]:>18.2f} "
                          f"{change:>11.3f} {self.check.tension_N[k]:>16.3f} {self.after.rail_low[k]:>18}")

@@ -19,7 +19,8 @@ import serial
 
 from host.protocol import messages as pm
 from host.protocol.commands import (DEFAULT_SPEED_MM_S, DEFAULT_TRAVEL_MM, MAX_TENSION_N, board_home, params_message,
-                                    request, set_mode, setpoint_ticks_per_frame, wait_at_home)
+                                    request, set_mode, setpoint_ticks_per_frame, telemetry_divider_for,
+                                    telemetry_frame_bytes, wait_at_home)
 from host.board.gauges import board_calibration
 from host.protocol.link import Link, LinkError, slot_states
 from host.plant import Plant, PlantLimits, PlantSamples
@@ -49,13 +50,6 @@ class SerialPlant(Plant):
         self._limits = PlantLimits(self.q_range_mm, float(max_safe_tension_N))
         self.link = self._connect()
         self.rate_hz = float(self.hello.control_rate_hz)
-        if self._home is not None and self._home.size == 1:  # one take-up for every cable
-            self._home = np.full(self.hello.cables, float(self._home.reshape(-1)[0]))
-        if self._home is not None and self._home.size != self.hello.cables:
-            home, self._home = self._home, None
-            self.link.close()
-            raise LinkError(f"the home gives {home.size} take-ups; the board on {port} drives {self.hello.cables} "
-                            "cables: give one per cable, or one for all")
         self._ticks = 0
         self._events: list[dict] = []
         self._last_rx = time.monotonic()
@@ -66,6 +60,16 @@ class SerialPlant(Plant):
         link = Link(self.port_name, baudrate=self.baudrate)
         try:
             self.hello = link.handshake()
+            cables, rate = int(self.hello.cables), float(self.hello.control_rate_hz)
+            if self._home is not None and self._home.size == 1:  # one take-up for every cable
+                self._home = np.full(cables, float(self._home.reshape(-1)[0]))
+            if self._home is not None and self._home.size != cables:
+                raise LinkError(f"the home gives {self._home.size} take-ups; the board on {self.port_name} drives "
+                                f"{cables} cables: give one per cable, or one for all")
+            if self.sitl is None and telemetry_divider_for(rate, cables, self.baudrate) > 1:
+                raise LinkError(f"collecting needs every tick's telemetry, {telemetry_frame_bytes(cables)} bytes for "
+                                f"{cables} cables, which {self.baudrate} baud cannot carry at {rate:g} Hz: run the "
+                                "board at a lower control rate")
             if not resume and self.hello.mode != pm.Mode.IDLE:
                 set_mode(link, "idle")
             if self._home is None:  # the simulator's home is no real robot's: the board's own, or ask for one
@@ -75,7 +79,7 @@ class SerialPlant(Plant):
                 if self._home is None:
                     raise LinkError("the board shows no home pose (it has none stored, or is not idle at home): "
                                     "give --home A,B,C, the take-up in mm each cable is parked at")
-            request(link, params_message(float(self.hello.control_rate_hz), self._home, deadline_s=0.5,
+            request(link, params_message(rate, self._home, deadline_s=0.5, telemetry_divider=1,
                                          q_range_mm=self.q_range_mm, max_speed_mm_s=self.max_speed_mm_s),
                     "collecting")
             # idle ramps to a new home slowly: collect from there, not from half-way (its first setpoint is home)

@@ -311,7 +311,7 @@ def cmd_calibrate_gauges(args) -> int:
                 after = save_calibration(link, cal, rail_low=args.rail_low)
                 print("stored on the board: " + "; ".join(
                     f"cable {k + 1} {after.counts_per_N[k]:.3f} counts/N, zero {after.zero_counts[k]:.2f}, low rail "
-                    f"{after.rail_low[k]}" for k in range(3)))
+                    f"{after.rail_low[k]}" for k in range(len(after.counts_per_N))))
         except CalibrationError as exc:
             raise UserError(str(exc)) from None
     if args.json:  # a refused fit too: its numbers say what went wrong

@@ -134,6 +134,21 @@ def wait_at_home(link: Link, home_mm, speed_mm_s: float) -> None:
 BETA_MM_S_N = limits.BETA_UM_S_PER_N / 1e3  # the deadband law's gain (paper eq. 8): cable speed per newton past lambda
 
 
+def telemetry_frame_bytes(cables: int) -> int:
+    """The most bytes a telemetry frame of a board of `cables` takes on the wire: type, seq, payload and CRC, COBS's
+    overhead byte per 254 and the delimiter (90 for three cables, 156 for six)."""
+    decoded = 2 + pm.Telemetry._fixed(cables).size + 2
+    return decoded + -(-decoded // 254) + 1
+
+
+def telemetry_divider_for(rate_hz: float, cables: int, baud: int = pm.LINK_BAUD) -> int:
+    """The smallest telemetry divider whose frames fit the link (8N1: baud / 10 bytes a second) at `rate_hz`: 1 for
+    three cables up to 1 kHz (90 % of 921600 baud), 2 for six at 1 kHz (their 156 kB/s would not fit), so a board
+    decimates its telemetry on purpose rather than losing frames."""
+    per_second = baud / 10.0
+    return max(1, -(-int(round(telemetry_frame_bytes(cables) * rate_hz)) // int(per_second)))
+
+
 def setpoint_ticks_per_frame(cables: int) -> int:
     """Whole ticks of setpoints one frame carries for a board of `cables` (20 for three, 10 for six)."""
     return (pm.Setpoints.MAX_PAYLOAD - 5) // (4 * cables)  # less first_tick (u32) and the bytes' length (u8)
@@ -142,7 +157,7 @@ def setpoint_ticks_per_frame(cables: int) -> int:
 def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
                    max_speed_mm_s: float = DEFAULT_SPEED_MM_S, q_range_mm=DEFAULT_TRAVEL_MM,
                    max_tension_N: float = MAX_TENSION_N, deadline_s: float = DEFAULT_DEADLINE_S,
-                   telemetry_divider: int = 1, boot_mode: str = "idle", lambda_N=None,
+                   telemetry_divider: int | None = None, boot_mode: str = "idle", lambda_N=None,
                    save: bool = False, overrun_limit: int = limits.OVERRUN_LIMIT,
                    slack_N: float = DEFAULT_SLACK_N) -> pm.SetParams:
     """A set_params in engineering units (mm, N, s); λ = 0 keeps the model's deadband; overrun_limit: control
@@ -150,7 +165,8 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
     slack, 0 for never. home_mm: per cable; q_range_mm: the travel (min, max) every command is kept in;
     max_speed_mm_s: the speed limit of the compliant controller and of idle's move home (check_motion: ValueError
     on settings that make no sense). The message is sized by home_mm's cables; lambda_N None: 0 for each, one
-    value: it for each."""
+    value: it for each. telemetry_divider None: every tick's frame where the link carries them, else the fewest
+    skipped that fit (telemetry_divider_for)."""
     from host.fixedpoint.spec import control_gain_q16
 
     check_motion(home_mm, q_range_mm, max_speed_mm_s)
@@ -169,6 +185,8 @@ def params_message(rate_hz: float, home_mm, beta_mm_s_N: float = BETA_MM_S_N,
     if lambda_N.size != n:
         raise ValueError(f"a deadband per cable: {n} values, not {np.size(lambda_N)}")
     unset = (0,) * n  # the gauge group, which this message leaves alone
+    if telemetry_divider is None:
+        telemetry_divider = telemetry_divider_for(rate_hz, n)
     return pm.SetParams(
         lambda_mN=tuple(int(round(v * 1000)) for v in lambda_N), beta_gain_q16=control_gain_q16(beta_mm_s_N, rate_hz),
         max_step_nm=int(round(max_speed_mm_s * 1e6 / rate_hz)), q_min_nm=int(round(q_range_mm[0] * 1e6)),
