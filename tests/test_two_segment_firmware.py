@@ -153,3 +153,10 @@ def test_the_board_tools_cover_all_six_cables(program6, config):
     truth = 50.0 * (1.0 + np.asarray(config.si("sensor.gain_error")))
     assert len(cal.fits) == 6 and not any(f.problems for f in cal.fits)
     assert np.abs(np.array([f.counts_per_N for f in cal.fits]) - truth).max() < 0.2
+
+
+def test_a_build_of_another_count_than_the_plant_is_refused_in_one_line(config):
+    from host.firmware.sitl import SitlError
+
+    with pytest.raises(SitlError, match="the firmware build drives 3 cables, the plant 6"):
+        Sitl(build("native"), config=config)

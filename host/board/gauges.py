@@ -361,7 +361,7 @@ def fit_cable(cable: int, points: list[Point], adc_max: int, max_residual_N: flo
     """Gain and zero of one cable from its points, with what is wrong with them (problems refuse the fit)."""
     name = f"cable {cable + 1}"
     x = np.array([p.load.newtons for p in points], float)
-    counts = np.array([p.reading.counts for p in points], float).reshape(len(points), -1)
+    counts = (np.array([p.reading.counts for p in points], float) if points else np.zeros((0, cable + 1)))
     y, sd = counts[:, cable], np.array([p.reading.sd_counts[cable] for p in points], float)
     fit = CableFit(cable, x, y, sd, None, None, np.zeros(len(x)))
     distinct = len(np.unique(np.round(x, 9)))

@@ -161,7 +161,8 @@ def _run(scenario: Scripted, rate_hz: int, mode: str, program=None, seed: int = 
             if blob is not None:
                 upload_weights(link, blob)
             home = sitl.robot.home_cables() + np.asarray(home_offset_mm)
-            link.request(params_message(rate_hz, home, beta_mm_s_N=beta, lambda_N=lambda_N))
+            # every tick's telemetry (SITL's pty has no line rate): the figures read F_ext tick by tick
+            link.request(params_message(rate_hz, home, beta_mm_s_N=beta, lambda_N=lambda_N, telemetry_divider=1))
             set_mode(link, mode)
             scenario.start = sitl.tick
             sitl.advance(int(scenario.duration * rate_hz) + 1)
@@ -298,8 +299,8 @@ TOUCHING_TUBE_N = 0.5  # contact force above which the robot counts as touching 
 
 
 def through_tube_depth_mm(tube: Tube, tip_mm) -> float:
-    """The stage travel that carries a tip at `tip_mm` (stage 0) through every bend of `tube` and one disk radius of
-    its straight exit past: the lead-in from the tip to the mouth, then the centreline's length."""
+    """The stage travel that carries a tip at `tip_mm` (stage 0) through every bend of `tube` and one tube radius
+    into its straight exit: the lead-in from the tip to the mouth, then the centreline's length."""
     first = tube.bend_radius * math.radians(tube.bend_angle)
     second = (tube.second_bend_radius or tube.bend_radius) * math.radians(tube.second_bend_angle)
     return float(tube.entry_z - tip_mm[2] + tube.straight_length + first + second + tube.inner_radius)

@@ -187,6 +187,7 @@ class Sitl:
 
                 program = _built(lambda n: build(env_for("native", n)), self.cables)
             self.firmware = NativeFirmware(program, rate_hz, 0 if paced else wait_ms, flash)
+        self._check_cables()
         self.port = self.firmware.port
         self.tick = 0
         self.command_mm = self.robot.home_cables()
@@ -216,6 +217,20 @@ class Sitl:
             except BaseException:
                 self.close()
                 raise
+
+    def _check_cables(self) -> None:
+        """The firmware's first record is its build's cable count: a build of another count than the plant's would
+        read every later record at the wrong size, so it is refused here, in one line."""
+        said = self.firmware.recv(4)
+        if len(said) != 4:
+            text = self.firmware.error_text()
+            self.firmware.close()
+            raise SitlError(text or "the firmware ended before its first record")
+        built = int.from_bytes(said, "little")
+        if built != self.cables:
+            self.firmware.close()
+            raise SitlError(f"the firmware build drives {built} cables, the plant {self.cables}: give the build of "
+                            f"its count (platformio.ini's envs, host.firmware.pio.env_for)")
 
     def _calibrate_from_plant(self) -> str | None:
         """Give a board that knows no calibration the plant's (describe()["calibration"]); a one-line account."""

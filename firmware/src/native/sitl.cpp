@@ -214,6 +214,8 @@ int run_sitl(int argc, char** argv) {
                                   tc::kCompiledWeightsSize, 4095, 1000000000u};  // cycle_count: nanoseconds
     static tc::App app(io, g_flash, kLayout, config);
     app.boot();
+    const uint32_t cables = uint32_t(tc::kInputs);  // first record: the host sizes every later one by it
+    if (!write_all(1, &cables, sizeof(cables))) return 0;
     static uint16_t raw[1000][tc::kInputs];
     uint32_t saved_writes = g_flash.writes();
     for (;;) {

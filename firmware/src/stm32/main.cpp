@@ -177,6 +177,8 @@ int main() {
     const int per_tick = rate >= 20 && rate <= board::kSampleRateHz && board::kSampleRateHz % rate == 0
                              ? int(board::kSampleRateHz / rate) : kPerTick;
     tc::App& app = make_app(uint16_t(board::kSampleRateHz / per_tick));
+    const uint32_t cables = uint32_t(tc::kInputs);  // first record, as the native SITL's: the host checks the count
+    hil_write(&cables, sizeof(cables));
     for (;;) {
         uint32_t head[2];  // as the native SITL's: expected protocol bytes, flags (bit 0: this tick overran)
         if (!hil_read(head, sizeof(head))) break;  // the simulator has gone
