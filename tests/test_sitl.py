@@ -59,11 +59,14 @@ def test_compliant_mode_relieves_a_push_and_a_fault_latches(program):
             return None, (np.array([-1.5, 0.0, 0.0]) if 300 <= tick < 500 else None)
 
     trace = Push()
-    with Sitl(program, scenario=trace) as sitl, Link(sitl.port) as link:
+    # paced: the ticks run as the test grants them, so the push lands in compliant mode on any machine
+    with Sitl(program, scenario=trace, paced=True) as sitl, Link(sitl.port) as link:
+        sitl.attach(link)
         link.handshake()
         link.request(params_message(100, sitl.robot.home_cables()))  # a fresh board's servos wait for a home
         set_mode(link, "compliant")
-        link.wait_telemetry(700, timeout=30)
+        assert sitl.tick < 250  # the push comes later
+        sitl.advance(700 - sitl.tick)
         cmds = np.array([r[5] for r in trace.rows])
         ticks = np.array([r[0] for r in trace.rows])
         before = cmds[(ticks > 250) & (ticks < 300)].mean(0)
@@ -71,12 +74,14 @@ def test_compliant_mode_relieves_a_push_and_a_fault_latches(program):
         assert np.abs(during - before).max() > 0.3  # mm: the controller let cables move under the push
         # over-tension: a limit below the working tension latches a fault within one tick, and set_mode is refused
         link.request(params_message(100, sitl.robot.home_cables(), max_tension_N=5.0))
-        tel = link.wait_telemetry(5)
+        sitl.advance(2)
+        tel = link.telemetry_through(sitl.tick)
         assert tel[-1].mode == pm.Mode.FAULT and tel[-1].faults & pm.Fault.OVER_TENSION
         assert link.request(pm.SetMode(mode=pm.Mode.COMPLIANT), check=False) == pm.Status.BAD_STATE
         link.request(params_message(100, sitl.robot.home_cables()))
         link.request(pm.ClearFault())
-        assert link.wait_telemetry(3)[-1].mode == pm.Mode.IDLE
+        sitl.advance(2)
+        assert link.telemetry_through(sitl.tick)[-1].mode == pm.Mode.IDLE
 
 
 def test_weight_upload_persists_and_the_robot_boots_compliant_without_a_pc(program, tmp_path):

@@ -236,12 +236,16 @@ def protocol_python() -> str:
              '                           f"of {sorted({len(v) for v in per_face})}: a build drives {CABLE_COUNTS[0]} to "',
              '                           f"{CABLE_COUNTS[-1]} cables, each with its count of region faces")',
              "    return n", "", "",
+             "_COUNT_OF_LENGTH: dict = {}  # per message: payload length -> cable count (unique per count)", "", "",
              "def _cables_from_length(name: str, fixed, length: int) -> int:",
              '    """The cable count a payload of `length` bytes was made for."""',
-             "    for n in CABLE_COUNTS:",
-             "        if fixed(n).size == length:",
-             "            return n",
-             '    raise MessageError(f"bad {name} payload of {length} bytes (for no cable count)")', "", "",
+             "    table = _COUNT_OF_LENGTH.get(name)",
+             "    if table is None:",
+             "        table = _COUNT_OF_LENGTH[name] = {fixed(n).size: n for n in CABLE_COUNTS}",
+             "    n = table.get(length)",
+             "    if n is None:",
+             '        raise MessageError(f"bad {name} payload of {length} bytes (for no cable count)")',
+             "    return n", "", "",
              "def _split(values: tuple, lengths: tuple) -> list:",
              '    """Unpacked values as fields: a scalar where the length is None, else a tuple of that many."""',
              "    out, k = [], 0",
@@ -271,7 +275,8 @@ def protocol_python() -> str:
                 length = "{n}" if f.count == "cables" else "{FACES[n]}" if f.count == "faces" else (
                     str(f.count) if f.count > 1 else "")
                 return length + ps.TYPES[f.type][0]
-            lines.append(f"    _fixed: ClassVar = staticmethod(lambda n: _struct(f\"<{''.join(code(f) for f in fixed)}\"))")
+            lines.append(f"    _fixed: ClassVar = staticmethod(functools.lru_cache(maxsize=None)("
+                         f"lambda n: _struct(f\"<{''.join(code(f) for f in fixed)}\")))")
         else:
             lines.append(f"    _FIXED: ClassVar[struct.Struct] = struct.Struct({m.fixed_format()!r})")
         for f in fixed:

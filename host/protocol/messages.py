@@ -44,12 +44,18 @@ def _cables_of(name: str, per_cable: tuple, per_face: tuple) -> int:
     return n
 
 
+_COUNT_OF_LENGTH: dict = {}  # per message: payload length -> cable count (unique per count)
+
+
 def _cables_from_length(name: str, fixed, length: int) -> int:
     """The cable count a payload of `length` bytes was made for."""
-    for n in CABLE_COUNTS:
-        if fixed(n).size == length:
-            return n
-    raise MessageError(f"bad {name} payload of {length} bytes (for no cable count)")
+    table = _COUNT_OF_LENGTH.get(name)
+    if table is None:
+        table = _COUNT_OF_LENGTH[name] = {fixed(n).size: n for n in CABLE_COUNTS}
+    n = table.get(length)
+    if n is None:
+        raise MessageError(f"bad {name} payload of {length} bytes (for no cable count)")
+    return n
 
 
 def _split(values: tuple, lengths: tuple) -> list:
@@ -148,7 +154,7 @@ class HelloReply:
     SENDER: ClassVar[str] = 'firmware'
     MAX_PAYLOAD: ClassVar[int] = 222
     SIZED_BY_BUILD: ClassVar[bool] = True
-    _fixed: ClassVar = staticmethod(lambda n: _struct(f"<HIIB16BHHIB2B{FACES[n]}i{FACES[n]}iBH{n}i{n}i{n}H{n}HIB"))
+    _fixed: ClassVar = staticmethod(functools.lru_cache(maxsize=None)(lambda n: _struct(f"<HIIB16BHHIB2B{FACES[n]}i{FACES[n]}iBH{n}i{n}i{n}H{n}HIB")))
     protocol_version: int = 0  # protocol_version of the firmware's schema
     schema_hash: int = 0  # CRC-32 of the firmware's messages.toml; a mismatch is refused
     firmware_version: int = 0  # major << 16 | minor << 8 | patch
@@ -264,7 +270,7 @@ class SetParams:
     SENDER: ClassVar[str] = 'host'
     MAX_PAYLOAD: ClassVar[int] = 153
     SIZED_BY_BUILD: ClassVar[bool] = True
-    _fixed: ClassVar = staticmethod(lambda n: _struct(f"<{n}iiiii{n}iiHHBBHiB{n}i{n}i{n}H{n}H"))
+    _fixed: ClassVar = staticmethod(functools.lru_cache(maxsize=None)(lambda n: _struct(f"<{n}iiiii{n}iiHHBBHiB{n}i{n}i{n}H{n}H")))
     lambda_mN: tuple = field(default_factory=lambda: (0, 0, 0,))  # mN; deadband per cable; 0: the model's, which follows its uncertainty tick by tick when it has a deadband head
     beta_gain_q16: int = 0  # nm per tick per mN, Q16; the deadband law's gain
     max_step_nm: int = 0  # nm; rate limit per tick
@@ -333,7 +339,7 @@ class Telemetry:
     SENDER: ClassVar[str] = 'firmware'
     MAX_PAYLOAD: ClassVar[int] = 150
     SIZED_BY_BUILD: ClassVar[bool] = True
-    _fixed: ClassVar = staticmethod(lambda n: _struct(f"<IBH{n}i{n}i{n}i{n}i{n}iIHHHB{n}H"))
+    _fixed: ClassVar = staticmethod(functools.lru_cache(maxsize=None)(lambda n: _struct(f"<IBH{n}i{n}i{n}i{n}i{n}iIHHHB{n}H")))
     tick: int = 0  # ticks; control tick since boot
     mode: int = 0  # enum mode; the current mode
     faults: int = 0  # enum fault; fault bits, reported until clear_fault
