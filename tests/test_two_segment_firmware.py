@@ -160,3 +160,29 @@ def test_a_build_of_another_count_than_the_plant_is_refused_in_one_line(config):
 
     with pytest.raises(SitlError, match="the firmware build drives 3 cables, the plant 6"):
         Sitl(build("native"), config=config)
+
+
+def test_a_recording_through_a_six_cable_board_has_six_columns_of_everything(program6, config, tmp_path):
+    """`host collect --port` on a six-cable board: what a real board cannot measure is NaN in six columns, not three
+    (the plant's ground-truth fields were sized for three cables, and the recorder refused the rows)."""
+    from host.board.serial_plant import SerialPlant
+    from host.data.collect import collect
+    from host.data.recording import open_recording
+    from host.data.surface import TensionBand
+
+    with Sitl(program6, config=config, seed=5) as sitl:
+        home = sitl.robot.home_cables()
+        plant = SerialPlant(sitl.port, home_mm=home)
+        try:
+            samples = plant.step(np.tile(home, (50, 1)))
+        finally:
+            plant.close()
+        assert samples.tension.shape == samples.cable.shape == samples.clean().shape == (50, 6)
+        assert samples.tip.shape == (50, 3) and np.isnan(samples.tension_true).all()
+        collect(tmp_path / "rec", lambda seed, run: SerialPlant(sitl.port, home_mm=home), 8.0,
+                TensionBand(5.0, 40.0), progress=False)
+    rec = open_recording(tmp_path / "rec")
+    assert rec.cables == 6
+    command, tension = rec.cable_array("command"), rec.cable_array("tension")
+    assert command.shape == tension.shape == (800, 6)
+    assert np.isfinite(tension).all() and np.abs(tension - 15.0).max() < 10.0

@@ -36,6 +36,11 @@ def directions(cables: int = 3) -> np.ndarray:
     return np.array(rows, dtype=np.int64)
 
 
+def face_count(cables: int) -> int:
+    """How many faces the region of `cables` cables has: the firmware guard's, the blob's and the protocol's count."""
+    return len(directions(cables))
+
+
 def face_names(cables: int = 3) -> tuple[str, ...]:
     """A name per row of directions(cables)."""
     names = []

@@ -20,7 +20,7 @@ import numpy as np
 from host.fixedpoint import blob as wb
 from host.protocol.commands import BETA_MM_S_N, params_message, set_mode, upload_weights
 from host.protocol.link import Link
-from host.plant import Bar, Plane, Tube
+from host.plant import Bar, Plane, Tube, cables_of
 from host.sim import load_config
 from host.firmware.sitl import Sitl, Trace
 
@@ -436,14 +436,6 @@ class PlantUnsuitable(RuntimeError):
     """A plant cannot do what an experiment scripts (place a wall, move the stage, push the tip); one line."""
 
 
-def _plant_cables(plant) -> int:
-    probe = plant(0)
-    try:
-        return len(probe.home_cables())
-    finally:
-        probe.close()
-
-
 def check_plant(name: str, plant, rate_hz: int) -> None:
     """PlantUnsuitable unless a probe from `plant` (a function seed -> Plant) does what experiment `name` needs, so
     that a foreign robot is refused before the firmware starts, in one line, not in the middle of a run."""
@@ -545,7 +537,7 @@ def run(name: str, out: Path | None, seeds=range(5), rate_hz: int = 100, program
     if program is None:  # the native build of the robot's cable count
         from host.firmware.pio import build, env_for
 
-        cables = cfg.tendon_count if plant is None else _plant_cables(plant)
+        cables = cfg.tendon_count if plant is None else cables_of(lambda: plant(0))
         try:
             env = env_for("native", cables)
         except ValueError as exc:

@@ -24,7 +24,7 @@ import numpy as np
 from host.protocol import messages as pm
 from host.protocol.commands import BETA_MM_S_N, params_message, plant_limits, upload_weights
 from host.protocol.link import Link
-from host.plant import PlantSpecError, plant_at
+from host.plant import PlantSpecError, cables_of, plant_at
 from host.sim import load_config
 from host.firmware.sitl import Scenario, Sitl
 
@@ -198,14 +198,7 @@ def _program_for(case: RestCase, config, rate_hz: int):
     """The native build for a case's robot: of its cable count."""
     from host.firmware.pio import build, env_for
 
-    if case.plant:
-        probe = plant_at(case.plant, 0, rate_hz)
-        try:
-            cables = len(probe.home_cables())
-        finally:
-            probe.close()
-    else:
-        cables = config.tendon_count
+    cables = cables_of(lambda: plant_at(case.plant, 0, rate_hz)) if case.plant else config.tendon_count
     return build(env_for("native", cables))
 
 

@@ -7,6 +7,7 @@ without it they only add delay.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import subprocess
@@ -51,6 +52,7 @@ def env_for(base: str, cables: int = 3) -> str:
     return base if cables == 3 else f"{base}_{cables}"
 
 
+@functools.lru_cache(maxsize=None)  # platformio.ini is read once per count and process
 def compiled_weights_dir(cables: int = 3) -> Path:
     """The folder of the weights a build of `cables` compiles in (weights.bin beside its default_weights.h), as
     platformio.ini says: TC_DEFAULT_WEIGHTS_HEADER under one of its -I folders, else firmware/weights."""

@@ -354,10 +354,6 @@ class NativeFirmware:
     """The native build's `program sitl`: sensor/servo records on its stdin/stdout, the protocol on a pty."""
 
     def __init__(self, program, rate_hz: int, wait_ms: int, flash):
-        if program is None:
-            from host.firmware.pio import build
-
-            program = build("native")
         master, slave = os.openpty()
         tty.setraw(slave)
         self._slave = slave  # held open so the pty survives while no client is connected

@@ -63,9 +63,7 @@ REGION_DIRECTIONS = _region.DIRECTIONS  # (faces, 3) small integers: each face's
 REGION_FACES = _region.FACES
 
 
-def region_faces(cables: int) -> int:
-    """The region's face count for a build of `cables` cables (host.data.region.directions)."""
-    return len(_region.directions(cables))
+region_faces = _region.face_count  # the faces of a build of n cables
 
 
 # --------------------------------------------------------------------------- primitives

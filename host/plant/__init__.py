@@ -36,7 +36,7 @@ import importlib
 import inspect
 import math
 from dataclasses import dataclass, field, fields
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -45,7 +45,7 @@ ENTRY_POINT_GROUP = "tendon_compliance.plants"
 
 @dataclass
 class PlantSamples:
-    """Per-tick reports of one `step` call; arrays are (n, 3) per cable unless noted."""
+    """Per-tick reports of one `step` call; arrays are (n, cables) unless noted."""
 
     time: np.ndarray  # (n,) s, end of each tick since reset
     command: np.ndarray  # commanded cable take-up, mm
@@ -55,7 +55,7 @@ class PlantSamples:
     tension_true: np.ndarray  # noise-free tension at the gauge, N (NaN if unknown)
     tension_internal: np.ndarray  # what the same command history gives without external loads, N
     tension_external: np.ndarray  # tension_true - tension_internal, N
-    tip: np.ndarray  # tip position in the world frame, mm (NaN if unknown)
+    tip: np.ndarray  # (n, 3) tip position in the world frame, mm (NaN if unknown)
     contact_force: np.ndarray  # (n,) total normal force from obstacles, N
     stage: np.ndarray  # (n,) insertion stage position, mm
     # the gauge reading with its noise and drift taken out, N: the same filter and calibration as `tension`, so
@@ -69,12 +69,12 @@ class PlantSamples:
         return len(self.time)
 
     def clean(self) -> np.ndarray:
-        """tension_clean as an (n, 3) array, NaN where the plant does not know it."""
-        return _known(self.tension_clean, len(self))
+        """tension_clean as an (n, cables) array, NaN where the plant does not know it."""
+        return _known(self.tension_clean, self.tension.shape)
 
     def external_distal(self) -> np.ndarray:
-        """tension_external_distal as an (n, 3) array, NaN where the plant does not know it."""
-        return _known(self.tension_external_distal, len(self))
+        """tension_external_distal as an (n, cables) array, NaN where the plant does not know it."""
+        return _known(self.tension_external_distal, self.tension.shape)
 
     @staticmethod
     def concatenate(parts: list["PlantSamples"]) -> "PlantSamples":
@@ -83,20 +83,20 @@ class PlantSamples:
                if f.name not in optional}
         for name in optional:
             if any(getattr(p, name) is not None for p in parts):
-                out[name] = np.concatenate([_known(getattr(p, name), len(p)) for p in parts])
+                out[name] = np.concatenate([_known(getattr(p, name), p.tension.shape) for p in parts])
         return PlantSamples(**out)
 
     @staticmethod
-    def unknown_ground_truth(n: int) -> dict[str, np.ndarray]:
-        """Fields a real robot cannot measure, filled with NaN."""
-        nan3 = np.full((n, 3), np.nan)
-        return dict(cable=nan3, tension_true=nan3.copy(), tension_internal=nan3.copy(),
-                    tension_external=nan3.copy(), tip=nan3.copy(), contact_force=np.full(n, np.nan))
+    def unknown_ground_truth(n: int, cables: int = 3) -> dict[str, np.ndarray]:
+        """Fields a real robot cannot measure, filled with NaN; per-cable ones sized by its `cables`."""
+        per_cable = np.full((n, cables), np.nan)
+        return dict(cable=per_cable, tension_true=per_cable.copy(), tension_internal=per_cable.copy(),
+                    tension_external=per_cable.copy(), tip=np.full((n, 3), np.nan), contact_force=np.full(n, np.nan))
 
 
-def _known(values: np.ndarray | None, n: int) -> np.ndarray:
-    """An optional per-cable report as an (n, 3) array, NaN where it is None."""
-    return np.full((n, 3), np.nan) if values is None else values
+def _known(values: np.ndarray | None, shape: tuple) -> np.ndarray:
+    """An optional per-cable report of `shape` (n, cables), NaN where it is None."""
+    return np.full(shape, np.nan) if values is None else values
 
 
 @dataclass(frozen=True)
@@ -208,7 +208,7 @@ class Plant(abc.ABC):
 
     @abc.abstractmethod
     def step(self, cables, stage=None, tip_force=None) -> PlantSamples:
-        """Send commands for n ticks: cables (n, 3) or (3,) mm; stage (n,) mm; tip_force (n, 3) or (3,) N."""
+        """Send commands for n ticks: cables (n, cables) or (cables,) mm; stage (n,) mm; tip_force (n, 3) or (3,) N."""
 
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         """Place rigid obstacles in the world (simulators only)."""
@@ -216,7 +216,8 @@ class Plant(abc.ABC):
 
     @abc.abstractmethod
     def home_cables(self) -> np.ndarray:
-        """The (3,) cable take-up in mm where the straight robot holds its working pretension."""
+        """The (cables,) take-up in mm where the straight robot holds its working pretension: its length is the
+        plant's cable count."""
 
     @abc.abstractmethod
     def describe(self) -> dict:
@@ -355,6 +356,16 @@ def make_plant(factory, seed: int, rate_hz: float | None = None) -> Plant:
         raise PlantSpecError(f"the plant runs at {float(plant.rate_hz):g} Hz and takes no rate_hz, but "
                              f"{float(rate_hz):g} Hz was asked for")
     return plant
+
+
+def cables_of(make: Callable[[], Plant]) -> int:
+    """The cable count of the plant `make()` builds, probed and closed again: for what is sized before any run
+    starts, such as the firmware build."""
+    probe = make()
+    try:
+        return len(probe.home_cables())
+    finally:
+        probe.close()
 
 
 def plant_at(spec: str, seed: int, rate_hz: float) -> Plant:

@@ -27,13 +27,6 @@ SYMBOLIC_COUNTS = {"cables": "kInputs", "faces": "kRegionFaces"}
 DEFAULT_CABLES = 3  # the count of the default build, which every symbolic field takes when none is given
 
 
-def faces_of(cables: int) -> int:
-    """The region guard's faces for a build of `cables` cables."""
-    from host.data.region import directions
-
-    return len(directions(cables))
-
-
 @dataclass(frozen=True)
 class Field:
     name: str
@@ -56,7 +49,11 @@ class Field:
         """The array's length in a build of `cables` cables."""
         if self.count == "cables":
             return cables
-        return faces_of(cables) if self.count == "faces" else self.count
+        if self.count == "faces":
+            from host.data.region import face_count  # the region guard's faces: one rule for every layer
+
+            return face_count(cables)
+        return self.count
 
     @property
     def is_array(self) -> bool:
