@@ -6,12 +6,14 @@ import pytest
 from host.sim import kernel as K
 
 
-def fk(b, h=0.033, stage=0.0):
-    """h: one sub-segment length for all, or one each (a segmented backbone shortens segment by segment)."""
+def fk(b, h=0.033, stage=0.0, trig=None):
+    """h: one sub-segment length for all, or one each (a segmented backbone shortens segment by segment); trig:
+    where the bends' angles, sines and cosines go (_generalized reads them)."""
     ns = len(b)
     origins = np.zeros((ns + 1, 3))
     rots = np.zeros((ns + 1, 3, 3))
-    K._fk(np.asarray(b, float), np.broadcast_to(np.asarray(h, float), (ns,)).copy(), ns, stage, origins, rots)
+    trig = np.zeros((ns, 3)) if trig is None else trig
+    K._fk(np.asarray(b, float), np.broadcast_to(np.asarray(h, float), (ns,)).copy(), ns, stage, origins, rots, trig)
     return origins, rots
 
 
@@ -48,9 +50,10 @@ def test_generalized_forces_are_the_gradient_of_work(h):
     forces = np.zeros((ns + 1, 3))
     forces[1:] = rng.normal(0, 1.0, (ns, 3))
     for b in [rng.uniform(-0.6, 0.6, (ns, 2)) for _ in range(5)] + [np.full((ns, 2), 3e-4)]:  # last: series branch
-        origins, rots = fk(b, h)
+        trig = np.zeros((ns, 3))
+        origins, rots = fk(b, h, trig=trig)
         q = np.zeros((ns, 2))
-        K._generalized(b, origins, rots, forces, hs, ns, q)
+        K._generalized(b, origins, rots, forces, hs, ns, q, trig)
         grad = np.zeros((ns, 2))
         eps = 1e-6
         for j in range(ns):

@@ -91,9 +91,10 @@ OBS_WIDTH = 12
 
 
 @njit(cache=True, inline="always")
-def _fk(b, hs, ns, stage_z, origins, rots):
+def _fk(b, hs, ns, stage_z, origins, rots, trig):
     """Disk origins (ns+1, 3) and frames (ns+1, 3, 3) of the constant-curvature chain; hs (ns,) are the
-    sub-segments' lengths."""
+    sub-segments' lengths. trig (ns, 3) receives each bend's angle, sine and cosine (the sine and cosine only
+    where the angle is at least 1e-4), which _generalized reuses rather than computing them again."""
     origins[0, 0] = 0.0
     origins[0, 1] = 0.0
     origins[0, 2] = stage_z
@@ -105,12 +106,17 @@ def _fk(b, hs, ns, stage_z, origins, rots):
         by = b[j, 1]
         th2 = bx * bx + by * by
         th = math.sqrt(th2)
+        trig[j, 0] = th
         if th < 1e-4:
             s1 = 1.0 - th2 / 6.0  # sin(th)/th
             c2 = 0.5 - th2 / 24.0  # (1-cos th)/th^2
         else:
-            s1 = math.sin(th) / th
-            c2 = (1.0 - math.cos(th)) / th2
+            sin_th = math.sin(th)
+            cos_th = math.cos(th)
+            trig[j, 1] = sin_th
+            trig[j, 2] = cos_th
+            s1 = sin_th / th
+            c2 = (1.0 - cos_th) / th2
         # local displacement of the arc end and rotation exp([w]x), w = (-by, bx, 0)
         h = hs[j]
         px = h * c2 * bx
@@ -332,26 +338,25 @@ def _contact_forces(P, origins, prev_origins, anchors, ns, obstacles, n_obs, for
 
 
 @njit(cache=True, inline="always")
-def _arc_functions(bx, by):
-    """f = sin(t)/t, g = (1-cos t)/t^2 and F = f'(t)/t, G = g'(t)/t for t = |b|, with series near 0."""
+def _arc_functions(bx, by, t, st, ct):
+    """f = sin(t)/t, g = (1-cos t)/t^2 and F = f'(t)/t, G = g'(t)/t for t = |b|, with series near 0; t, st and ct
+    are |b| and its sine and cosine as _fk found them (read only where the series is not used)."""
     t2 = bx * bx + by * by
     if t2 < 1e-6:
         return 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, -1.0 / 3.0 + t2 / 30.0, -1.0 / 12.0 + t2 / 180.0
-    t = math.sqrt(t2)
-    st = math.sin(t)
-    ct = math.cos(t)
     return st / t, (1.0 - ct) / t2, (t * ct - st) / (t2 * t), (t * st - 2.0 * (1.0 - ct)) / (t2 * t2)
 
 
 @njit(cache=True, inline="always")
-def _generalized(b, origins, rots, forces, hs, ns, q_ext):
+def _generalized(b, origins, rots, forces, hs, ns, q_ext, trig):
     """Exact generalized bending forces of point forces on the disks: Q_ja = sum_k F_k . dx_k/db_ja.
 
     x_k = O_j + R_j (p_j + R_loc_j y_k), with y_k the disk's position in frame j+1, so
     dx_k/db_ja = R_j (dp_j/db_a + dR_loc_j/db_a y_k). With w = (-by, bx, 0), W = [w]x, D_a = [dw/db_a]x:
     R_loc = I + f W + g W^2 and dR_loc/db_a = F b_a W + f D_a + G b_a W^2 + g (D_a W + W D_a),
     written out below as products with y. Returns the mean compressive axial load of the forces on the
-    sub-segments (N), which shortens the backbone just as the tendon tensions do.
+    sub-segments (N), which shortens the backbone just as the tendon tensions do. origins, rots and trig are
+    _fk's of the same b.
     """
     compression = 0.0
     for j in range(ns):
@@ -359,7 +364,7 @@ def _generalized(b, origins, rots, forces, hs, ns, q_ext):
         by = b[j, 1]
         h = hs[j]
         t2 = bx * bx + by * by
-        f, g, F, G = _arc_functions(bx, by)
+        f, g, F, G = _arc_functions(bx, by, trig[j, 0], trig[j, 1], trig[j, 2])
         q0 = 0.0
         q1 = 0.0
         for k in range(j + 1, ns + 1):
@@ -573,6 +578,7 @@ def run_block(
 
     origins = np.zeros((ns + 1, 3))
     rots = np.zeros((ns + 1, 3, 3))
+    trig = np.zeros((ns, 3))
     forces = np.zeros((ns + 1, 3))
     ed = np.zeros(nt)
     ep = np.zeros(nt)
@@ -647,28 +653,39 @@ def run_block(
                     wrap += math.sqrt(bk[j, 0] ** 2 + bk[j, 1] ** 2)
                     if j == ns - 1 or sub_seg[j + 1] != sg:
                         wrap_seg[sg] = wrap
-                        # capstan: T_high/T_low = exp(mu*wrap)  <=>  (T_high-T_low)/(T_high+T_low) = tanh(mu*wrap/2)
-                        cap_s_seg[sg] = math.tanh(0.5 * tmus * wrap)
-                        cap_k_seg[sg] = math.tanh(0.5 * tmuk * wrap)
+                        # capstan: T_high/T_low = exp(mu*wrap)  <=>  (T_high-T_low)/(T_high+T_low) = tanh(mu*wrap/2);
+                        # each ratio is taken when a tendon first needs it (-1: not yet): a sticking tendon needs only
+                        # the static one, a slipping one only the kinetic one, and tanh is a large share of a step
+                        cap_s_seg[sg] = -1.0
+                        cap_k_seg[sg] = -1.0
                         sg += 1
                 for i in range(nt):
                     tsum = tp_state[k, i] + td_state[k, i]
                     dT = tp_state[k, i] - td_state[k, i]
-                    wrap = wrap_seg[tendon_seg[i]]
-                    cap_s = cap_s_seg[tendon_seg[i]]
-                    cap_k = cap_k_seg[tendon_seg[i]]
+                    sgi = tendon_seg[i]
+                    wrap = wrap_seg[sgi]
                     if fric_spread:  # this run's friction of tendon i
-                        cap_s = math.tanh(0.5 * tmus * fric[i] * wrap)
-                        cap_k = math.tanh(0.5 * tmuk * fric[i] * wrap)
                         f0s_i = f0s * fric[i]
                         f0k_i = f0k * fric[i]
                     else:
                         f0s_i = f0s
                         f0k_i = f0k
                     if stuck[k, i] > 0.5:
+                        if fric_spread:
+                            cap_s = math.tanh(0.5 * tmus * fric[i] * wrap)
+                        else:
+                            if cap_s_seg[sgi] < 0.0:
+                                cap_s_seg[sgi] = math.tanh(0.5 * tmus * wrap)
+                            cap_s = cap_s_seg[sgi]
                         if abs(dT) > cap_s * tsum + f0s_i:
                             stuck[k, i] = 0.0
                     if stuck[k, i] < 0.5:
+                        if fric_spread:
+                            cap_k = math.tanh(0.5 * tmuk * fric[i] * wrap)
+                        else:
+                            if cap_k_seg[sgi] < 0.0:
+                                cap_k_seg[sgi] = math.tanh(0.5 * tmuk * wrap)
+                            cap_k = cap_k_seg[sgi]
                         fk = cap_k * tsum + f0k_i
                         kk = (kp if ep[i] > 0.0 else 0.0) + (kd if ed[i] > 0.0 else 0.0)
                         excess = abs(dT) - fk
@@ -689,7 +706,7 @@ def run_block(
                 # gravity changes with the slow shape, so it is refreshed every GRAVITY_EVERY steps;
                 # contacts and tip loads are evaluated every step
                 if use_ext or (gravity_on and (step % GRAVITY_EVERY == 0 or (k == 0 and clock[4] > 0.5))):
-                    _fk(bk, hs, ns, stage_z, origins, rots)
+                    _fk(bk, hs, ns, stage_z, origins, rots, trig)
                     for kk2 in range(ns + 1):
                         forces[kk2, 0] = masses[kk2] * P[P_GRAV_X]
                         forces[kk2, 1] = masses[kk2] * P[P_GRAV_Y]
@@ -708,7 +725,7 @@ def run_block(
                         for kk2 in range(ns + 1):
                             for a in range(3):
                                 prev_origins[kk2, a] = origins[kk2, a]
-                    f_axial_all[k] = _generalized(bk, origins, rots, forces, hs, ns, q_ext)
+                    f_axial_all[k] = _generalized(bk, origins, rots, forces, hs, ns, q_ext, trig)
                 elif not gravity_on:
                     f_axial_all[k] = 0.0
                     for j in range(ns):
@@ -794,7 +811,7 @@ def run_block(
                     creep_set[k, i] = perm
                     creep[k, i] = perm + rec
                     taut[k, i] = P[P_UTAUT] + creep[k, i]
-        _fk(b[0], hs_out, ns, stage_now, origins, rots)
+        _fk(b[0], hs_out, ns, stage_now, origins, rots, trig)
         for a in range(3):
             out_tip[t_local, a] = origins[ns, a]
         out_contact[t_local] = contact_total / steps_per_tick

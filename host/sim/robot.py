@@ -367,7 +367,7 @@ class SimulatedRobot(Plant):
         n = len(bend)
         origins, rots = np.zeros((n + 1, 3)), np.zeros((n + 1, 3, 3))
         stage_z = float(self.clock[3])
-        K._fk(bend, np.full(n, float(self.P[K.P_H]) / m), n, stage_z, origins, rots)
+        K._fk(bend, np.full(n, float(self.P[K.P_H]) / m), n, stage_z, origins, rots, np.zeros((n, 3)))
         tip = getattr(self, "_tip_m", None)
         if tip is not None:
             base = np.array([0.0, 0.0, stage_z])
