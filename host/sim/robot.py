@@ -433,30 +433,39 @@ class SimulatedRobot(Plant):
             self.twin_active = True
         n_inst = 2 if self.twin_active else 1
         obstacles = self._packed_obstacles if self._obstacles else np.zeros((1, K.OBS_WIDTH))
-        parts = []
-        start = 0
-        chunk = self.CHUNK_TICKS[self.sensor_mode]
-        while start < n:
-            stop = min(n, start + chunk)
-            parts.append(self._run(cables[start:stop], stage[start:stop], tip_force[start:stop], obstacles, n_inst))
-            start = stop
-        self._last_stage = float(stage[-1]) if n else self._last_stage
-        return PlantSamples.concatenate(parts) if len(parts) != 1 else parts[0]
-
-    def _run(self, cables, stage, tip_force, obstacles, n_inst) -> PlantSamples:
-        n = cables.shape[0]
-        t_start = self.clock[0]
-        noise = self._noise_for(n)
         nt = self.cables
-        out_adc = np.empty((n, nt))
-        out_tp = np.empty((n, nt))
-        out_tp_int = np.empty((n, nt))
-        out_wheel = np.empty((n, nt))
-        out_tip = np.empty((n, 3))
-        out_contact = np.empty(n)
-        out_clean = np.empty((n, nt))
-        out_td = np.empty((n, nt))
-        out_td_int = np.empty((n, nt))
+        # the kernel writes each chunk's rows straight into arrays for the whole call (no concatenation after)
+        out = {name: np.empty((n, nt)) for name in ("adc", "tp", "tp_int", "wheel", "clean", "td", "td_int")}
+        out["tip"] = np.empty((n, 3))
+        out["contact"] = np.empty(n)
+        t_start = self.clock[0]
+        chunk = self.CHUNK_TICKS[self.sensor_mode]
+        for start in range(0, n, chunk):
+            stop = min(n, start + chunk)
+            self._run(cables[start:stop], stage[start:stop], tip_force[start:stop], obstacles, n_inst,
+                      {name: rows[start:stop] for name, rows in out.items()})
+        if n:
+            self._last_stage = float(stage[-1])
+            self._tip_m = out["tip"][-1].copy()  # fixes the disks' spacing under axial load for backbone()
+        return PlantSamples(
+            time=(t_start + 1 + np.arange(n)) / self.rate_hz,
+            command=cables.copy(),
+            tension=(out["adc"] - self.offset_nominal) / self.gain_nominal,
+            adc=out["adc"],
+            cable=out["wheel"] * 1000.0,
+            tension_true=out["tp"],
+            tension_internal=out["tp_int"],
+            tension_external=out["tp"] - out["tp_int"],
+            tip=out["tip"] * 1000.0,
+            contact_force=out["contact"],
+            stage=np.array(stage, dtype=float),
+            tension_clean=(out["clean"] - self.offset_nominal) / self.gain_nominal,
+            tension_external_distal=out["td"] - out["td_int"],
+        )
+
+    def _run(self, cables, stage, tip_force, obstacles, n_inst, out: dict) -> None:
+        """One chunk of ticks through the kernel, its reports written into the row slices `out`."""
+        noise = self._noise_for(cables.shape[0])
         lay = self.layout
         K.run_block(
             self.P, lay.dirs, lay.tendon_seg, lay.seg_kax, lay.sub_seg, self.inertia, self.damping, self.masses,
@@ -467,23 +476,7 @@ class SimulatedRobot(Plant):
             self.q_ext, self.f_axial, self.prev_origins, self.anchors, self.ring, self.clock, self.latched,
             self.y_det, self.y_exact, self.w_noise, self.drift, self.gain_true, self.offset_true,
             noise,
-            out_adc, out_tp, out_tp_int, out_wheel, out_tip, out_contact,
+            out["adc"], out["tp"], out["tp_int"], out["wheel"], out["tip"], out["contact"],
             self.creep, self.creep_set, self.taut, self.waves, self.fric, self.mhy_seg,
-            self.y_clean, out_clean, out_td, out_td_int, ((0,) * self.cables, (0,) * self.config.segments),
-        )
-        self._tip_m = out_tip[-1].copy()  # fixes the disks' spacing under axial load for backbone()
-        return PlantSamples(
-            time=(t_start + 1 + np.arange(n)) / self.rate_hz,
-            command=cables.copy(),
-            tension=(out_adc - self.offset_nominal) / self.gain_nominal,
-            adc=out_adc,
-            cable=out_wheel * 1000.0,
-            tension_true=out_tp,
-            tension_internal=out_tp_int,
-            tension_external=out_tp - out_tp_int,
-            tip=out_tip * 1000.0,
-            contact_force=out_contact,
-            stage=np.array(stage, dtype=float),
-            tension_clean=(out_clean - self.offset_nominal) / self.gain_nominal,
-            tension_external_distal=out_td - out_td_int,
+            self.y_clean, out["clean"], out["td"], out["td_int"], ((0,) * self.cables, (0,) * self.config.segments),
         )
