@@ -112,3 +112,30 @@ def test_one_value_for_every_cable_or_one_per_cable():
     assert for_cables(_home("1,2,3,4,5,6"), 6, "--home") == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     with pytest.raises(UserError, match="--home gives 3 values; this robot has 6 cables"):
         for_cables(_home("1,2,3"), 6, "--home")
+
+
+def test_export_weights_firmware_writes_where_the_builds_of_the_models_count_look(tmp_path, monkeypatch, capsys):
+    """--firmware puts a six-cable model where the six-cable builds compile it in, not into the three-cable builds'
+    folder (which then booted with no model); an --out of another count's folder is one line. The folders are
+    stand-ins here, so that a failing run cannot overwrite the tracked weights."""
+    from pathlib import Path
+
+    from host.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    folders = {3: tmp_path / "three", 6: tmp_path / "six"}
+    for folder in folders.values():
+        folder.mkdir()
+    monkeypatch.setattr("host.firmware.pio.compiled_weights_dir", lambda cables=3: folders[cables])
+    monkeypatch.setattr("host.fixedpoint.export.DEFAULT_OUT", folders[3])
+    six, three = root / "models" / "two-segment" / "lstm64.pt", root / "models" / "lstm64.pt"
+    assert main(["export-weights", str(six), "--firmware", "--no-eval"]) == 0
+    assert (folders[6] / "weights.bin").read_bytes() == (root / "models" / "two-segment" / "weights.bin").read_bytes()
+    assert not any(folders[3].iterdir())
+    capsys.readouterr()
+    for model, other in ((six, folders[3]), (three, folders[6])):
+        before = {p.name: p.read_bytes() for p in other.iterdir()}
+        assert main(["export-weights", str(model), "--out", str(other), "--no-eval"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "holds the compiled-in model of the" in err, err
+        assert {p.name: p.read_bytes() for p in other.iterdir()} == before

@@ -208,11 +208,35 @@ def cmd_export_onnx(args) -> int:
     return 0
 
 
+def _compiled_in_folder(model: str, out: Path | None) -> Path:
+    """Where an export goes: `out`, or with None (--firmware) the folder the builds of the model's cable count
+    compile in (platformio.ini). A model never goes into the compiled-in folder of builds of another count: they
+    would then boot with no model at all."""
+    from host.firmware.pio import ENV_CABLES, compiled_weights_dir
+    from host.learn.train import DataError, cable_count, load_model
+
+    try:
+        cables = cable_count(load_model(model)[1]["norm"])
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    folders = {n: compiled_weights_dir(n).resolve() for n in ENV_CABLES}
+    if out is None:
+        if cables not in folders:
+            raise UserError(f"--firmware: no firmware build of {cables} cables compiles weights in (platformio.ini's "
+                            f"envs drive {' and '.join(map(str, ENV_CABLES))}); export with --out")
+        return folders[cables]
+    for n, folder in folders.items():
+        if out.resolve() == folder and n != cables:
+            raise UserError(f"'{out}' holds the compiled-in model of the {n}-cable builds, and '{model}' drives "
+                            f"{cables} cables: --firmware writes it where its own builds look")
+    return out
+
+
 def cmd_export_weights(args) -> int:
-    from host.fixedpoint.export import DEFAULT_OUT, export
+    from host.fixedpoint.export import export
 
     _model_file(args.model)
-    out = DEFAULT_OUT if args.firmware else Path(args.out)
+    out = _compiled_in_folder(args.model, None if args.firmware else Path(args.out))
     with _output_dir(out):
         summary = export(args.model, out, args.data, evaluate=not args.no_eval, region_from=args.region_from,
                          deadband=args.deadband, warn=_warn, other_robot=args.other_robot)
@@ -400,8 +424,9 @@ def register(sub) -> None:
     # outside the tracked tree by default: a trial export must not change the firmware's compiled-in model
     where.add_argument("--out", default=str(Path("out") / "weights"),
                        help="directory for weights.bin, default_weights.h, weights.json")
-    where.add_argument("--firmware", action="store_true", help="write into the checkout's firmware/weights/ "
-                       "instead: the tracked, compiled-in default weights (regenerate them on purpose only)")
+    where.add_argument("--firmware", action="store_true", help="write into the folder the firmware builds of the "
+                       "model's cable count compile in instead (platformio.ini: firmware/weights/ for 3 cables, "
+                       "models/two-segment/ for 6): the tracked default weights (regenerate them on purpose only)")
     ew.add_argument("--data", help="recording to calibrate on and to measure the quantization cost with")
     ew.add_argument("--region-from", metavar="REC", help="recording whose commands bound the region the firmware's "
                     "controller stays in (default: the model file's own region; without one, unbounded)")
