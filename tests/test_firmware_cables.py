@@ -132,6 +132,8 @@ def test_export_weights_firmware_writes_where_the_builds_of_the_models_count_loo
     assert main(["export-weights", str(six), "--firmware", "--no-eval"]) == 0
     assert (folders[6] / "weights.bin").read_bytes() == (root / "models" / "two-segment" / "weights.bin").read_bytes()
     assert not any(folders[3].iterdir())
+    assert main(["export-weights", str(three), "--firmware", "--no-eval"]) == 0
+    assert (folders[3] / "weights.bin").read_bytes() == (root / "firmware" / "weights" / "weights.bin").read_bytes()
     capsys.readouterr()
     for model, other in ((six, folders[3]), (three, folders[6])):
         before = {p.name: p.read_bytes() for p in other.iterdir()}

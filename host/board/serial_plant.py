@@ -156,7 +156,7 @@ class SerialPlant(Plant):
         return PlantSamples(
             time=(np.array(tick_of_row) + 1) / self.rate_hz, command=cables.copy(), tension=tension,
             adc=np.array([t.gauge_q2 for t in rows]) / 4.0, stage=np.zeros(n),  # the board's filtered raw reading
-            **PlantSamples.unknown_ground_truth(n, tension.shape[1]))
+            **PlantSamples.unknown_ground_truth(n, cables=tension.shape[1]))
 
     def _stream(self, q_nm: np.ndarray, rows: list, tick_of_row: list, first_tick: int) -> None:
         """Send the commands from len(rows) on and collect their telemetry; raises LinkLost when it stops."""

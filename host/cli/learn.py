@@ -219,7 +219,12 @@ def _compiled_in_folder(model: str, out: Path | None) -> Path:
         cables = cable_count(load_model(model)[1]["norm"])
     except DataError as exc:
         raise UserError(str(exc)) from None
-    folders = {n: compiled_weights_dir(n).resolve() for n in ENV_CABLES}
+    try:
+        folders = {n: compiled_weights_dir(n).resolve() for n in ENV_CABLES}
+    except ImportError:  # an install without the firmware extra (PlatformIO) builds no firmware to protect
+        if out is None:
+            raise
+        return out
     if out is None:
         if cables not in folders:
             raise UserError(f"--firmware: no firmware build of {cables} cables compiles weights in (platformio.ini's "

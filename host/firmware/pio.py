@@ -52,22 +52,26 @@ def env_for(base: str, cables: int = 3) -> str:
     return base if cables == 3 else f"{base}_{cables}"
 
 
-@functools.lru_cache(maxsize=None)  # platformio.ini is read once per count and process
-def compiled_weights_dir(cables: int = 3) -> Path:
-    """The folder of the weights a build of `cables` compiles in (weights.bin beside its default_weights.h), as
-    platformio.ini says: TC_DEFAULT_WEIGHTS_HEADER under one of its -I folders, else firmware/weights."""
+@functools.lru_cache(maxsize=None)  # platformio.ini is parsed once per env and process
+def _build_flags(env: str) -> tuple[str, ...]:
     from platformio.project.config import ProjectConfig
 
     from platformio import fs
 
     with fs.cd(str(ROOT)):
-        flags = " ".join(ProjectConfig(str(ROOT / "platformio.ini"), parse_extra=False)
-                         .get(f"env:{env_for('native', cables)}", "build_flags"))
-    header = next((f.split("=", 1)[1].strip('\\"') for f in flags.split() if f.startswith("-DTC_DEFAULT_WEIGHTS_HEADER=")),
+        return tuple(" ".join(ProjectConfig(str(ROOT / "platformio.ini"), parse_extra=False)
+                              .get(f"env:{env}", "build_flags")).split())
+
+
+def compiled_weights_dir(cables: int = 3) -> Path:
+    """The folder of the weights a build of `cables` compiles in (weights.bin beside its default_weights.h), as
+    platformio.ini says: TC_DEFAULT_WEIGHTS_HEADER under one of its -I folders, else firmware/weights."""
+    flags = _build_flags(env_for("native", cables))
+    header = next((f.split("=", 1)[1].strip('\\"') for f in flags if f.startswith("-DTC_DEFAULT_WEIGHTS_HEADER=")),
                   None)
     if header is None:
         return ROOT / "firmware" / "weights"
-    folders = [ROOT / f[2:] for f in flags.split() if f.startswith("-I")]
+    folders = [ROOT / f[2:] for f in flags if f.startswith("-I")]
     return next((d / header for d in folders if (d / header).exists()), folders[-1] / header).parent
 
 

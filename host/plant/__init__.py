@@ -87,7 +87,7 @@ class PlantSamples:
         return PlantSamples(**out)
 
     @staticmethod
-    def unknown_ground_truth(n: int, cables: int = 3) -> dict[str, np.ndarray]:
+    def unknown_ground_truth(n: int, *, cables: int) -> dict[str, np.ndarray]:
         """Fields a real robot cannot measure, filled with NaN; per-cable ones sized by its `cables`."""
         per_cable = np.full((n, cables), np.nan)
         return dict(cable=per_cable, tension_true=per_cable.copy(), tension_internal=per_cable.copy(),

@@ -444,9 +444,9 @@ class SimulatedRobot(Plant):
             stop = min(n, start + chunk)
             self._run(cables[start:stop], stage[start:stop], tip_force[start:stop], obstacles, n_inst,
                       {name: rows[start:stop] for name, rows in out.items()})
+            self._tip_m = out["tip"][stop - 1].copy()  # fixes the disks' spacing under axial load for backbone()
         if n:
             self._last_stage = float(stage[-1])
-            self._tip_m = out["tip"][-1].copy()  # fixes the disks' spacing under axial load for backbone()
         return PlantSamples(
             time=(t_start + 1 + np.arange(n)) / self.rate_hz,
             command=cables.copy(),
