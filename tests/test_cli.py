@@ -149,6 +149,13 @@ def test_only_picks_whole_rows():
     assert picked("64") == []
 
 
+def test_each_table_row_trains_into_its_own_file():
+    """The play row is an LSTM-64 of seq 200 too: it overwrote the plain row's model in the work folder."""
+    from host.learn.compare import ROWS, row_file
+
+    assert len({row_file(r) for r in ROWS}) == len(ROWS)
+
+
 def test_port_takes_pyserial_urls_and_device_names(tmp_path, capsys):
     from host.cli.common import UserError, _check_port
 

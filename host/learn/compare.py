@@ -85,6 +85,11 @@ def selects(word: str, row: Row) -> bool:
     return word.strip().lower() in {row_label(row).lower(), row.name.lower(), row.arch}
 
 
+def row_file(row: Row) -> str:
+    """The name of a row's model file in the work folder: one per row (the play row is an LSTM-64/200 too)."""
+    return f"{row.arch}-{row.hidden}-{row.seq}" + ("-play" if row.play else "")
+
+
 def row_config(row: Row, data: Dataset, epochs_scale: float = 1.0, seed: int = 0, threads: int = 1) -> TrainConfig:
     """The training recipe of one row on this recording."""
     from host.learn.hysteresis import PLAY_WIDTHS_MM
@@ -145,7 +150,7 @@ def run_compare(data: Dataset, workdir: Path, epochs_scale: float = 1.0, only: l
     """Train the rows one after another here, or as parallel jobs of `engine` (a host.cluster Engine, costliest
     first; `on_row(row)` sees each as it finishes). Each row uses `threads` torch threads either way, so the same
     seed gives the same numbers."""
-    jobs = [(row, row_config(row, data, epochs_scale, seed, threads), workdir / f"{row.arch}-{row.hidden}-{row.seq}")
+    jobs = [(row, row_config(row, data, epochs_scale, seed, threads), workdir / row_file(row))
             for row in ROWS if not only or any(selects(o, row) for o in only)]
     if engine is None:
         rows = [train_row(job, data, progress) for job in jobs]
