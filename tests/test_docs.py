@@ -98,3 +98,20 @@ def test_the_two_segment_experiments_table_quotes_the_committed_runs():
     assert result["options"]["tube"]["second_bend_angle"] > 0  # an S
     through = [seed["runs"][run]["insertions_through_tube"] for seed in result["per_seed"] for run in seed["runs"]]
     assert through == [10] * len(through)
+
+
+@pytest.mark.parametrize("figure", ["compare.json", "compare-two-segment.json"])
+def test_table_i_on_the_training_page_is_its_committed_json(figure):
+    """host compare's own table of the committed rows, row for row, on docs/training.md: the page cannot quote
+    numbers its figure does not hold."""
+    import json
+
+    from host.learn.compare import markdown_table
+
+    result = json.loads((ROOT / "docs" / "figures" / figure).read_text())
+    page = (ROOT / "docs" / "training.md").read_text()
+    for line in markdown_table(result).splitlines()[2:]:
+        label, seq, *numbers = [cell.strip() for cell in line.strip("|").split("|")]
+        row = next((r for r in page.splitlines() if r.startswith(f"| {label} | {seq} |")
+                    and [c.strip() for c in r.strip("|").split("|")][2:6] == numbers[:4]), None)
+        assert row is not None, f"docs/training.md lacks {figure}'s row {line}"
