@@ -401,6 +401,18 @@ def _generalized(b, origins, rots, forces, hs, ns, q_ext, trig):
 
 
 @njit(cache=True, inline="always")
+def _capstan_ratio(mu, wrap, spread, fric_i, per_segment, seg):
+    """(T_high - T_low) / (T_high + T_low) = tanh(mu wrap / 2) of a tendon with friction coefficient mu over `wrap`:
+    with a per-tendon friction spread its own (scaled by fric_i); otherwise its segment's, taken once per step into
+    per_segment[seg] (-1 there: not yet taken)."""
+    if spread:
+        return math.tanh(0.5 * mu * fric_i * wrap)
+    if per_segment[seg] < 0.0:
+        per_segment[seg] = math.tanh(0.5 * mu * wrap)
+    return per_segment[seg]
+
+
+@njit(cache=True, inline="always")
 def _tensions(P, dirs, sub_seg, tendon_seg, seg_kax, b, ns, u, s, taut, k, f_axial, tp, td, ed_out, ep_out, a, deltas,
               mat, nt, nseg):
     """Tensions from wheel take-up u, slip s, bending b and external axial load; writes each segment's shortening
@@ -671,22 +683,11 @@ def run_block(
                         f0s_i = f0s
                         f0k_i = f0k
                     if stuck[k, i] > 0.5:
-                        if fric_spread:
-                            cap_s = math.tanh(0.5 * tmus * fric[i] * wrap)
-                        else:
-                            if cap_s_seg[sgi] < 0.0:
-                                cap_s_seg[sgi] = math.tanh(0.5 * tmus * wrap)
-                            cap_s = cap_s_seg[sgi]
+                        cap_s = _capstan_ratio(tmus, wrap, fric_spread, fric[i], cap_s_seg, sgi)
                         if abs(dT) > cap_s * tsum + f0s_i:
                             stuck[k, i] = 0.0
                     if stuck[k, i] < 0.5:
-                        if fric_spread:
-                            cap_k = math.tanh(0.5 * tmuk * fric[i] * wrap)
-                        else:
-                            if cap_k_seg[sgi] < 0.0:
-                                cap_k_seg[sgi] = math.tanh(0.5 * tmuk * wrap)
-                            cap_k = cap_k_seg[sgi]
-                        fk = cap_k * tsum + f0k_i
+                        fk = _capstan_ratio(tmuk, wrap, fric_spread, fric[i], cap_k_seg, sgi) * tsum + f0k_i
                         kk = (kp if ep[i] > 0.0 else 0.0) + (kd if ed[i] > 0.0 else 0.0)
                         excess = abs(dT) - fk
                         if excess <= 0.0 or kk == 0.0:
