@@ -85,3 +85,18 @@ def test_servo_and_electronics_delay(default_config):
     assert delay <= moved <= delay + frame + 1  # ms: command delay plus waiting for the next servo frame
     assert felt > moved  # servo travel time and the 12.8 ms filter come on top
     assert np.max(np.diff(s.cable[:, 0])) <= default_config.si("servo.no_load_speed") + 1e-9  # mm per ms
+
+
+def test_a_tip_force_reuses_the_compiled_kernel():
+    """A tip force given for one tick is a read-only broadcast: passed on as it was, Numba compiled the whole kernel a second time
+    at the first push, which froze SITL's robot for a minute on a loaded machine."""
+    import numpy as np
+
+    from host.sim import SimulatedRobot
+    from host.sim import kernel as K
+
+    robot = SimulatedRobot(seed=1)
+    robot.step(robot.home_cables()[None])
+    compiled = len(K.run_block.signatures)
+    robot.step(robot.home_cables()[None], tip_force=np.array([-1.5, 0.0, 0.0]))  # one tick, as SITL steps
+    assert len(K.run_block.signatures) == compiled

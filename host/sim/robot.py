@@ -470,7 +470,8 @@ class SimulatedRobot(Plant):
         K.run_block(
             self.P, lay.dirs, lay.tendon_seg, lay.seg_kax, lay.sub_seg, self.inertia, self.damping, self.masses,
             np.ascontiguousarray(cables / 1000.0), np.ascontiguousarray(stage / 1000.0),
-            np.ascontiguousarray(tip_force), obstacles, len(self._obstacles),
+            # a copy: a given tip force is a read-only broadcast, which Numba would compile the whole kernel again for
+            np.array(tip_force, dtype=float, order="C"), obstacles, len(self._obstacles),
             n_inst, self.twin_active,
             self.b, self.v, self.ph, self.bv, self.motor, self.wheel, self.slip, self.stuck, self.tp, self.td,
             self.q_ext, self.f_axial, self.prev_origins, self.anchors, self.ring, self.clock, self.latched,
